@@ -1,0 +1,9 @@
+//! asac-gpu: Soft Actor-Critic and Averaged-SAC on the Gymnasium-v5 MuJoCo tasks.
+//! See ARCHITECTURE.md for the code map and the invariants.
+
+pub mod bench;
+pub mod checkpoint;
+pub mod envs;
+pub mod metrics;
+pub mod rng;
+pub mod rundir;
