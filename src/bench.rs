@@ -32,6 +32,8 @@ pub struct EnvBench {
     pub pool_sps: f64,
     /// Env-steps/s of plain `mj_step × frame_skip` on the same threads and partition.
     pub raw_sps: f64,
+    /// Mean episode length in the pool run (the raw loop's restore period), if any ended.
+    pub mean_episode: Option<usize>,
 }
 
 impl EnvBench {
@@ -46,14 +48,21 @@ pub fn bench_env(pool: &mut EnvPool, steps: usize) -> Result<EnvBench> {
     for a in acts.iter().take(8) {
         pool.step(a)?; // warm-up: thread pool, caches
     }
+    let (mut episodes, mut ep_steps) = (0u64, 0u64);
     let t = Instant::now();
     for s in 0..steps {
         pool.step(&acts[s % acts.len()])?;
+        for f in pool.finished() {
+            episodes += 1;
+            ep_steps += f.len as u64;
+        }
     }
     let pool_s = t.elapsed().as_secs_f64();
-    pool.raw_bound(&acts, 8)?;
+    // The raw loop restores its start states as often as the pool's episodes ended.
+    let mean_episode = (episodes > 0).then(|| (ep_steps as f64 / episodes as f64).round() as usize);
+    pool.raw_bound(&acts, 8, mean_episode)?;
     let t = Instant::now();
-    let done = pool.raw_bound(&acts, steps)?;
+    let done = pool.raw_bound(&acts, steps, mean_episode)?;
     let raw_s = t.elapsed().as_secs_f64();
     let n = pool.num_envs() as f64;
     Ok(EnvBench {
@@ -63,5 +72,39 @@ pub fn bench_env(pool: &mut EnvPool, steps: usize) -> Result<EnvBench> {
         steps,
         pool_sps: n * steps as f64 / pool_s,
         raw_sps: done as f64 / raw_s,
+        mean_episode,
     })
+}
+
+/// Gradient steps/s of one learner configuration on random replay data (`obs_dim`, `act_dim`),
+/// after `warmup` untimed steps; `steps` timed steps in chunks of `chunk` per `update` call.
+pub fn bench_update<B: crate::backend::Backend>(
+    backend: B,
+    cfg: crate::learner::LearnerConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    steps: usize,
+) -> Result<f64> {
+    let mut cfg = cfg;
+    cfg.replay_capacity = cfg.replay_capacity.min(100_000);
+    let mut learner = crate::learner::Learner::new(backend, cfg, obs_dim, act_dim, 0)?;
+    let mut replay = learner.new_replay();
+    let rows = 20_000.min(replay.capacity());
+    let mut rng = Philox::new(1, 0);
+    let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.uniform_f32() * 2.0 - 1.0).collect() };
+    let (obs, act, rew, next) = (draw(rows * obs_dim), draw(rows * act_dim), draw(rows), draw(rows * obs_dim));
+    let term: Vec<bool> = (0..rows).map(|i| i % 97 == 0).collect();
+    replay.push(learner.backend(), &obs, &act, &rew, &next, &term);
+    learner.update(&replay, 5);
+    let chunk = 50;
+    let t = Instant::now();
+    let mut done = 0;
+    while done < steps {
+        let k = chunk.min(steps - done);
+        learner.update(&replay, k);
+        done += k;
+    }
+    let m = learner.metrics(); // forces completion on asynchronous backends
+    anyhow::ensure!(m.q_loss.is_finite(), "bench-update: the loss became non-finite");
+    Ok(done as f64 / t.elapsed().as_secs_f64())
 }

@@ -183,3 +183,28 @@ fn bad_configs_are_clear_errors() {
     let e = EnvPool::new(&PoolConfig::new("Hopper-v5", 0, 0), &assets).err().unwrap().to_string();
     assert!(e.contains("--num-envs"), "{e}");
 }
+
+/// A pool saved mid-episode and restored into a fresh pool continues bitwise, Ant included
+/// (its forward reward reads stale kinematics that no MuJoCo state holds).
+#[test]
+fn save_and_restore_continue_bitwise() {
+    for id in ["Ant-v5", "Hopper-v5", "Humanoid-v5"] {
+        let mut a = pool(id, 3, 4, 2);
+        let mut rng = Philox::new(1, 1);
+        let acts: Vec<Vec<f32>> = (0..80).map(|_| actions(&mut rng, 3, a.act_dim(), 0.5)).collect();
+        for act in &acts[..40] {
+            a.step(act).unwrap();
+        }
+        let saved = a.save();
+        let mut b = pool(id, 3, 99, 1);
+        b.restore(&saved).unwrap();
+        assert_eq!(snapshot(&a)[..3 * a.obs_dim()], snapshot(&b)[..3 * a.obs_dim()]);
+        for act in &acts[40..] {
+            a.step(act).unwrap();
+            b.step(act).unwrap();
+            assert_eq!(snapshot(&a), snapshot(&b), "{id}: restored pool diverged");
+        }
+        let e = pool("Hopper-v5", 2, 0, 1).restore(&saved).unwrap_err().to_string();
+        assert!(e.contains("does not match"), "{e}");
+    }
+}

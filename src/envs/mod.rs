@@ -146,6 +146,20 @@ pub struct Env {
     /// Steps taken in the current episode.
     pub elapsed: u32,
     warnings_seen: i32,
+    /// A restored pre-step reference position, used by the next step instead of reading the
+    /// (not restorable) stale kinematics: see [`Env::restore`].
+    pending_before: Option<[f64; 2]>,
+}
+
+/// Everything needed to continue an env bitwise ([`Env::save`] / [`Env::restore`]): the full
+/// integration state, the pre-step reference position (it comes from stale kinematics, which no
+/// MuJoCo state holds), the step count and the reset RNG.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvState {
+    pub integration: Vec<f64>,
+    pub before: [f64; 2],
+    pub elapsed: u32,
+    pub rng: Philox,
 }
 
 impl Env {
@@ -158,7 +172,7 @@ impl Env {
         let ctrl_lo = (0..nu).map(|i| range[2 * i]).collect();
         let ctrl_hi = (0..nu).map(|i| range[2 * i + 1]).collect();
         let data = MjData::new(model);
-        Self { task, data, rng, dt, ctrl_lo, ctrl_hi, elapsed: 0, warnings_seen: 0 }
+        Self { task, data, rng, dt, ctrl_lo, ctrl_hi, elapsed: 0, warnings_seen: 0, pending_before: None }
     }
 
     pub fn task(&self) -> &'static dyn Task {
@@ -206,6 +220,7 @@ impl Env {
         self.data.qvel_mut().copy_from_slice(qvel);
         self.data.forward();
         self.elapsed = 0;
+        self.pending_before = None;
         self.warnings_seen = self.warning_count();
         self.task.observe(&self.data, obs);
     }
@@ -231,8 +246,30 @@ impl Env {
     /// One Gymnasium step with the raw action (never clipped: MuJoCo clamps inside the actuator).
     /// Writes the observation; the caller handles auto-reset.
     pub fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepInfo {
-        let before = self.task.before(&self.data);
+        let before = self.pending_before.take().unwrap_or_else(|| self.task.before(&self.data));
         self.step_from(before, action, obs)
+    }
+
+    /// The env's resumable state.
+    pub fn save(&self) -> EnvState {
+        EnvState {
+            integration: self.integration_state().to_vec(),
+            before: self.pending_before.unwrap_or_else(|| self.task.before(&self.data)),
+            elapsed: self.elapsed,
+            rng: self.rng.clone(),
+        }
+    }
+
+    /// Continue from a saved state: the next [`Env::step`] does exactly what the saved env's
+    /// next step would have done. (Derived `mjData` fields are not restored; observations must
+    /// be kept by the caller, as the pool does.)
+    pub fn restore(&mut self, st: &EnvState) -> Result<()> {
+        self.set_integration_state(&st.integration)?;
+        self.pending_before = Some(st.before);
+        self.elapsed = st.elapsed;
+        self.rng = st.rng.clone();
+        self.warnings_seen = self.warning_count();
+        Ok(())
     }
 
     /// As [`Env::step`] but with the pre-step reference position given instead of read from

@@ -33,7 +33,7 @@ use std::sync::Arc;
 use anyhow::{Result, bail};
 use mujoco_rs::prelude::MjModel;
 
-use crate::envs::{Env, Task, assets::Assets, load_model};
+use crate::envs::{Env, EnvState, Task, assets::Assets, load_model};
 use crate::rng::{Philox, streams};
 
 /// How to build a pool.
@@ -52,6 +52,18 @@ impl PoolConfig {
     pub fn new(env_id: &str, num_envs: usize, seed: u64) -> Self {
         Self { env_id: env_id.to_string(), num_envs, seed, threads: None, stream_base: streams::ENV_RESET }
     }
+}
+
+/// The resumable state of a pool ([`EnvPool::save`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PoolState {
+    pub env_id: String,
+    pub envs: Vec<EnvState>,
+    /// The current observations (f64), which cannot be recomputed from the integration state.
+    pub obs: Vec<f64>,
+    pub episode_return: Vec<f64>,
+    pub episode_length: Vec<u32>,
+    pub instabilities: u64,
 }
 
 /// An episode that ended in the last step.
@@ -320,45 +332,122 @@ impl EnvPool {
     pub fn env(&self, i: usize) -> &Env {
         &self.envs[i]
     }
-    /// The reset RNG of every env (checkpoints).
+    /// The reset RNG of every env.
     pub fn rngs(&self) -> Vec<Philox> {
         self.envs.iter().map(|e| e.rng().clone()).collect()
     }
 
+    /// Everything needed to continue the pool bitwise (checkpoints).
+    pub fn save(&self) -> PoolState {
+        PoolState {
+            env_id: self.task.spec().id.to_string(),
+            envs: self.envs.iter().map(Env::save).collect(),
+            obs: self.obs64.clone(),
+            episode_return: self.ep_ret.clone(),
+            episode_length: self.ep_len.clone(),
+            instabilities: self.instabilities,
+        }
+    }
+
+    /// Continue from [`EnvPool::save`]'s state (same task and number of envs).
+    pub fn restore(&mut self, st: &PoolState) -> Result<()> {
+        let (n, o) = (self.envs.len(), self.obs_dim);
+        if st.env_id != self.task.spec().id || st.envs.len() != n || st.obs.len() != n * o {
+            bail!(
+                "saved env pool ({}, {} envs) does not match this one ({}, {n} envs)",
+                st.env_id,
+                st.envs.len(),
+                self.task.spec().id
+            );
+        }
+        for (e, s) in self.envs.iter_mut().zip(&st.envs) {
+            e.restore(s)?;
+        }
+        self.obs64.copy_from_slice(&st.obs);
+        for (d, s) in self.obs.iter_mut().zip(&st.obs) {
+            *d = *s as f32;
+        }
+        self.ep_ret.copy_from_slice(&st.episode_return);
+        self.ep_len.copy_from_slice(&st.episode_length);
+        self.instabilities = st.instabilities;
+        self.terminated.fill(false);
+        self.truncated.fill(false);
+        self.unstable.fill(false);
+        self.finished.clear();
+        Ok(())
+    }
+
     /// The raw physics bound for benchmarks: `steps` lockstep steps of plain `mj_step × frame_skip`
-    /// on the same threads and env partition, with no observation, reward or reset. Uses fresh
-    /// copies of the envs' data (the pool itself is not changed). Returns env-steps done.
-    /// `action_sets` are cycled through, one per step.
-    pub fn raw_bound(&self, action_sets: &[Vec<f32>], steps: usize) -> Result<u64> {
-        let (n, a) = (self.envs.len(), self.act_dim);
-        if action_sets.is_empty() || action_sets.iter().any(|x| x.len() != n * a) {
-            bail!("raw_bound needs action sets of {} values each", n * a);
-        }
-        let frame_skip = self.task.spec().frame_skip;
-        let mut datas: Vec<_> =
-            (0..n).map(|_| mujoco_rs::prelude::MjData::new(self.model.clone())).collect();
-        for d in datas.iter_mut() {
-            d.forward();
-        }
-        let chunk = n.div_ceil(self.threads);
+    /// on the same threads and env partition, with no observation, reward or reset logic (see
+    /// [`RawPhysics`]). `action_sets` are cycled, one per step. Returns the env-steps done.
+    pub fn raw_bound(&self, action_sets: &[Vec<f32>], steps: usize, restore_every: Option<usize>) -> Result<u64> {
+        let mut raw = RawPhysics::new(self, restore_every);
         for t in 0..steps {
-            let actions = &action_sets[t % action_sets.len()];
-            self.workers.scope(|s| {
-                for (ds, acts) in datas.chunks_mut(chunk).zip(actions.chunks(chunk * a)) {
-                    s.spawn(move |_| {
-                        for (d, act) in ds.iter_mut().zip(acts.chunks(a)) {
-                            for (c, x) in d.ctrl_mut().iter_mut().zip(act) {
-                                *c = *x as f64;
-                            }
-                            for _ in 0..frame_skip {
-                                d.step();
-                            }
-                        }
-                    });
-                }
-            });
+            raw.step(self, &action_sets[t % action_sets.len()])?;
         }
-        Ok((n * steps) as u64)
+        Ok((self.envs.len() * steps) as u64)
+    }
+}
+
+/// Plain `mj_step × frame_skip` on copies of a pool's envs (their current states), partitioned
+/// over the pool's threads exactly as [`EnvPool::step`] partitions them. Every `restore_every`
+/// steps the copies go back to their start states (`mj_setState`, no `mj_forward`), so that the
+/// physics stays in the regime of the pool's episodes (a fallen Hopper lying in contact steps
+/// slower than a standing one); `None` never restores.
+pub struct RawPhysics {
+    datas: Vec<mujoco_rs::prelude::MjData<Arc<MjModel>>>,
+    starts: Vec<Box<[f64]>>,
+    every: usize,
+    t: usize,
+}
+
+impl RawPhysics {
+    pub fn new(pool: &EnvPool, restore_every: Option<usize>) -> Self {
+        let spec = mujoco_rs::prelude::MjtState::mjSTATE_INTEGRATION as u32;
+        let starts: Vec<Box<[f64]>> = pool.envs.iter().map(|e| e.integration_state()).collect();
+        let datas = starts
+            .iter()
+            .map(|st| {
+                let mut d = mujoco_rs::prelude::MjData::new(pool.model.clone());
+                d.set_state(st, spec).expect("state of the same model");
+                d.forward();
+                d
+            })
+            .collect();
+        Self { datas, starts, every: restore_every.unwrap_or(usize::MAX).max(1), t: 0 }
+    }
+
+    /// One lockstep step on `pool`'s threads.
+    pub fn step(&mut self, pool: &EnvPool, actions: &[f32]) -> Result<()> {
+        let (n, a) = (self.datas.len(), pool.act_dim);
+        if actions.len() != n * a {
+            bail!("raw physics needs {} action values, got {}", n * a, actions.len());
+        }
+        let frame_skip = pool.task.spec().frame_skip;
+        let spec = mujoco_rs::prelude::MjtState::mjSTATE_INTEGRATION as u32;
+        let restore = self.t > 0 && self.t % self.every == 0;
+        self.t += 1;
+        let chunk = n.div_ceil(pool.threads);
+        let starts = &self.starts;
+        let datas = &mut self.datas;
+        pool.workers.scope(|s| {
+            for ((ds, acts), st) in datas.chunks_mut(chunk).zip(actions.chunks(chunk * a)).zip(starts.chunks(chunk)) {
+                s.spawn(move |_| {
+                    for ((d, act), st) in ds.iter_mut().zip(acts.chunks(a)).zip(st) {
+                        if restore {
+                            d.set_state(st, spec).expect("state of the same model");
+                        }
+                        for (c, x) in d.ctrl_mut().iter_mut().zip(act) {
+                            *c = *x as f64;
+                        }
+                        for _ in 0..frame_skip {
+                            d.step();
+                        }
+                    }
+                });
+            }
+        });
+        Ok(())
     }
 }
 

@@ -1,0 +1,76 @@
+// The tanh-Gaussian policy head of the wgpu backend (see Backend::tanh_gaussian_sample/backward).
+// head = rows × 2A (μ | raw log σ), eps = rows × A. Arithmetic in the CPU backend's order; exp,
+// tanh and softplus from math.wgsl (driver-independent, a few ulp).
+
+// #include "math.wgsl"
+
+const WG: u32 = 64u; // @spec workgroup size
+const LOG_STD_MIN: f32 = -20.0;
+const LOG_STD_MAX: f32 = 2.0;
+const HALF_LN_2PI: f32 = 0.9189385;
+const LN_2: f32 = 0.6931471805599453;
+
+struct PolicyParams {
+    rows: u32,
+    na: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: PolicyParams;
+@group(0) @binding(1) var<storage, read> head: array<f32>;
+@group(0) @binding(2) var<storage, read> eps: array<f32>;
+@group(0) @binding(3) var<storage, read> act: array<f32>;
+@group(0) @binding(4) var<storage, read> g_a: array<f32>;
+@group(0) @binding(5) var<storage, read> g_logp: array<f32>;
+@group(0) @binding(6) var<storage, read_write> out_a: array<f32>;    // sample: a; backward: d_head
+@group(0) @binding(7) var<storage, read_write> out_logp: array<f32>; // sample: logp
+
+fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.x + wid.y * nwg.x) * WG + lid;
+}
+
+// One invocation per row: a = tanh(u), logp = Σ_j (−½ε² − ls − ½ln2π − 2(ln2 − u − softplus(−2u))).
+@compute @workgroup_size(WG)
+fn tanh_gaussian_sample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                        @builtin(local_invocation_index) lid: u32) {
+    let r = linear_id(wid, nwg, lid);
+    if (r >= p.rows) {
+        return;
+    }
+    let na = p.na;
+    var lp = 0.0;
+    for (var j = 0u; j < na; j = j + 1u) {
+        let e = eps[r * na + j];
+        let ls = clamp(head[r * 2u * na + na + j], LOG_STD_MIN, LOG_STD_MAX);
+        let u = head[r * 2u * na + j] + m_exp(ls) * e;
+        out_a[r * na + j] = m_tanh(u);
+        lp = lp + ((((-0.5 * e) * e - ls) - HALF_LN_2PI) - 2.0 * ((LN_2 - u) - m_softplus(-2.0 * u)));
+    }
+    out_logp[r] = lp;
+}
+
+// One invocation per (row, j): du = g_a·(1 − a²) + 2a·g_logp (d logp/du = 2·tanh u); dμ = du;
+// d raw = (du·σ·ε − g_logp)·[LOG_STD_MIN ≤ raw ≤ LOG_STD_MAX]. Writes d_head into out_a.
+@compute @workgroup_size(WG)
+fn tanh_gaussian_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                          @builtin(local_invocation_index) lid: u32) {
+    let k = linear_id(wid, nwg, lid);
+    let na = p.na;
+    if (k >= p.rows * na) {
+        return;
+    }
+    let r = k / na;
+    let j = k % na;
+    let gl = g_logp[r];
+    let raw = head[r * 2u * na + na + j];
+    let ls = clamp(raw, LOG_STD_MIN, LOG_STD_MAX);
+    let av = act[k];
+    let du = g_a[k] * (1.0 - av * av) + (2.0 * av) * gl;
+    out_a[r * 2u * na + j] = du;
+    var dr = 0.0;
+    if (raw >= LOG_STD_MIN && raw <= LOG_STD_MAX) {
+        dr = ((du * m_exp(ls)) * eps[k]) - gl;
+    }
+    out_a[r * 2u * na + na + j] = dr;
+}

@@ -1,0 +1,127 @@
+// Deterministic reductions of the wgpu backend (losses, means, bias gradients). No float atomics:
+// the scalar reductions run in ONE workgroup of WG invocations; invocation t sums elements
+// t, t + WG, t + 2·WG, … in order, then a fixed binary tree combines the WG partial sums. The
+// order is a function of (n, WG) only, so reruns are bitwise identical. WG = 1 is the simple
+// reference kernel: one invocation summing in index order, exactly the CPU backend's order.
+// Inputs in0..in3 (read-only), outputs out0..out3; `metrics[slot]` is one of the outputs.
+
+const WG: u32 = 256u; // @spec workgroup size (a power of two)
+
+struct RedParams {
+    n: u32,
+    slot: u32,
+    cols: u32,   // col_sum: columns of dy
+    off: u32,    // col_sum: first output element
+    f0: f32,
+    _pad0: f32,
+    _pad1: f32,
+    _pad2: f32,
+}
+
+@group(0) @binding(0) var<uniform> p: RedParams;
+@group(0) @binding(1) var<storage, read> in0: array<f32>;
+@group(0) @binding(2) var<storage, read> in1: array<f32>;
+@group(0) @binding(3) var<storage, read> in2: array<f32>;
+@group(0) @binding(4) var<storage, read> in3: array<f32>;
+@group(0) @binding(5) var<storage, read_write> out0: array<f32>;
+@group(0) @binding(6) var<storage, read_write> out1: array<f32>;
+@group(0) @binding(7) var<storage, read_write> out2: array<f32>;
+@group(0) @binding(8) var<storage, read_write> out3: array<f32>;
+
+var<workgroup> partial: array<f32, WG>;
+
+// The sum of every invocation's `v`, valid in invocation 0. Must be called by all invocations.
+fn tree_sum(lid: u32, v: f32) -> f32 {
+    partial[lid] = v;
+    workgroupBarrier();
+    for (var s = WG / 2u; s > 0u; s = s / 2u) {
+        if (lid < s) {
+            partial[lid] = partial[lid] + partial[lid + s];
+        }
+        workgroupBarrier();
+    }
+    return partial[0];
+}
+
+// out0[slot] = (Σ in0[..n]) / n
+@compute @workgroup_size(WG)
+fn mean(@builtin(local_invocation_index) lid: u32) {
+    var s = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        s = s + in0[i];
+    }
+    let total = tree_sum(lid, s);
+    if (lid == 0u) {
+        out0[p.slot] = total / f32(p.n);
+    }
+}
+
+// e = pred (in0) − target (in1); grad (out0) = e / n; metrics (out1)[slot] = ½·(Σe² / n)
+@compute @workgroup_size(WG)
+fn half_mse_grad(@builtin(local_invocation_index) lid: u32) {
+    let nf = f32(p.n);
+    var s = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        let e = in0[i] - in1[i];
+        s = s + e * e;
+        out0[i] = e / nf;
+    }
+    let total = tree_sum(lid, s);
+    if (lid == 0u) {
+        out1[p.slot] = 0.5 * (total / nf);
+    }
+}
+
+// q1 = in0, q2 = in1, logp = in2, α = in3[0]; g_q1 = out0, g_q2 = out1, g_logp = out2,
+// metrics = out3: J = mean(α·logp − min(q1, q2)), the min's gradient to q1 on ties.
+@compute @workgroup_size(WG)
+fn policy_loss_grad(@builtin(local_invocation_index) lid: u32) {
+    let nf = f32(p.n);
+    let al = in3[0];
+    var s = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        let a = in0[i];
+        let b = in1[i];
+        s = s + (al * in2[i] - min(a, b));
+        let first = a <= b;
+        out0[i] = select(0.0, -1.0 / nf, first);
+        out1[i] = select(-1.0 / nf, 0.0, first);
+        out2[i] = al / nf;
+    }
+    let total = tree_sum(lid, s);
+    if (lid == 0u) {
+        out3[p.slot] = total / nf;
+    }
+}
+
+// logp = in0, α = in1[0], H̄ = f0; g_log_alpha = out0, metrics = out1:
+// m = Σ(logp + H̄)/n; metrics[slot] = −α·m; g[0] = −α·m.
+@compute @workgroup_size(WG)
+fn alpha_loss_grad(@builtin(local_invocation_index) lid: u32) {
+    var s = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        s = s + (in0[i] + p.f0);
+    }
+    let total = tree_sum(lid, s);
+    if (lid == 0u) {
+        let m = total / f32(p.n);
+        let al = in1[0];
+        out1[p.slot] = -al * m;
+        out0[0] = -al * m;
+    }
+}
+
+// Column sums (the bias gradient): out0[off + c] = Σ_{r < n} in0[r·cols + c], summed in row
+// order by one invocation per column (so bitwise the CPU's order). Any number of workgroups.
+@compute @workgroup_size(WG)
+fn col_sum(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let c = gid.x;
+    if (c >= p.cols) {
+        return;
+    }
+    var s = 0.0;
+    for (var r = 0u; r < p.n; r = r + 1u) {
+        s = s + in0[r * p.cols + c];
+    }
+    out0[p.off + c] = s;
+}

@@ -1,0 +1,682 @@
+//! The plain-Rust CPU backend: the readable oracle of every [`Backend`] op.
+//!
+//! Single-threaded and deterministic: every result is a pure function of the inputs (no thread
+//! count, no timing, no allocation address enters any sum). The large GEMMs go to
+//! `matrixmultiply::sgemm` (packed micro-kernels, runtime SIMD detection, reduction order fixed
+//! by the shapes); thin products where one dimension is tiny (a value head with one output, the
+//! input layer's data gradient) use straightforward loops instead, because a packed micro-kernel
+//! wastes most of its tile on them. Which path runs is a function of the shapes alone.
+//!
+//! Elementwise epilogues (bias + activation, ReLU mask) run as separate passes over the GEMM
+//! output; they are memory-bound on L2-resident data and cheap next to the GEMMs.
+
+use std::cell::RefCell;
+
+use super::{Act, AdamStep, Backend, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, draws};
+
+/// A CPU "device" buffer.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CpuBuf(pub Vec<f32>);
+
+impl std::ops::Deref for CpuBuf {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.0
+    }
+}
+impl std::ops::DerefMut for CpuBuf {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.0
+    }
+}
+
+/// A CPU index buffer.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct CpuIdx(pub Vec<u32>);
+
+/// The CPU backend. Holds only scratch memory for the fused multi-layer ops.
+#[derive(Debug, Default)]
+pub struct CpuBackend {
+    scratch: RefCell<Vec<f32>>,
+}
+
+impl CpuBackend {
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+/// Products whose `out` (forward) dimension is at most this use row dot products instead of
+/// `sgemm`.
+const THIN: usize = 8;
+
+// ----- GEMM ------------------------------------------------------------------------------------
+
+/// `C[m×n] = A[m×k] · B[k×n]` with arbitrary strides (C overwritten).
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    rsa: usize,
+    csa: usize,
+    b: &[f32],
+    rsb: usize,
+    csb: usize,
+    c: &mut [f32],
+    rsc: usize,
+    csc: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        for i in 0..m {
+            for j in 0..n {
+                c[i * rsc + j * csc] = 0.0;
+            }
+        }
+        return;
+    }
+    assert!((m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: A out of bounds");
+    assert!((k - 1) * rsb + (n - 1) * csb < b.len(), "gemm: B out of bounds");
+    assert!((m - 1) * rsc + (n - 1) * csc < c.len(), "gemm: C out of bounds");
+    // SAFETY: the three asserts above bound every element the kernel touches; C does not alias
+    // A or B (distinct borrows).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            0.0,
+            c.as_mut_ptr(),
+            rsc as isize,
+            csc as isize,
+        );
+    }
+}
+
+/// Dot product with eight interleaved partial sums, combined pairwise (a fixed order).
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    debug_assert_eq!(a.len(), b.len());
+    let mut acc = [0.0f32; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+#[inline(always)]
+fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += alpha * xi;
+    }
+}
+
+#[inline]
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+const HALF_LN_2PI: f32 = 0.918_938_5; // ½ ln 2π
+const LN_2: f32 = std::f32::consts::LN_2;
+
+// ----- runtime-dispatched loops ------------------------------------------------------------------
+
+/// Defines `fn $name` whose body is compiled twice: for the baseline target and with AVX2
+/// enabled, picking the AVX2 copy at run time when the CPU has it. Both copies compute bitwise
+/// the same results: Rust never contracts `a * b + c` into an FMA, and every lane operation
+/// (add, mul, div, sqrt, min/max, compare) is exactly rounded whatever the vector width; the
+/// order of every reduction is fixed by the source (explicit partial-sum lanes).
+macro_rules! multiversion {
+    ($(#[$m:meta])* fn $name:ident($($a:ident : $t:ty),* $(,)?) $body:block) => {
+        $(#[$m])*
+        #[allow(clippy::too_many_arguments)]
+        fn $name($($a: $t),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn wide($($a: $t),*) $body
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 is available (checked on the line above).
+                    return unsafe { wide($($a),*) };
+                }
+            }
+            $body
+        }
+    };
+}
+
+multiversion! {
+    /// `y[r, o] = act(y[r, o] + b[o])` over `y` (rows of `no`).
+    fn bias_act(y: &mut [f32], bias: &[f32], no: usize, relu: bool) {
+        if relu {
+            for yr in y.chunks_exact_mut(no) {
+                for (v, b) in yr.iter_mut().zip(bias) {
+                    *v = (*v + b).max(0.0);
+                }
+            }
+        } else {
+            for yr in y.chunks_exact_mut(no) {
+                for (v, b) in yr.iter_mut().zip(bias) {
+                    *v += b;
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `g ← g ⊙ [x > 0]`, branch-free (the sign pattern is random, so a branch mispredicts half
+    /// the time): keeps the bits of `g` where `x > 0`, else writes +0.0.
+    fn relu_mask(g: &mut [f32], x: &[f32]) {
+        for (g, &xv) in g.iter_mut().zip(x) {
+            let keep = ((xv > 0.0) as u32).wrapping_neg();
+            *g = f32::from_bits(g.to_bits() & keep);
+        }
+    }
+}
+
+multiversion! {
+    /// `gb[o] = Σ_r dy[r, o]`, rows in order.
+    fn bias_grad(gb: &mut [f32], dy: &[f32], no: usize) {
+        gb.fill(0.0);
+        for dyr in dy.chunks_exact(no) {
+            for (b, g) in gb.iter_mut().zip(dyr) {
+                *b += g;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Thin forward product: `y[r, o] = dot(x_r, W_o)` (no bias).
+    fn thin_forward(x: &[f32], w: &[f32], y: &mut [f32], ni: usize, no: usize) {
+        for (xr, yr) in x.chunks_exact(ni).zip(y.chunks_exact_mut(no)) {
+            for (o, yo) in yr.iter_mut().enumerate() {
+                *yo = dot(xr, &w[o * ni..(o + 1) * ni]);
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Thin data gradient: `dx_r = Σ_o dy[r, o] · W_o`.
+    fn thin_backward_data(dy: &[f32], w: &[f32], dx: &mut [f32], ni: usize, no: usize) {
+        for (dyr, dxr) in dy.chunks_exact(no).zip(dx.chunks_exact_mut(ni)) {
+            dxr.fill(0.0);
+            for (o, &g) in dyr.iter().enumerate() {
+                axpy(g, &w[o * ni..(o + 1) * ni], dxr);
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Thin weight gradient: `dW_o = Σ_r dy[r, o] · x_r`, rows in order.
+    fn thin_backward_params(x: &[f32], dy: &[f32], gw: &mut [f32], ni: usize, no: usize) {
+        gw.fill(0.0);
+        for (xr, dyr) in x.chunks_exact(ni).zip(dy.chunks_exact(no)) {
+            for (o, &g) in dyr.iter().enumerate() {
+                axpy(g, xr, &mut gw[o * ni..(o + 1) * ni]);
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// The Adam update of [`AdamStep`], elementwise.
+    fn adam_loop(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], h: AdamStep) {
+        let (b1, b2) = (h.beta1, h.beta2);
+        let (c1, c2) = (h.one_minus_beta1, h.one_minus_beta2);
+        for (((pi, &gi), mi), vi) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *mi = b1 * *mi + c1 * gi;
+            *vi = b2 * *vi + c2 * gi * gi;
+            let denom = vi.sqrt() / h.bias_c2_sqrt + h.eps;
+            *pi -= h.step_size * (*mi / denom);
+        }
+    }
+}
+
+multiversion! {
+    /// `t ← τ·o + (1 − τ)·t`.
+    fn polyak_loop(t: &mut [f32], o: &[f32], tau: f32) {
+        let keep = 1.0 - tau;
+        for (t, &o) in t.iter_mut().zip(o) {
+            *t = tau * o + keep * *t;
+        }
+    }
+}
+
+// ----- slice-level kernels (shared by the trait methods and the fused ops) ----------------------
+
+/// `y = act(x · Wᵀ + b)` on slices.
+fn linear_fwd(layer: Layer, p: &[f32], x: &[f32], rows: usize, act: Act, y: &mut [f32]) {
+    let (ni, no) = (layer.in_dim, layer.out_dim);
+    let w = &p[layer.offset..layer.offset + ni * no];
+    let bias = &p[layer.bias_offset()..layer.bias_offset() + no];
+    let x = &x[..rows * ni];
+    let y = &mut y[..rows * no];
+    if no <= THIN {
+        thin_forward(x, w, y, ni, no);
+    } else {
+        // Y[rows×out] = X[rows×in] · Wᵀ, Wᵀ[i, o] = W[o·in + i].
+        gemm(rows, ni, no, x, ni, 1, w, 1, ni, y, no, 1);
+    }
+    bias_act(y, bias, no, act == Act::Relu);
+}
+
+/// A full MLP forward into `out` (`rows × net.out_dim()`), hidden activations in `scratch`
+/// (at least `2 · rows · net.max_width()` floats). Bitwise the same as chaining `linear_fwd`.
+fn mlp_fwd(net: &MlpLayout, p: &[f32], x: &[f32], rows: usize, out: &mut [f32], scratch: &mut [f32]) {
+    let w = rows * net.max_width();
+    let nl = net.n_layers();
+    if nl == 1 {
+        linear_fwd(net.layer(0), p, x, rows, net.act(0), out);
+        return;
+    }
+    let (mut cur, mut nxt) = scratch[..2 * w].split_at_mut(w);
+    linear_fwd(net.layer(0), p, x, rows, net.act(0), cur);
+    for l in 1..nl - 1 {
+        linear_fwd(net.layer(l), p, cur, rows, net.act(l), nxt);
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    linear_fwd(net.layer(nl - 1), p, cur, rows, net.act(nl - 1), out);
+}
+
+impl CpuBackend {
+    fn with_scratch<R>(&self, len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+        let mut s = self.scratch.borrow_mut();
+        if s.len() < len {
+            s.resize(len, 0.0);
+        }
+        f(&mut s[..len])
+    }
+}
+
+impl Backend for CpuBackend {
+    type Buf = CpuBuf;
+    type Idx = CpuIdx;
+
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+
+    fn alloc(&self, len: usize) -> CpuBuf {
+        CpuBuf(vec![0.0; len])
+    }
+    fn alloc_idx(&self, len: usize) -> CpuIdx {
+        CpuIdx(vec![0; len])
+    }
+    fn buf_len(&self, buf: &CpuBuf) -> usize {
+        buf.0.len()
+    }
+    fn upload(&self, dst: &mut CpuBuf, offset: usize, data: &[f32]) {
+        dst.0[offset..offset + data.len()].copy_from_slice(data);
+    }
+    fn download(&self, src: &CpuBuf) -> Vec<f32> {
+        src.0.clone()
+    }
+    fn download_idx(&self, src: &CpuIdx) -> Vec<u32> {
+        src.0.clone()
+    }
+    fn flush(&self) {}
+
+    fn copy(&self, src: &CpuBuf, dst: &mut CpuBuf) {
+        dst.0[..src.0.len()].copy_from_slice(&src.0);
+    }
+
+    fn copy_cols(
+        &self,
+        rows: usize,
+        cols: usize,
+        src: &CpuBuf,
+        src_stride: usize,
+        src_off: usize,
+        dst: &mut CpuBuf,
+        dst_stride: usize,
+        dst_off: usize,
+    ) {
+        for r in 0..rows {
+            let s = r * src_stride + src_off;
+            let d = r * dst_stride + dst_off;
+            dst.0[d..d + cols].copy_from_slice(&src.0[s..s + cols]);
+        }
+    }
+
+    fn add_assign(&self, n: usize, dst: &mut CpuBuf, src: &CpuBuf) {
+        for (d, s) in dst.0[..n].iter_mut().zip(&src.0[..n]) {
+            *d += s;
+        }
+    }
+
+    fn exp(&self, n: usize, src: &CpuBuf, dst: &mut CpuBuf) {
+        for (d, s) in dst.0[..n].iter_mut().zip(&src.0[..n]) {
+            *d = s.exp();
+        }
+    }
+
+    fn min(&self, n: usize, a: &CpuBuf, b: &CpuBuf, out: &mut CpuBuf) {
+        for ((o, x), y) in out.0[..n].iter_mut().zip(&a.0[..n]).zip(&b.0[..n]) {
+            *o = x.min(*y);
+        }
+    }
+
+    fn mean(&self, n: usize, x: &CpuBuf, metrics: &mut CpuBuf, slot: usize) {
+        let s: f32 = x.0[..n].iter().sum();
+        metrics.0[slot] = s / n as f32;
+    }
+
+    fn sample_indices(&self, seed: u64, step: u32, bound: u32, n: usize, dst: &mut CpuIdx) {
+        assert!(bound > 0, "sample_indices: empty range");
+        for g in 0..n.div_ceil(4) {
+            let w = crate::rng::block(seed, crate::rng::streams::MINIBATCH, draws::counter(step, g as u32));
+            for (j, &word) in w.iter().enumerate() {
+                let b = 4 * g + j;
+                if b < n {
+                    dst.0[b] = crate::rng::below(bound, word);
+                }
+            }
+        }
+    }
+
+    fn gather_rows(
+        &self,
+        src: &CpuBuf,
+        cols: usize,
+        idx: &CpuIdx,
+        rows: usize,
+        dst: &mut CpuBuf,
+        dst_stride: usize,
+        dst_off: usize,
+    ) {
+        for (r, &i) in idx.0[..rows].iter().enumerate() {
+            let s = i as usize * cols;
+            let d = r * dst_stride + dst_off;
+            dst.0[d..d + cols].copy_from_slice(&src.0[s..s + cols]);
+        }
+    }
+
+    fn fill_normal(&self, seed: u64, stream: u64, step: u32, elem_offset: u32, n: usize, dst: &mut CpuBuf) {
+        let dst = &mut dst.0[..n];
+        let mut i = 0usize;
+        while i < n {
+            let g = elem_offset + i as u32;
+            let z = draws::normal_group(seed, stream, step, g >> 2);
+            let first = (g & 3) as usize;
+            let take = (4 - first).min(n - i);
+            dst[i..i + take].copy_from_slice(&z[first..first + take]);
+            i += take;
+        }
+    }
+
+    fn linear_forward(&self, layer: Layer, params: &CpuBuf, x: &CpuBuf, rows: usize, act: Act, y: &mut CpuBuf) {
+        linear_fwd(layer, params, x, rows, act, y);
+    }
+
+    fn linear_backward_data(
+        &self,
+        layer: Layer,
+        params: &CpuBuf,
+        dy: &CpuBuf,
+        rows: usize,
+        relu_input: Option<&CpuBuf>,
+        dx: &mut CpuBuf,
+    ) {
+        let (ni, no) = (layer.in_dim, layer.out_dim);
+        let w = &params.0[layer.offset..layer.offset + ni * no];
+        let dy = &dy.0[..rows * no];
+        let dx = &mut dx.0[..rows * ni];
+        if no <= THIN {
+            thin_backward_data(dy, w, dx, ni, no);
+        } else {
+            // dX[rows×in] = dY[rows×out] · W[out×in].
+            gemm(rows, no, ni, dy, no, 1, w, ni, 1, dx, ni, 1);
+        }
+        if let Some(x) = relu_input {
+            relu_mask(dx, &x.0[..rows * ni]);
+        }
+    }
+
+    fn linear_backward_params(&self, layer: Layer, x: &CpuBuf, dy: &CpuBuf, rows: usize, grads: &mut CpuBuf) {
+        let (ni, no) = (layer.in_dim, layer.out_dim);
+        let x = &x.0[..rows * ni];
+        let dy = &dy.0[..rows * no];
+        let (gw, gb) = grads.0[layer.offset..layer.offset + layer.n_params()].split_at_mut(ni * no);
+        if no <= THIN {
+            thin_backward_params(x, dy, gw, ni, no);
+        } else {
+            // dW[out×in] = dYᵀ · X: A = dYᵀ (A[o, r] = dy[r·out + o]).
+            gemm(no, rows, ni, dy, 1, no, x, ni, 1, gw, ni, 1);
+        }
+        bias_grad(gb, dy, no);
+    }
+
+    fn tanh_gaussian_sample(
+        &self,
+        rows: usize,
+        act_dim: usize,
+        head: &CpuBuf,
+        eps: &CpuBuf,
+        a: &mut CpuBuf,
+        logp: &mut CpuBuf,
+    ) {
+        let na = act_dim;
+        for r in 0..rows {
+            let h = &head.0[r * 2 * na..(r + 1) * 2 * na];
+            let mut lp = 0.0f32;
+            for j in 0..na {
+                let e = eps.0[r * na + j];
+                let ls = h[na + j].clamp(LOG_STD_MIN, LOG_STD_MAX);
+                let u = h[j] + ls.exp() * e;
+                a.0[r * na + j] = u.tanh();
+                lp += -0.5 * e * e - ls - HALF_LN_2PI - 2.0 * (LN_2 - u - softplus(-2.0 * u));
+            }
+            logp.0[r] = lp;
+        }
+    }
+
+    fn tanh_gaussian_backward(
+        &self,
+        rows: usize,
+        act_dim: usize,
+        head: &CpuBuf,
+        eps: &CpuBuf,
+        a: &CpuBuf,
+        g_a: &CpuBuf,
+        g_logp: &CpuBuf,
+        d_head: &mut CpuBuf,
+    ) {
+        let na = act_dim;
+        for r in 0..rows {
+            let gl = g_logp.0[r];
+            for j in 0..na {
+                let k = r * na + j;
+                let raw = head.0[r * 2 * na + na + j];
+                let ls = raw.clamp(LOG_STD_MIN, LOG_STD_MAX);
+                let av = a.0[k];
+                let du = g_a.0[k] * (1.0 - av * av) + 2.0 * av * gl;
+                d_head.0[r * 2 * na + j] = du;
+                d_head.0[r * 2 * na + na + j] =
+                    if (LOG_STD_MIN..=LOG_STD_MAX).contains(&raw) { du * ls.exp() * eps.0[k] - gl } else { 0.0 };
+            }
+        }
+    }
+
+    fn soft_value_target(&self, n: usize, q1: &CpuBuf, q2: &CpuBuf, logp: &CpuBuf, alpha: &CpuBuf, out: &mut CpuBuf) {
+        let al = alpha.0[0];
+        for i in 0..n {
+            out.0[i] = q1.0[i].min(q2.0[i]) - al * logp.0[i];
+        }
+    }
+
+    fn half_mse_grad(
+        &self,
+        n: usize,
+        pred: &CpuBuf,
+        target: &CpuBuf,
+        grad: &mut CpuBuf,
+        metrics: &mut CpuBuf,
+        slot: usize,
+    ) {
+        let nf = n as f32;
+        let mut s = 0.0f32;
+        for i in 0..n {
+            let e = pred.0[i] - target.0[i];
+            s += e * e;
+            grad.0[i] = e / nf;
+        }
+        metrics.0[slot] = 0.5 * (s / nf);
+    }
+
+    fn policy_loss_grad(
+        &self,
+        n: usize,
+        q1: &CpuBuf,
+        q2: &CpuBuf,
+        logp: &CpuBuf,
+        alpha: &CpuBuf,
+        g_q1: &mut CpuBuf,
+        g_q2: &mut CpuBuf,
+        g_logp: &mut CpuBuf,
+        metrics: &mut CpuBuf,
+        slot: usize,
+    ) {
+        let al = alpha.0[0];
+        let nf = n as f32;
+        let mut s = 0.0f32;
+        for i in 0..n {
+            let (a, b) = (q1.0[i], q2.0[i]);
+            s += al * logp.0[i] - a.min(b);
+            let first = a <= b;
+            g_q1.0[i] = if first { -1.0 / nf } else { 0.0 };
+            g_q2.0[i] = if first { 0.0 } else { -1.0 / nf };
+            g_logp.0[i] = al / nf;
+        }
+        metrics.0[slot] = s / nf;
+    }
+
+    fn alpha_loss_grad(
+        &self,
+        n: usize,
+        logp: &CpuBuf,
+        alpha: &CpuBuf,
+        target_entropy: f32,
+        g_log_alpha: &mut CpuBuf,
+        metrics: &mut CpuBuf,
+        slot: usize,
+    ) {
+        let al = alpha.0[0];
+        let s: f32 = logp.0[..n].iter().map(|&l| l + target_entropy).sum();
+        let m = s / n as f32;
+        metrics.0[slot] = -al * m;
+        g_log_alpha.0[0] = -al * m;
+    }
+
+    fn averaged_value_target(
+        &self,
+        net: &MlpLayout,
+        sets: &[&CpuBuf],
+        s2: &CpuBuf,
+        r: &CpuBuf,
+        d: &CpuBuf,
+        gamma: f32,
+        rows: usize,
+        y: &mut CpuBuf,
+    ) {
+        assert!(!sets.is_empty(), "averaged_value_target: no parameter sets");
+        assert_eq!(net.out_dim(), 1, "a value network has one output");
+        let w = rows * net.max_width();
+        self.with_scratch(3 * w + rows, |scr| {
+            let (hid, rest) = scr.split_at_mut(2 * w);
+            let (v, acc) = rest.split_at_mut(w);
+            let (v, acc) = (&mut v[..rows], &mut acc[..rows]);
+            // ψ̄_1 first, then the snapshots, summed left to right.
+            mlp_fwd(net, sets[0], s2, rows, acc, hid);
+            for p in &sets[1..] {
+                mlp_fwd(net, p, s2, rows, v, hid);
+                for (a, x) in acc.iter_mut().zip(v.iter()) {
+                    *a += x;
+                }
+            }
+            let kf = sets.len() as f32;
+            for i in 0..rows {
+                let vbar = acc[i] / kf;
+                y.0[i] = r.0[i] + (gamma * (1.0 - d.0[i])) * vbar;
+            }
+        });
+    }
+
+    fn averaged_twin_q_target(
+        &self,
+        net: &MlpLayout,
+        sets: &[(&CpuBuf, &CpuBuf)],
+        s2a2: &CpuBuf,
+        logp2: &CpuBuf,
+        alpha: &CpuBuf,
+        r: &CpuBuf,
+        d: &CpuBuf,
+        gamma: f32,
+        rows: usize,
+        y: &mut CpuBuf,
+    ) {
+        assert!(!sets.is_empty(), "averaged_twin_q_target: no parameter sets");
+        assert_eq!(net.out_dim(), 1, "a Q network has one output");
+        let w = rows * net.max_width();
+        self.with_scratch(3 * w + 2 * rows, |scr| {
+            let (hid, rest) = scr.split_at_mut(2 * w);
+            let (q1, rest) = rest.split_at_mut(w);
+            let (q2, acc) = rest.split_at_mut(rows);
+            let (q1, acc) = (&mut q1[..rows], &mut acc[..rows]);
+            for (k, (p1, p2)) in sets.iter().enumerate() {
+                mlp_fwd(net, p1, s2a2, rows, q1, hid);
+                mlp_fwd(net, p2, s2a2, rows, q2, hid);
+                for i in 0..rows {
+                    let m = q1[i].min(q2[i]);
+                    if k == 0 {
+                        acc[i] = m;
+                    } else {
+                        acc[i] += m;
+                    }
+                }
+            }
+            let kf = sets.len() as f32;
+            let al = alpha.0[0];
+            for i in 0..rows {
+                let qbar = acc[i] / kf;
+                y.0[i] = r.0[i] + (gamma * (1.0 - d.0[i])) * (qbar - al * logp2.0[i]);
+            }
+        });
+    }
+
+    fn adam(&self, p: &mut CpuBuf, g: &CpuBuf, m: &mut CpuBuf, v: &mut CpuBuf, h: AdamStep) {
+        let n = p.0.len();
+        assert!(g.0.len() >= n && m.0.len() >= n && v.0.len() >= n, "adam: buffer lengths");
+        adam_loop(&mut p.0, &g.0[..n], &mut m.0[..n], &mut v.0[..n], h);
+    }
+
+    fn polyak(&self, target: &mut CpuBuf, online: &CpuBuf, tau: f32) {
+        assert!(online.0.len() >= target.0.len(), "polyak: buffer lengths");
+        let n = target.0.len();
+        polyak_loop(&mut target.0, &online.0[..n], tau);
+    }
+}

@@ -1,0 +1,579 @@
+//! The compute backends: one [`Backend`] trait, implemented by the plain-Rust [`cpu`] oracle (and
+//! later by a wgpu backend), so that the learner in [`crate::learner`] is written once.
+//!
+//! # Granularity
+//!
+//! Every trait method is one *batched kernel* at the granularity of a fused GPU dispatch: "dense
+//! layer forward with bias + activation", "its data gradient (with the ReLU mask of its input
+//! fused in)", "its weight/bias gradient", "tanh-Gaussian sample with log-prob", "averaged target
+//! over K parameter sets", "Adam over a flat buffer", "gather rows"…  A GPU implementation
+//! records each call into a command buffer (one shader per op, buffers resident on the device)
+//! and never waits for the device inside a gradient step: only [`Backend::download`] /
+//! [`Backend::download_idx`] read back (metrics, acting, tests, checkpoints) and
+//! [`Backend::flush`] submits what was recorded. Scalars (step counters, replay size, γ, τ,
+//! Adam's bias corrections) are passed by value, so an implementation can put them into a
+//! per-dispatch uniform; quantities that change *on the device* between steps (the learned α)
+//! live in 1-element buffers instead.
+//!
+//! Conventions shared by every op:
+//! * All matrices are row-major, `rows × cols`, packed (row stride = `cols`) unless an op takes an
+//!   explicit stride. An op reads/writes only the first `rows · cols` elements of its buffers; the
+//!   buffers may be longer. Output buffers are overwritten (never accumulated into), except the
+//!   ones documented as in-place updates (Adam, Polyak, `add_assign`).
+//! * Reductions are deterministic: the CPU backend sums in index order; a GPU backend must use a
+//!   fixed reduction order (no atomics on floats), so reruns are bitwise reproducible.
+//! * Loss scalars are written into a caller-owned metrics buffer at a given slot, so the learner
+//!   can read the last step's losses rarely, with one download.
+//!
+//! # Flat parameter layout of a network
+//!
+//! A network is an MLP described by [`MlpLayout`] (`sizes = [in, h₁, …, out]`). All its
+//! parameters live in ONE flat `f32` buffer: for layer `l = 0, 1, …` in order, first the weight
+//! matrix `W_l` row-major `[out_l × in_l]` (element `(o, i)` at `offset_l + o·in_l + i`), then the
+//! bias `b_l` (`out_l` values at `offset_l + out_l·in_l`). `offset_0 = 0` and
+//! `offset_{l+1} = offset_l + out_l·(in_l + 1)`. Layer `l` computes
+//! `y = act_l(x · W_lᵀ + b_l)`, with ReLU on hidden layers and identity on the last one (PyTorch's
+//! `nn.Linear` convention, so a state dict maps onto it one to one). Gradient buffers and Adam
+//! moments use the same layout as the parameters they belong to.
+//!
+//! Initialisation ([`MlpLayout::init_params`]) is PyTorch's `nn.Linear` default: every weight
+//! and bias of layer `l` is uniform in `±1/√in_l`, drawn from the Philox stream
+//! `streams::INIT + net_index` as described in [`draws`].
+//!
+//! # Random numbers
+//!
+//! All randomness is a pure function of `(seed, stream, counter)` through
+//! [`crate::rng::block`], so a GPU kernel can draw in parallel exactly what the CPU draws. The
+//! complete index mapping is in the [`draws`] module (the single place that defines it; the CPU
+//! backend calls those functions and a WGSL shader must reproduce them).
+
+pub mod cpu;
+pub mod wgpu;
+#[doc(hidden)]
+pub mod testsuite;
+
+use serde::{Deserialize, Serialize};
+
+pub use cpu::CpuBackend;
+
+/// The lower clamp of the policy's log σ.
+pub const LOG_STD_MIN: f32 = -20.0;
+/// The upper clamp of the policy's log σ.
+pub const LOG_STD_MAX: f32 = 2.0;
+
+/// Activation applied in the epilogue of [`Backend::linear_forward`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Act {
+    Identity,
+    /// `max(z, 0)`; its derivative is taken as `[z > 0]` (0 at the kink, as PyTorch).
+    Relu,
+}
+
+/// Where one dense layer's parameters sit inside a network's flat parameter buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layer {
+    pub in_dim: usize,
+    pub out_dim: usize,
+    /// Index of `W[0, 0]` in the flat buffer; `W` is `[out_dim × in_dim]` row-major, followed
+    /// directly by the `out_dim` biases.
+    pub offset: usize,
+}
+
+impl Layer {
+    /// Index of the first bias.
+    pub fn bias_offset(&self) -> usize {
+        self.offset + self.in_dim * self.out_dim
+    }
+    /// Number of parameters of this layer, `out·(in + 1)`.
+    pub fn n_params(&self) -> usize {
+        self.out_dim * (self.in_dim + 1)
+    }
+}
+
+/// An MLP's shape: `sizes = [in, h₁, …, h_n, out]`; ReLU after every hidden layer, identity after
+/// the last. See the module docs for the flat parameter layout.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MlpLayout {
+    pub sizes: Vec<usize>,
+}
+
+impl MlpLayout {
+    pub fn new(sizes: Vec<usize>) -> Self {
+        assert!(sizes.len() >= 2, "an MLP needs at least an input and an output size");
+        assert!(sizes.iter().all(|&s| s > 0), "MLP sizes must be positive: {sizes:?}");
+        Self { sizes }
+    }
+
+    /// `[in, hidden…, out]`.
+    pub fn with_hidden(input: usize, hidden: &[usize], output: usize) -> Self {
+        let mut sizes = vec![input];
+        sizes.extend_from_slice(hidden);
+        sizes.push(output);
+        Self::new(sizes)
+    }
+
+    pub fn n_layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+    pub fn in_dim(&self) -> usize {
+        self.sizes[0]
+    }
+    pub fn out_dim(&self) -> usize {
+        *self.sizes.last().unwrap()
+    }
+    /// The widest layer output (scratch sizing).
+    pub fn max_width(&self) -> usize {
+        *self.sizes[1..].iter().max().unwrap()
+    }
+
+    /// Layer `l`'s position in the flat buffer.
+    pub fn layer(&self, l: usize) -> Layer {
+        assert!(l < self.n_layers());
+        let offset = (0..l).map(|j| self.sizes[j + 1] * (self.sizes[j] + 1)).sum();
+        Layer { in_dim: self.sizes[l], out_dim: self.sizes[l + 1], offset }
+    }
+
+    pub fn layers(&self) -> impl Iterator<Item = Layer> + '_ {
+        (0..self.n_layers()).map(|l| self.layer(l))
+    }
+
+    /// The activation after layer `l`: ReLU for hidden layers, identity for the last.
+    pub fn act(&self, l: usize) -> Act {
+        if l + 1 == self.n_layers() { Act::Identity } else { Act::Relu }
+    }
+
+    /// Total parameter count (length of the flat buffer).
+    pub fn n_params(&self) -> usize {
+        self.layers().map(|l| l.n_params()).sum()
+    }
+
+    /// PyTorch `nn.Linear` default initialisation, drawn as [`draws::init_param`] describes.
+    pub fn init_params(&self, seed: u64, net_index: u64) -> Vec<f32> {
+        let mut p = vec![0.0f32; self.n_params()];
+        for layer in self.layers() {
+            let bound = draws::init_bound(layer.in_dim);
+            for (i, v) in p[layer.offset..layer.offset + layer.n_params()].iter_mut().enumerate() {
+                *v = draws::init_param(seed, net_index, layer.offset + i, bound);
+            }
+        }
+        p
+    }
+}
+
+/// The scalars of one Adam step (PyTorch's `torch.optim.Adam`, no weight decay, no amsgrad).
+///
+/// The op computes, per element: `m ← β₁·m + (1−β₁)·g`, `v ← β₂·v + (1−β₂)·g·g` (products
+/// and sums left to right in f32),
+/// `p ← p − step_size · (m / (√v / bias_c2_sqrt + ε))` (PyTorch's `addcdiv` grouping) with `step_size = lr / (1 − β₁ᵗ)` and
+/// `bias_c2_sqrt = √(1 − β₂ᵗ)` precomputed on the host in f64 by [`AdamStep::new`] (so both
+/// backends use identical scalars), `t = 1, 2, …` the number of the step being taken.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamStep {
+    pub beta1: f32,
+    pub beta2: f32,
+    /// `1 − β₁`, computed in f64.
+    pub one_minus_beta1: f32,
+    /// `1 − β₂`, computed in f64.
+    pub one_minus_beta2: f32,
+    pub eps: f32,
+    pub step_size: f32,
+    pub bias_c2_sqrt: f32,
+}
+
+impl AdamStep {
+    /// The scalars of step `t` (1-based), computed in f64 from f64 hyperparameters (as PyTorch
+    /// does with Python floats) and rounded to f32 once.
+    pub fn new(lr: f64, beta1: f64, beta2: f64, eps: f64, t: u64) -> Self {
+        assert!(t >= 1, "Adam steps are numbered from 1");
+        let t = i32::try_from(t).unwrap_or(i32::MAX);
+        let bc1 = 1.0 - beta1.powi(t);
+        let bc2 = 1.0 - beta2.powi(t);
+        Self {
+            beta1: beta1 as f32,
+            beta2: beta2 as f32,
+            one_minus_beta1: (1.0 - beta1) as f32,
+            one_minus_beta2: (1.0 - beta2) as f32,
+            eps: eps as f32,
+            step_size: (lr / bc1) as f32,
+            bias_c2_sqrt: bc2.sqrt() as f32,
+        }
+    }
+}
+
+/// The randomness index mapping: THE single definition of which Philox word feeds which draw.
+///
+/// Notation: `block(seed, stream, counter)` is [`crate::rng::block`], four `u32` words
+/// `w[0..4]`. Every per-step draw uses a 64-bit counter split as
+/// `counter = (step << 32) | group` (Philox counter words `c0 = group`, `c1 = step`), where
+/// `step` is a `u32` (gradient-step number or acting-call number) and `group` indexes groups of
+/// four elements of the draw. Streams come from [`crate::rng::streams`].
+///
+/// * **Minibatch indices** ([`Backend::sample_indices`], stream `MINIBATCH`): row `b` of the
+///   minibatch of gradient step `t` is
+///   `below(bound, block(seed, MINIBATCH, (t << 32) | (b >> 2))[b & 3])`, `bound` the number of
+///   stored transitions; index `i` means physical replay row `i`.
+/// * **Gaussian noise** ([`Backend::fill_normal`]): element `i` of a fill with `elem_offset = o`
+///   has global index `g = o + i` and value
+///   `normal_pair(w[2p], w[2p + 1]).{0 if g even, 1 if g odd}` with
+///   `w = block(seed, stream, (step << 32) | (g >> 2))` and `p = (g >> 1) & 1`
+///   (elements `4j, 4j+1` take the cosine/sine of the pair from words 0,1; `4j+2, 4j+3` from
+///   words 2,3).
+///   - Gradient step `t` uses stream `UPDATE_NOISE`, `step = t`. The policy sample at the
+///     minibatch states `s` (`rows = batch`, `act_dim` columns, row-major) is noise slot 0,
+///     `elem_offset = 0`; the next-state sample at `s'` (SAC-v2 only) is slot 1,
+///     `elem_offset = batch · act_dim`. Element `(b, j)` of slot `q` is
+///     `g = q·batch·act_dim + b·act_dim + j`.
+///   - Acting call `n` (stochastic actions) uses stream `ACT_NOISE`, `step = n`,
+///     `elem_offset = 0`, element `(env, j)` at `g = env·act_dim + j`.
+/// * **Initialisation** (host side, [`MlpLayout::init_params`]): network `net` (policy 0, Q₁ 1,
+///   Q₂ 2, V 3) uses stream `INIT + net`; flat parameter `p` (layout of the module docs) is
+///   `bound · (2·uniform_f32(block(seed, INIT + net, p >> 2)[p & 3]) − 1)` in f32, with
+///   `bound = (1/√in_l)` of its layer computed in f64 and rounded to f32.
+pub mod draws {
+    use crate::rng::{self, streams};
+
+    /// Network indices of the initialisation streams (`streams::INIT + index`).
+    pub const NET_PI: u64 = 0;
+    pub const NET_Q1: u64 = 1;
+    pub const NET_Q2: u64 = 2;
+    pub const NET_V: u64 = 3;
+
+    /// The 64-bit Philox counter of element group `group` of a draw made at `step`.
+    #[inline]
+    pub fn counter(step: u32, group: u32) -> u64 {
+        ((step as u64) << 32) | group as u64
+    }
+
+    /// Minibatch row `row` of gradient step `step`, uniform over `[0, bound)`.
+    #[inline]
+    pub fn minibatch_index(seed: u64, step: u32, row: u32, bound: u32) -> u32 {
+        let w = rng::block(seed, streams::MINIBATCH, counter(step, row >> 2));
+        rng::below(bound, w[(row & 3) as usize])
+    }
+
+    /// Standard normal number `g` (global element index) of the draw at `(stream, step)`.
+    #[inline]
+    pub fn normal(seed: u64, stream: u64, step: u32, g: u32) -> f32 {
+        let w = rng::block(seed, stream, counter(step, g >> 2));
+        let p = ((g >> 1) & 1) as usize;
+        let (c, s) = rng::normal_pair(w[2 * p], w[2 * p + 1]);
+        if g & 1 == 0 { c } else { s }
+    }
+
+    /// The four normals of group `group` (elements `4·group … 4·group + 3`) at once.
+    #[inline]
+    pub fn normal_group(seed: u64, stream: u64, step: u32, group: u32) -> [f32; 4] {
+        let w = rng::block(seed, stream, counter(step, group));
+        let (a, b) = rng::normal_pair(w[0], w[1]);
+        let (c, d) = rng::normal_pair(w[2], w[3]);
+        [a, b, c, d]
+    }
+
+    /// `1/√fan_in`, rounded to f32.
+    pub fn init_bound(fan_in: usize) -> f32 {
+        (1.0 / (fan_in as f64).sqrt()) as f32
+    }
+
+    /// Flat parameter `p` of network `net`.
+    #[inline]
+    pub fn init_param(seed: u64, net: u64, p: usize, bound: f32) -> f32 {
+        let w = rng::block(seed, streams::INIT + net, (p >> 2) as u64);
+        bound * (2.0 * rng::uniform_f32(w[p & 3]) - 1.0)
+    }
+}
+
+/// A compute backend: device buffers plus the batched kernels the learner is made of.
+///
+/// `rows` arguments are the batch dimension; every matrix argument is `rows × width` row-major.
+/// Buffers are only read/written in their first `rows · width` elements (they may be longer).
+/// Methods take `&self`: a GPU backend records into an internal command encoder.
+pub trait Backend {
+    /// A device buffer of `f32`.
+    type Buf;
+    /// A device buffer of `u32` row indices.
+    type Idx;
+
+    /// Human-readable name (e.g. `"cpu"`, or the GPU adapter).
+    fn name(&self) -> String;
+
+    // ----- buffers -------------------------------------------------------------------------
+
+    /// A zero-filled buffer of `len` floats.
+    fn alloc(&self, len: usize) -> Self::Buf;
+    /// A zero-filled buffer of `len` indices.
+    fn alloc_idx(&self, len: usize) -> Self::Idx;
+    /// Length in floats.
+    fn buf_len(&self, buf: &Self::Buf) -> usize;
+    /// Write `data` into `dst[offset .. offset + data.len()]`.
+    fn upload(&self, dst: &mut Self::Buf, offset: usize, data: &[f32]);
+    /// Read a whole buffer back (waits for recorded work; for metrics, acting and tests only).
+    fn download(&self, src: &Self::Buf) -> Vec<f32>;
+    /// Read an index buffer back (tests).
+    fn download_idx(&self, src: &Self::Idx) -> Vec<u32>;
+    /// Submit everything recorded so far (no-op on the CPU). Never waits.
+    fn flush(&self);
+
+    // ----- data movement & elementwise -----------------------------------------------------
+
+    /// `dst[..n] = src[..n]` with `n = buf_len(src)`; `dst` must be at least as long.
+    fn copy(&self, src: &Self::Buf, dst: &mut Self::Buf);
+    /// Strided 2-D copy: `dst[r·dst_stride + dst_off + c] = src[r·src_stride + src_off + c]`
+    /// for `r < rows`, `c < cols` (concatenating / slicing columns).
+    #[allow(clippy::too_many_arguments)]
+    fn copy_cols(
+        &self,
+        rows: usize,
+        cols: usize,
+        src: &Self::Buf,
+        src_stride: usize,
+        src_off: usize,
+        dst: &mut Self::Buf,
+        dst_stride: usize,
+        dst_off: usize,
+    );
+    /// `dst[i] += src[i]` for `i < n`.
+    fn add_assign(&self, n: usize, dst: &mut Self::Buf, src: &Self::Buf);
+    /// `dst[i] = exp(src[i])` for `i < n`.
+    fn exp(&self, n: usize, src: &Self::Buf, dst: &mut Self::Buf);
+    /// `out[i] = min(a[i], b[i])` for `i < n`.
+    fn min(&self, n: usize, a: &Self::Buf, b: &Self::Buf, out: &mut Self::Buf);
+    /// `metrics[slot] = (Σ_{i<n} x[i]) / n`.
+    fn mean(&self, n: usize, x: &Self::Buf, metrics: &mut Self::Buf, slot: usize);
+
+    // ----- randomness & replay -------------------------------------------------------------
+
+    /// `dst[b] = draws::minibatch_index(seed, step, b, bound)` for `b < n` (stream `MINIBATCH`).
+    fn sample_indices(&self, seed: u64, step: u32, bound: u32, n: usize, dst: &mut Self::Idx);
+    /// Row gather: `dst[r·dst_stride + dst_off + c] = src[idx[r]·cols + c]` for `r < rows`,
+    /// `c < cols` (replay → minibatch, optionally into columns of a wider matrix).
+    #[allow(clippy::too_many_arguments)]
+    fn gather_rows(
+        &self,
+        src: &Self::Buf,
+        cols: usize,
+        idx: &Self::Idx,
+        rows: usize,
+        dst: &mut Self::Buf,
+        dst_stride: usize,
+        dst_off: usize,
+    );
+    /// `dst[i] = draws::normal(seed, stream, step, elem_offset + i)` for `i < n`.
+    fn fill_normal(&self, seed: u64, stream: u64, step: u32, elem_offset: u32, n: usize, dst: &mut Self::Buf);
+
+    // ----- dense layers --------------------------------------------------------------------
+
+    /// `y = act(x · Wᵀ + b)`: `x` is `rows × in`, `y` is `rows × out`, `(W, b)` = `layer` of
+    /// `params`. Each output is `act(dot(x_r, W_o) + b_o)` (the bias added after the sum).
+    fn linear_forward(&self, layer: Layer, params: &Self::Buf, x: &Self::Buf, rows: usize, act: Act, y: &mut Self::Buf);
+    /// Data gradient: `dx = (dy · W) ⊙ mask`, `dy` is `rows × out`, `dx` is `rows × in`;
+    /// `mask = [x > 0]` elementwise when `relu_input = Some(x)` (the layer's input was the output
+    /// `x` of a ReLU: this fuses the previous layer's activation backward), else 1.
+    fn linear_backward_data(
+        &self,
+        layer: Layer,
+        params: &Self::Buf,
+        dy: &Self::Buf,
+        rows: usize,
+        relu_input: Option<&Self::Buf>,
+        dx: &mut Self::Buf,
+    );
+    /// Parameter gradient, written into `layer`'s slots of the flat gradient buffer `grads`
+    /// (other slots untouched): `dW = dyᵀ · x` (`[out × in]`), `db = Σ_rows dy`.
+    fn linear_backward_params(&self, layer: Layer, x: &Self::Buf, dy: &Self::Buf, rows: usize, grads: &mut Self::Buf);
+
+    // ----- the policy head -----------------------------------------------------------------
+
+    /// Tanh-Gaussian sample. `head` is `rows × 2A`: columns `0..A` are μ, `A..2A` the raw log σ.
+    /// With `ls = clamp(raw, LOG_STD_MIN, LOG_STD_MAX)`, `σ = exp(ls)`, `u = μ + σ·ε`
+    /// (`eps` is `rows × A`):
+    /// `a = tanh(u)` (`rows × A`) and
+    /// `logp[r] = Σ_j (−½ε² − ls − ½ln 2π − 2(ln 2 − u − softplus(−2u)))`, the last term being
+    /// the stable form of `ln(1 − tanh²u)`.
+    #[allow(clippy::too_many_arguments)]
+    fn tanh_gaussian_sample(
+        &self,
+        rows: usize,
+        act_dim: usize,
+        head: &Self::Buf,
+        eps: &Self::Buf,
+        a: &mut Self::Buf,
+        logp: &mut Self::Buf,
+    );
+    /// Backward of [`Backend::tanh_gaussian_sample`] (ε fixed, reparameterised): given upstream
+    /// `g_a` (`rows × A`) and `g_logp` (`rows`), writes `d_head` (`rows × 2A`):
+    /// `du = g_a·(1 − a²) + 2a·g_logp` (d logp/du = −d ln(1 − tanh²u)/du = 2·tanh u), `dμ = du`,
+    /// `d raw = (du·σ·ε − g_logp) · [LOG_STD_MIN ≤ raw ≤ LOG_STD_MAX]`.
+    #[allow(clippy::too_many_arguments)]
+    fn tanh_gaussian_backward(
+        &self,
+        rows: usize,
+        act_dim: usize,
+        head: &Self::Buf,
+        eps: &Self::Buf,
+        a: &Self::Buf,
+        g_a: &Self::Buf,
+        g_logp: &Self::Buf,
+        d_head: &mut Self::Buf,
+    );
+
+    // ----- losses --------------------------------------------------------------------------
+
+    /// The soft value target of J_V: `out = min(q1, q2) − α·logp`, `α = alpha[0]`.
+    fn soft_value_target(&self, n: usize, q1: &Self::Buf, q2: &Self::Buf, logp: &Self::Buf, alpha: &Self::Buf, out: &mut Self::Buf);
+    /// `J = ½·mean((pred − target)²)` into `metrics[slot]`; `grad = (pred − target) / n`.
+    #[allow(clippy::too_many_arguments)]
+    fn half_mse_grad(
+        &self,
+        n: usize,
+        pred: &Self::Buf,
+        target: &Self::Buf,
+        grad: &mut Self::Buf,
+        metrics: &mut Self::Buf,
+        slot: usize,
+    );
+    /// Policy loss `J_π = mean(α·logp − min(q1, q2))` into `metrics[slot]`, and its gradients:
+    /// `g_q1 = −[q1 ≤ q2]/n`, `g_q2 = −[q1 > q2]/n` (a tie goes to q1), `g_logp = α/n`.
+    #[allow(clippy::too_many_arguments)]
+    fn policy_loss_grad(
+        &self,
+        n: usize,
+        q1: &Self::Buf,
+        q2: &Self::Buf,
+        logp: &Self::Buf,
+        alpha: &Self::Buf,
+        g_q1: &mut Self::Buf,
+        g_q2: &mut Self::Buf,
+        g_logp: &mut Self::Buf,
+        metrics: &mut Self::Buf,
+        slot: usize,
+    );
+    /// Temperature loss `J(α) = mean(−α(logp + H̄))` into `metrics[slot]`, and its gradient
+    /// with respect to `log α` (the optimised parameter): `g_log_alpha[0] = −α·mean(logp + H̄)`.
+    #[allow(clippy::too_many_arguments)]
+    fn alpha_loss_grad(
+        &self,
+        n: usize,
+        logp: &Self::Buf,
+        alpha: &Self::Buf,
+        target_entropy: f32,
+        g_log_alpha: &mut Self::Buf,
+        metrics: &mut Self::Buf,
+        slot: usize,
+    );
+
+    /// The averaged SAC-v1 target over K value-network parameter sets:
+    /// `y = r + (γ·(1 − d)) · v̄`, `v̄ = (V_1(s') + V_2(s') + … + V_K(s')) / K`, summed left to
+    /// right in the order of `sets`, each `V_k` the MLP `net` with parameters `sets[k]`.
+    /// `s2` is `rows × in`, `r`, `d`, `y` are `rows`. With K = 1 the result must be bitwise the
+    /// value computed from [`Backend::linear_forward`] chains and that formula.
+    #[allow(clippy::too_many_arguments)]
+    fn averaged_value_target(
+        &self,
+        net: &MlpLayout,
+        sets: &[&Self::Buf],
+        s2: &Self::Buf,
+        r: &Self::Buf,
+        d: &Self::Buf,
+        gamma: f32,
+        rows: usize,
+        y: &mut Self::Buf,
+    );
+    /// The averaged SAC-v2 target over K twin-Q parameter sets:
+    /// `y = r + (γ·(1 − d)) · (q̄ − α·logp2)`, `q̄ = (m_1 + … + m_K) / K`,
+    /// `m_k = min(Q(sets[k].0; s2a2), Q(sets[k].1; s2a2))`, summed in the order of `sets`.
+    /// `s2a2` is `rows × (obs + act)` (= concat(s', a'), a' ~ π(·|s')), `logp2` its log-prob.
+    #[allow(clippy::too_many_arguments)]
+    fn averaged_twin_q_target(
+        &self,
+        net: &MlpLayout,
+        sets: &[(&Self::Buf, &Self::Buf)],
+        s2a2: &Self::Buf,
+        logp2: &Self::Buf,
+        alpha: &Self::Buf,
+        r: &Self::Buf,
+        d: &Self::Buf,
+        gamma: f32,
+        rows: usize,
+        y: &mut Self::Buf,
+    );
+
+    // ----- optimisation --------------------------------------------------------------------
+
+    /// Adam over a whole flat buffer (see [`AdamStep`]); `p`, `m`, `v` updated in place.
+    fn adam(&self, p: &mut Self::Buf, g: &Self::Buf, m: &mut Self::Buf, v: &mut Self::Buf, h: AdamStep);
+    /// Polyak averaging over a whole buffer: `target ← τ·online + (1 − τ)·target`.
+    fn polyak(&self, target: &mut Self::Buf, online: &Self::Buf, tau: f32);
+}
+
+/// A buffer holding `data`.
+pub fn buffer_from<B: Backend>(b: &B, data: &[f32]) -> B::Buf {
+    let mut buf = b.alloc(data.len());
+    b.upload(&mut buf, 0, data);
+    buf
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_layout_offsets() {
+        let net = MlpLayout::with_hidden(11, &[256, 256], 6);
+        let l: Vec<Layer> = net.layers().collect();
+        assert_eq!(l[0], Layer { in_dim: 11, out_dim: 256, offset: 0 });
+        assert_eq!(l[0].bias_offset(), 256 * 11);
+        assert_eq!(l[1].offset, 256 * 12);
+        assert_eq!(l[2].offset, 256 * 12 + 256 * 257);
+        assert_eq!(net.n_params(), 256 * 12 + 256 * 257 + 6 * 257);
+        assert_eq!((net.act(0), net.act(1), net.act(2)), (Act::Relu, Act::Relu, Act::Identity));
+    }
+
+    #[test]
+    fn init_is_pytorch_default_and_pure() {
+        let net = MlpLayout::with_hidden(11, &[256], 1);
+        let p = net.init_params(7, draws::NET_V);
+        assert_eq!(p, net.init_params(7, draws::NET_V), "init is a pure function of (seed, net)");
+        assert_ne!(p, net.init_params(7, draws::NET_PI), "networks use different streams");
+        for layer in net.layers() {
+            let bound = 1.0 / (layer.in_dim as f64).sqrt();
+            let vals = &p[layer.offset..layer.offset + layer.n_params()];
+            assert!(vals.iter().all(|&v| (v as f64).abs() <= bound), "uniform within ±1/√fan_in");
+            if vals.len() > 1000 {
+                let n = vals.len() as f64;
+                let mean = vals.iter().map(|&v| v as f64).sum::<f64>() / n;
+                let var = vals.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+                assert!(mean.abs() < 0.02 * bound, "mean {mean}");
+                assert!((var / (bound * bound / 3.0) - 1.0).abs() < 0.05, "variance {var}");
+            }
+        }
+        // The documented mapping, element by element.
+        let w = crate::rng::block(7, crate::rng::streams::INIT + draws::NET_V, 1);
+        let bound = draws::init_bound(11);
+        assert_eq!(p[5], bound * (2.0 * crate::rng::uniform_f32(w[1]) - 1.0));
+    }
+
+    #[test]
+    fn counter_mapping() {
+        assert_eq!(draws::counter(3, 5), (3u64 << 32) | 5);
+        let w = crate::rng::block(1, crate::rng::streams::MINIBATCH, draws::counter(2, 1));
+        assert_eq!(draws::minibatch_index(1, 2, 6, 1000), crate::rng::below(1000, w[2]));
+        let w = crate::rng::block(1, crate::rng::streams::UPDATE_NOISE, draws::counter(4, 2));
+        let (c, s) = crate::rng::normal_pair(w[2], w[3]);
+        assert_eq!(draws::normal(1, crate::rng::streams::UPDATE_NOISE, 4, 10), c);
+        assert_eq!(draws::normal(1, crate::rng::streams::UPDATE_NOISE, 4, 11), s);
+        assert_eq!(draws::normal_group(1, crate::rng::streams::UPDATE_NOISE, 4, 2)[2], c);
+    }
+
+    #[test]
+    fn cpu_backend_suite() {
+        // The whole generic suite also runs under `cargo test --lib backend`.
+        let b = CpuBackend::new();
+        testsuite::buffers_and_elementwise(&b);
+        testsuite::linear_forward(&b);
+        testsuite::linear_backward_data(&b);
+        testsuite::linear_backward_params(&b);
+        testsuite::tanh_gaussian_backward(&b);
+        testsuite::averaged_value_target(&b);
+        testsuite::adam_golden(&b);
+    }
+}

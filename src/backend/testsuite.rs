@@ -1,0 +1,675 @@
+//! The backend test suite, written once and generic over [`Backend`]: every op against a float64
+//! reference (forward ops) or float64 central finite differences of a float64 re-implementation
+//! of the op's forward (gradient ops), Adam against hand-computed values, the averaged targets
+//! against explicit loops over the K parameter sets.
+//!
+//! Instantiate it for a backend with [`crate::backend_testsuite!`]:
+//!
+//! ```ignore
+//! asac_gpu::backend_testsuite!(asac_gpu::backend::CpuBackend::new());
+//! ```
+//!
+//! The expression is evaluated inside each generated `#[test]` function, so a backend without a
+//! device can skip with `match Wgpu::new() { Some(b) => b, None => { eprintln!("skipped: …"); return } }`.
+//!
+//! All inputs come from fixed Philox seeds, so every run checks the same cases.
+
+use super::{Act, AdamStep, Backend, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, buffer_from, draws};
+use crate::rng::{Philox, streams};
+
+/// Generates one `#[test]` per function of [`crate::backend::testsuite`] for the backend that
+/// `$make` builds.
+#[macro_export]
+macro_rules! backend_testsuite {
+    ($make:expr) => {
+        $crate::backend_testsuite!(@each $make;
+            buffers_and_elementwise, sample_indices, gather_rows, fill_normal,
+            linear_forward, linear_backward_data, linear_backward_params,
+            tanh_gaussian_sample, tanh_gaussian_backward,
+            soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
+            averaged_value_target, averaged_twin_q_target,
+            adam_golden, adam_matches_reference, polyak);
+    };
+    (@each $make:expr; $($name:ident),* $(,)?) => {
+        $(
+            #[test]
+            fn $name() {
+                #[allow(unused_variables, unreachable_code)]
+                let b = $make;
+                $crate::backend::testsuite::$name(&b);
+            }
+        )*
+    };
+}
+
+// ----- helpers ---------------------------------------------------------------------------------
+
+/// Deterministic random inputs for tests.
+pub struct TestRng(Philox);
+
+impl TestRng {
+    pub fn new(seed: u64) -> Self {
+        Self(Philox::new(seed, 0x7e57))
+    }
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        self.0.uniform_range(lo, hi)
+    }
+    /// An integer in `[lo, hi]`.
+    pub fn int(&mut self, lo: usize, hi: usize) -> usize {
+        lo + crate::rng::below((hi - lo + 1) as u32, self.0.next_u32()) as usize
+    }
+    pub fn vec(&mut self, n: usize, lo: f64, hi: f64) -> Vec<f32> {
+        (0..n).map(|_| self.uniform(lo, hi) as f32).collect()
+    }
+    pub fn normal_vec(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.0.normal_f64() as f32).collect()
+    }
+}
+
+pub fn to64(x: &[f32]) -> Vec<f64> {
+    x.iter().map(|&v| v as f64).collect()
+}
+
+/// `|got − want| ≤ atol + rtol·|want|` elementwise, with a readable failure.
+pub fn assert_close(what: &str, got: &[f32], want: &[f64], rtol: f64, atol: f64) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        let err = (g as f64 - w).abs();
+        assert!(
+            err <= atol + rtol * w.abs() && g.is_finite() == w.is_finite(),
+            "{what}[{i}]: got {g}, want {w} (err {err:.3e}, tol {:.3e})",
+            atol + rtol * w.abs()
+        );
+    }
+}
+
+/// Gradient check: `got` against f64 finite differences `want`, tolerance relative to the
+/// largest reference component.
+pub fn assert_grad(what: &str, got: &[f32], want: &[f64]) {
+    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-3);
+    assert_close(what, got, want, 1e-3, 2e-5 * scale);
+}
+
+/// Central finite differences of `f` at `x` in f64 (step `1e-5·max(1, |xᵢ|)`).
+pub fn fd_grad(f: impl Fn(&[f64]) -> f64, x: &[f64]) -> Vec<f64> {
+    let mut xp = x.to_vec();
+    (0..x.len())
+        .map(|i| {
+            let h = 1e-5 * x[i].abs().max(1.0);
+            xp[i] = x[i] + h;
+            let fp = f(&xp);
+            xp[i] = x[i] - h;
+            let fm = f(&xp);
+            xp[i] = x[i];
+            (fp - fm) / (2.0 * h)
+        })
+        .collect()
+}
+
+fn dot64(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+// ----- float64 reference forwards ------------------------------------------------------------------
+
+/// `act(x·Wᵀ + b)` in f64.
+pub fn ref_linear(layer: Layer, p: &[f64], x: &[f64], rows: usize, act: Act) -> Vec<f64> {
+    let (ni, no) = (layer.in_dim, layer.out_dim);
+    let mut y = vec![0.0; rows * no];
+    for r in 0..rows {
+        for o in 0..no {
+            let w = &p[layer.offset + o * ni..layer.offset + (o + 1) * ni];
+            let z = dot64(&x[r * ni..(r + 1) * ni], w) + p[layer.bias_offset() + o];
+            y[r * no + o] = match act {
+                Act::Identity => z,
+                Act::Relu => z.max(0.0),
+            };
+        }
+    }
+    y
+}
+
+/// A whole MLP in f64.
+pub fn ref_mlp(net: &MlpLayout, p: &[f64], x: &[f64], rows: usize) -> Vec<f64> {
+    let mut h = x.to_vec();
+    for l in 0..net.n_layers() {
+        h = ref_linear(net.layer(l), p, &h, rows, net.act(l));
+    }
+    h
+}
+
+pub fn softplus64(x: f64) -> f64 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+/// The tanh-Gaussian sample in f64: `(a, logp)`.
+pub fn ref_tanh_gaussian(rows: usize, na: usize, head: &[f64], eps: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut a = vec![0.0; rows * na];
+    let mut lp = vec![0.0; rows];
+    let half_ln_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+    for r in 0..rows {
+        for j in 0..na {
+            let mu = head[r * 2 * na + j];
+            let ls = head[r * 2 * na + na + j].clamp(LOG_STD_MIN as f64, LOG_STD_MAX as f64);
+            let e = eps[r * na + j];
+            let u = mu + ls.exp() * e;
+            a[r * na + j] = u.tanh();
+            lp[r] += -0.5 * e * e - ls - half_ln_2pi - 2.0 * (std::f64::consts::LN_2 - u - softplus64(-2.0 * u));
+        }
+    }
+    (a, lp)
+}
+
+// ----- the tests -------------------------------------------------------------------------------
+
+/// alloc / upload / download / copy / copy_cols / add_assign / exp / min / mean.
+pub fn buffers_and_elementwise<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(1);
+    let mut x = b.alloc(10);
+    assert_eq!(b.buf_len(&x), 10);
+    assert_eq!(b.download(&x), vec![0.0; 10], "alloc must zero-fill");
+    b.upload(&mut x, 3, &[1.0, 2.0, 3.0]);
+    assert_eq!(b.download(&x), vec![0., 0., 0., 1., 2., 3., 0., 0., 0., 0.]);
+    let idx = b.alloc_idx(5);
+    assert_eq!(b.download_idx(&idx), vec![0; 5]);
+
+    let src = buffer_from(b, &rng.vec(10, -1.0, 1.0));
+    let mut dst = buffer_from(b, &[9.0; 12]);
+    b.copy(&src, &mut dst);
+    let got = b.download(&dst);
+    assert_eq!(&got[..10], &b.download(&src)[..]);
+    assert_eq!(&got[10..], &[9.0, 9.0], "copy must not write past the source length");
+
+    // copy_cols: put a 3×2 block into columns 1..3 of a 3×4 matrix.
+    let s = buffer_from(b, &[1., 2., 3., 4., 5., 6., 7., 8., 9.]); // 3×3
+    let mut d = buffer_from(b, &[-1.0; 12]);
+    b.copy_cols(3, 2, &s, 3, 1, &mut d, 4, 1);
+    assert_eq!(b.download(&d), vec![-1., 2., 3., -1., -1., 5., 6., -1., -1., 8., 9., -1.]);
+
+    let n = 37;
+    let av = rng.vec(n, -3.0, 3.0);
+    let bv = rng.vec(n, -3.0, 3.0);
+    let (ab, bb) = (buffer_from(b, &av), buffer_from(b, &bv));
+    let mut acc = buffer_from(b, &av);
+    b.add_assign(n, &mut acc, &bb);
+    let want: Vec<f64> = av.iter().zip(&bv).map(|(x, y)| *x as f64 + *y as f64).collect();
+    assert_close("add_assign", &b.download(&acc), &want, 1e-7, 0.0);
+    let mut e = b.alloc(n);
+    b.exp(n, &ab, &mut e);
+    let want: Vec<f64> = av.iter().map(|x| (*x as f64).exp()).collect();
+    assert_close("exp", &b.download(&e), &want, 1e-6, 0.0);
+    let mut mn = b.alloc(n);
+    b.min(n, &ab, &bb, &mut mn);
+    let want: Vec<f64> = av.iter().zip(&bv).map(|(x, y)| (*x as f64).min(*y as f64)).collect();
+    assert_close("min", &b.download(&mn), &want, 0.0, 0.0);
+    let mut met = b.alloc(4);
+    b.mean(n, &ab, &mut met, 2);
+    let want = av.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
+    let got = b.download(&met);
+    assert_close("mean", &got[2..3], &[want], 1e-5, 1e-6);
+    assert_eq!([got[0], got[1], got[3]], [0.0; 3], "mean writes only its slot");
+}
+
+/// Minibatch indices follow `draws::minibatch_index` exactly and stay in range.
+pub fn sample_indices<B: Backend>(b: &B) {
+    for &(seed, step, bound, n) in &[(3u64, 0u32, 1u32, 5usize), (3, 7, 1000, 257), (11, 123_456, 1_000_000, 64)] {
+        let mut idx = b.alloc_idx(n + 3);
+        b.sample_indices(seed, step, bound, n, &mut idx);
+        let got = b.download_idx(&idx);
+        for (row, &i) in got[..n].iter().enumerate() {
+            assert_eq!(i, draws::minibatch_index(seed, step, row as u32, bound), "row {row}");
+            assert!(i < bound);
+        }
+        assert_eq!(&got[n..], &[0, 0, 0], "writes past n");
+    }
+    // Spread: 4096 draws over 8 bins.
+    let mut idx = b.alloc_idx(4096);
+    b.sample_indices(5, 1, 8, 4096, &mut idx);
+    let mut bins = [0usize; 8];
+    for i in b.download_idx(&idx) {
+        bins[i as usize] += 1;
+    }
+    assert!(bins.iter().all(|&c| (400..=624).contains(&c)), "{bins:?}");
+}
+
+/// Row gather into a strided destination.
+pub fn gather_rows<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(2);
+    let (n, cols, rows) = (13, 3, 6);
+    let srcv = rng.vec(n * cols, -1.0, 1.0);
+    let src = buffer_from(b, &srcv);
+    let mut idx = b.alloc_idx(rows);
+    b.sample_indices(9, 4, n as u32, rows, &mut idx);
+    let iv = b.download_idx(&idx);
+    let (stride, off) = (5, 2);
+    let mut dst = buffer_from(b, &vec![7.0; rows * stride]);
+    b.gather_rows(&src, cols, &idx, rows, &mut dst, stride, off);
+    let got = b.download(&dst);
+    for r in 0..rows {
+        for c in 0..stride {
+            let want = if (off..off + cols).contains(&c) { srcv[iv[r] as usize * cols + c - off] } else { 7.0 };
+            assert_eq!(got[r * stride + c], want, "({r}, {c})");
+        }
+    }
+}
+
+/// Gaussian noise follows `draws::normal`, with an element offset that is not a multiple of 4.
+pub fn fill_normal<B: Backend>(b: &B) {
+    for &(stream, step, off, n) in &[(streams::UPDATE_NOISE, 0u32, 0u32, 13usize), (streams::ACT_NOISE, 9, 5, 22)] {
+        let mut x = b.alloc(n + 1);
+        b.fill_normal(42, stream, step, off, n, &mut x);
+        let got = b.download(&x);
+        let want: Vec<f64> = (0..n).map(|i| draws::normal(42, stream, step, off + i as u32) as f64).collect();
+        // ln/sqrt/cos/sin may differ by a few ulp on a GPU.
+        assert_close("fill_normal", &got[..n], &want, 1e-5, 1e-6);
+        assert_eq!(got[n], 0.0);
+    }
+    let n = 40_000;
+    let mut x = b.alloc(n);
+    b.fill_normal(1, streams::UPDATE_NOISE, 3, 0, n, &mut x);
+    let v = to64(&b.download(&x));
+    let mean = v.iter().sum::<f64>() / n as f64;
+    let var = v.iter().map(|z| (z - mean) * (z - mean)).sum::<f64>() / n as f64;
+    assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.03, "mean {mean}, var {var}");
+}
+
+/// Random layer shapes, covering both the thin (`out ≤ 8`) and the GEMM paths of a CPU backend.
+fn layer_cases(rng: &mut TestRng) -> Vec<(usize, MlpLayout)> {
+    let mut cases = vec![];
+    for t in 0..12 {
+        let rows = rng.int(1, 9);
+        let ni = rng.int(1, 40);
+        let no = if t % 2 == 0 { rng.int(1, 8) } else { rng.int(9, 40) };
+        let pre = rng.int(1, 5);
+        // Two layers: the tested one is layer 1, so its flat offset is non-zero.
+        cases.push((rows, MlpLayout::new(vec![pre, ni, no])));
+    }
+    cases
+}
+
+/// Dense forward against the f64 reference, both activations.
+pub fn linear_forward<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(3);
+    for (rows, net) in layer_cases(&mut rng) {
+        let layer = net.layer(1);
+        let p = rng.vec(net.n_params(), -1.0, 1.0);
+        let x = rng.vec(rows * layer.in_dim, -2.0, 2.0);
+        let (pb, xb) = (buffer_from(b, &p), buffer_from(b, &x));
+        for act in [Act::Identity, Act::Relu] {
+            let mut y = b.alloc(rows * layer.out_dim);
+            b.linear_forward(layer, &pb, &xb, rows, act, &mut y);
+            let want = ref_linear(layer, &to64(&p), &to64(&x), rows, act);
+            let tol = 2e-6 * layer.in_dim as f64;
+            assert_close(&format!("linear_forward {net:?} rows {rows} {act:?}"), &b.download(&y), &want, tol, tol);
+        }
+    }
+}
+
+/// Data gradient (with and without the fused ReLU mask) against FD of
+/// `L(z) = Σ c ⊙ (act_in(z)·Wᵀ + b)`.
+pub fn linear_backward_data<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(4);
+    for (rows, net) in layer_cases(&mut rng) {
+        let layer = net.layer(1);
+        let p = rng.vec(net.n_params(), -1.0, 1.0);
+        let z = rng.vec(rows * layer.in_dim, -2.0, 2.0);
+        let c = rng.vec(rows * layer.out_dim, -1.0, 1.0);
+        let p64 = to64(&p);
+        let c64 = to64(&c);
+        for relu in [false, true] {
+            let x: Vec<f32> = if relu { z.iter().map(|v| v.max(0.0)).collect() } else { z.clone() };
+            let (pb, cb, xb) = (buffer_from(b, &p), buffer_from(b, &c), buffer_from(b, &x));
+            let mut dx = b.alloc(rows * layer.in_dim);
+            b.linear_backward_data(layer, &pb, &cb, rows, relu.then_some(&xb), &mut dx);
+            let want = fd_grad(
+                |z| {
+                    let x: Vec<f64> = if relu { z.iter().map(|v| v.max(0.0)).collect() } else { z.to_vec() };
+                    dot64(&c64, &ref_linear(layer, &p64, &x, rows, Act::Identity))
+                },
+                &to64(&z),
+            );
+            assert_grad(&format!("linear_backward_data {net:?} relu {relu}"), &b.download(&dx), &want);
+        }
+    }
+}
+
+/// Weight/bias gradient against FD over the parameters; other layers' slots untouched.
+pub fn linear_backward_params<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(5);
+    for (rows, net) in layer_cases(&mut rng) {
+        let layer = net.layer(1);
+        let p = rng.vec(net.n_params(), -1.0, 1.0);
+        let x = rng.vec(rows * layer.in_dim, -2.0, 2.0);
+        let c = rng.vec(rows * layer.out_dim, -1.0, 1.0);
+        let (xb, cb) = (buffer_from(b, &x), buffer_from(b, &c));
+        let mut g = buffer_from(b, &vec![123.0; net.n_params()]);
+        b.linear_backward_params(layer, &xb, &cb, rows, &mut g);
+        let got = b.download(&g);
+        let (x64, c64) = (to64(&x), to64(&c));
+        let range = layer.offset..layer.offset + layer.n_params();
+        let want = fd_grad(
+            |q| {
+                let mut p64 = to64(&p);
+                p64[range.clone()].copy_from_slice(q);
+                dot64(&c64, &ref_linear(layer, &p64, &x64, rows, Act::Identity))
+            },
+            &to64(&p[range.clone()]),
+        );
+        assert_grad(&format!("linear_backward_params {net:?} rows {rows}"), &got[range.clone()], &want);
+        assert!(got[..layer.offset].iter().all(|&v| v == 123.0), "wrote outside its layer");
+    }
+}
+
+/// Heads covering the clamp region (raw log σ below −20 and above 2) and saturated tanh.
+fn policy_head(rng: &mut TestRng, rows: usize, na: usize, saturate: bool) -> Vec<f32> {
+    let mut h = vec![0.0f32; rows * 2 * na];
+    for r in 0..rows {
+        for j in 0..na {
+            h[r * 2 * na + j] = rng.uniform(-1.5, 1.5) as f32 * if saturate && j == 0 { 10.0 } else { 1.0 };
+            h[r * 2 * na + na + j] = match (r + j) % 5 {
+                0 => -23.0,
+                1 => 2.7,
+                _ => rng.uniform(-3.0, 1.5) as f32,
+            };
+        }
+    }
+    h
+}
+
+/// Tanh-Gaussian sample: actions and log-probs against the f64 reference.
+pub fn tanh_gaussian_sample<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(6);
+    for &(rows, na) in &[(1usize, 1usize), (7, 3), (16, 6)] {
+        let head = policy_head(&mut rng, rows, na, true);
+        let eps = rng.normal_vec(rows * na);
+        let (hb, eb) = (buffer_from(b, &head), buffer_from(b, &eps));
+        let (mut a, mut lp) = (b.alloc(rows * na), b.alloc(rows));
+        b.tanh_gaussian_sample(rows, na, &hb, &eb, &mut a, &mut lp);
+        let (wa, wl) = ref_tanh_gaussian(rows, na, &to64(&head), &to64(&eps));
+        assert_close("tanh_gaussian a", &b.download(&a), &wa, 1e-5, 1e-6);
+        let lscale = wl.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        assert_close("tanh_gaussian logp", &b.download(&lp), &wl, 1e-5, 1e-5 * lscale);
+    }
+}
+
+/// Tanh-Gaussian backward against FD of `L(head) = Σ c_a ⊙ a + Σ c_l ⊙ logp` (ε fixed).
+pub fn tanh_gaussian_backward<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(7);
+    for &(rows, na) in &[(1usize, 1usize), (5, 3), (9, 6)] {
+        let head = policy_head(&mut rng, rows, na, false);
+        let eps = rng.normal_vec(rows * na);
+        let ca = rng.vec(rows * na, -1.0, 1.0);
+        let cl = rng.vec(rows, -1.0, 1.0);
+        let (hb, eb) = (buffer_from(b, &head), buffer_from(b, &eps));
+        let (mut a, mut lp) = (b.alloc(rows * na), b.alloc(rows));
+        b.tanh_gaussian_sample(rows, na, &hb, &eb, &mut a, &mut lp);
+        let (cab, clb) = (buffer_from(b, &ca), buffer_from(b, &cl));
+        let mut dh = b.alloc(rows * 2 * na);
+        b.tanh_gaussian_backward(rows, na, &hb, &eb, &a, &cab, &clb, &mut dh);
+        let (eps64, ca64, cl64) = (to64(&eps), to64(&ca), to64(&cl));
+        let want = fd_grad(
+            |h| {
+                let (a, lp) = ref_tanh_gaussian(rows, na, h, &eps64);
+                dot64(&ca64, &a) + dot64(&cl64, &lp)
+            },
+            &to64(&head),
+        );
+        let got = b.download(&dh);
+        assert_grad(&format!("tanh_gaussian_backward rows {rows} A {na}"), &got, &want);
+        for r in 0..rows {
+            for j in 0..na {
+                let raw = head[r * 2 * na + na + j];
+                if !(LOG_STD_MIN..=LOG_STD_MAX).contains(&raw) {
+                    assert_eq!(got[r * 2 * na + na + j], 0.0, "clamped log σ must get no gradient");
+                }
+            }
+        }
+    }
+}
+
+/// `min(q1, q2) − α·logp`.
+pub fn soft_value_target<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(8);
+    let n = 19;
+    let (q1, q2, lp) = (rng.vec(n, -5.0, 5.0), rng.vec(n, -5.0, 5.0), rng.vec(n, -8.0, 3.0));
+    let alpha = 0.37f32;
+    let mut out = b.alloc(n);
+    b.soft_value_target(n, &buffer_from(b, &q1), &buffer_from(b, &q2), &buffer_from(b, &lp), &buffer_from(b, &[alpha]), &mut out);
+    let want: Vec<f64> =
+        (0..n).map(|i| (q1[i] as f64).min(q2[i] as f64) - alpha as f64 * lp[i] as f64).collect();
+    assert_close("soft_value_target", &b.download(&out), &want, 1e-6, 1e-6);
+}
+
+/// `½·mean((p − t)²)`: value against f64, gradient against FD.
+pub fn half_mse_grad<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(9);
+    for n in [1usize, 7, 256] {
+        let (p, t) = (rng.vec(n, -3.0, 3.0), rng.vec(n, -3.0, 3.0));
+        let t64 = to64(&t);
+        let f = |p: &[f64]| 0.5 * p.iter().zip(&t64).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / n as f64;
+        let mut g = b.alloc(n);
+        let mut met = b.alloc(3);
+        b.half_mse_grad(n, &buffer_from(b, &p), &buffer_from(b, &t), &mut g, &mut met, 1);
+        assert_close("half_mse value", &b.download(&met)[1..2], &[f(&to64(&p))], 1e-5, 1e-7);
+        assert_grad("half_mse grad", &b.download(&g), &fd_grad(f, &to64(&p)));
+    }
+}
+
+/// `mean(α·logp − min(q1, q2))`: value against f64, all three gradients against FD.
+pub fn policy_loss_grad<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(10);
+    for n in [1usize, 9, 64] {
+        let (q1, q2, lp) = (rng.vec(n, -5.0, 5.0), rng.vec(n, -5.0, 5.0), rng.vec(n, -8.0, 3.0));
+        let alpha = 0.2f32;
+        let a64 = alpha as f64;
+        let f = |q1: &[f64], q2: &[f64], lp: &[f64]| {
+            (0..n).map(|i| a64 * lp[i] - q1[i].min(q2[i])).sum::<f64>() / n as f64
+        };
+        let (q1d, q2d, lpd) = (to64(&q1), to64(&q2), to64(&lp));
+        let (mut g1, mut g2, mut gl, mut met) = (b.alloc(n), b.alloc(n), b.alloc(n), b.alloc(2));
+        b.policy_loss_grad(
+            n,
+            &buffer_from(b, &q1),
+            &buffer_from(b, &q2),
+            &buffer_from(b, &lp),
+            &buffer_from(b, &[alpha]),
+            &mut g1,
+            &mut g2,
+            &mut gl,
+            &mut met,
+            0,
+        );
+        assert_close("policy loss", &b.download(&met)[..1], &[f(&q1d, &q2d, &lpd)], 1e-5, 1e-6);
+        assert_grad("policy dq1", &b.download(&g1), &fd_grad(|x| f(x, &q2d, &lpd), &q1d));
+        assert_grad("policy dq2", &b.download(&g2), &fd_grad(|x| f(&q1d, x, &lpd), &q2d));
+        assert_grad("policy dlogp", &b.download(&gl), &fd_grad(|x| f(&q1d, &q2d, x), &lpd));
+    }
+}
+
+/// `J(α) = mean(−α(logp + H̄))` and its gradient w.r.t. `log α` (FD over `log α`).
+pub fn alpha_loss_grad<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(11);
+    for &(n, log_alpha, h) in &[(1usize, 0.0f64, -1.0f32), (33, -1.7, -3.0), (256, 0.4, -6.0)] {
+        let lp = rng.vec(n, -6.0, 2.0);
+        let lp64 = to64(&lp);
+        let f = |la: &[f64]| -la[0].exp() * lp64.iter().map(|l| l + h as f64).sum::<f64>() / n as f64;
+        let alpha = (log_alpha.exp()) as f32;
+        let (mut g, mut met) = (b.alloc(1), b.alloc(3));
+        b.alpha_loss_grad(n, &buffer_from(b, &lp), &buffer_from(b, &[alpha]), h, &mut g, &mut met, 2);
+        let la = [(alpha as f64).ln()];
+        assert_close("alpha loss", &b.download(&met)[2..3], &[f(&la)], 1e-5, 1e-6);
+        assert_grad("alpha grad", &b.download(&g), &fd_grad(f, &la));
+    }
+}
+
+/// Runs an MLP forward on the backend with `linear_forward` calls.
+pub fn backend_mlp<B: Backend>(b: &B, net: &MlpLayout, p: &B::Buf, x: &B::Buf, rows: usize) -> Vec<f32> {
+    let mut h = b.alloc(rows * net.in_dim());
+    b.copy_cols(rows, net.in_dim(), x, net.in_dim(), 0, &mut h, net.in_dim(), 0);
+    for l in 0..net.n_layers() {
+        let layer = net.layer(l);
+        let mut y = b.alloc(rows * layer.out_dim);
+        b.linear_forward(layer, p, &h, rows, net.act(l), &mut y);
+        h = y;
+    }
+    b.download(&h)
+}
+
+/// The averaged V target against an explicit loop over the K parameter sets (f64), and for
+/// K = 1 bitwise against `r + (γ(1−d))·V(s')` from `linear_forward`.
+pub fn averaged_value_target<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(12);
+    for &(k, rows, obs, hid) in &[(1usize, 5usize, 3usize, 16usize), (2, 8, 11, 24), (5, 33, 4, 12), (10, 4, 11, 32)] {
+        let net = MlpLayout::with_hidden(obs, &[hid, hid], 1);
+        let sets: Vec<Vec<f32>> = (0..k).map(|i| net.init_params(100 + i as u64, draws::NET_V)).collect();
+        let s2 = rng.vec(rows * obs, -2.0, 2.0);
+        let r = rng.vec(rows, -1.0, 1.0);
+        let d: Vec<f32> = (0..rows).map(|i| (i % 3 == 0) as u32 as f32).collect();
+        let gamma = 0.99f32;
+        let bufs: Vec<B::Buf> = sets.iter().map(|p| buffer_from(b, p)).collect();
+        let refs: Vec<&B::Buf> = bufs.iter().collect();
+        let (s2b, rb, db) = (buffer_from(b, &s2), buffer_from(b, &r), buffer_from(b, &d));
+        let mut y = b.alloc(rows);
+        b.averaged_value_target(&net, &refs, &s2b, &rb, &db, gamma, rows, &mut y);
+        let got = b.download(&y);
+
+        // Explicit loop over the K sets in f64.
+        let mut want = vec![0.0f64; rows];
+        let mut vsum = vec![0.0f64; rows];
+        for p in &sets {
+            let v = ref_mlp(&net, &to64(p), &to64(&s2), rows);
+            for i in 0..rows {
+                vsum[i] += v[i];
+            }
+        }
+        for i in 0..rows {
+            want[i] = r[i] as f64 + gamma as f64 * (1.0 - d[i] as f64) * vsum[i] / k as f64;
+        }
+        assert_close(&format!("averaged_value_target K={k}"), &got, &want, 1e-5, 1e-5);
+
+        if k == 1 {
+            let v = backend_mlp(b, &net, &bufs[0], &s2b, rows);
+            let plain: Vec<f32> = (0..rows).map(|i| r[i] + (gamma * (1.0 - d[i])) * v[i]).collect();
+            assert_eq!(got, plain, "K = 1 must be bitwise the plain SAC target");
+        }
+    }
+}
+
+/// The averaged twin-Q (SAC-v2) target against an explicit loop over the K twin sets (f64).
+pub fn averaged_twin_q_target<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(13);
+    for &(k, rows, inp, hid) in &[(1usize, 6usize, 5usize, 16usize), (3, 9, 14, 20), (7, 17, 4, 9)] {
+        let net = MlpLayout::with_hidden(inp, &[hid, hid], 1);
+        let sets: Vec<(Vec<f32>, Vec<f32>)> = (0..k)
+            .map(|i| (net.init_params(200 + i as u64, draws::NET_Q1), net.init_params(200 + i as u64, draws::NET_Q2)))
+            .collect();
+        let x = rng.vec(rows * inp, -2.0, 2.0);
+        let lp = rng.vec(rows, -4.0, 2.0);
+        let r = rng.vec(rows, -1.0, 1.0);
+        let d: Vec<f32> = (0..rows).map(|i| (i % 4 == 1) as u32 as f32).collect();
+        let (gamma, alpha) = (0.9f32, 0.3f32);
+        let bufs: Vec<(B::Buf, B::Buf)> = sets.iter().map(|(a, c)| (buffer_from(b, a), buffer_from(b, c))).collect();
+        let refs: Vec<(&B::Buf, &B::Buf)> = bufs.iter().map(|(a, c)| (a, c)).collect();
+        let mut y = b.alloc(rows);
+        b.averaged_twin_q_target(
+            &net,
+            &refs,
+            &buffer_from(b, &x),
+            &buffer_from(b, &lp),
+            &buffer_from(b, &[alpha]),
+            &buffer_from(b, &r),
+            &buffer_from(b, &d),
+            gamma,
+            rows,
+            &mut y,
+        );
+        let mut qsum = vec![0.0f64; rows];
+        for (p1, p2) in &sets {
+            let q1 = ref_mlp(&net, &to64(p1), &to64(&x), rows);
+            let q2 = ref_mlp(&net, &to64(p2), &to64(&x), rows);
+            for i in 0..rows {
+                qsum[i] += q1[i].min(q2[i]);
+            }
+        }
+        let want: Vec<f64> = (0..rows)
+            .map(|i| {
+                r[i] as f64
+                    + gamma as f64 * (1.0 - d[i] as f64) * (qsum[i] / k as f64 - alpha as f64 * lp[i] as f64)
+            })
+            .collect();
+        assert_close(&format!("averaged_twin_q_target K={k}"), &b.download(&y), &want, 1e-5, 1e-5);
+    }
+}
+
+/// Adam against values computed by hand (lr 0.1, β = (0.9, 0.999), ε = 1e-8):
+///
+/// element 0, p₀ = 1, g₁ = 0.5, g₂ = −1:
+/// * t = 1: m = 0.05, v = 0.00025, step_size = 0.1/(1−0.9) = 1, √(1−0.999) = 0.0316227766,
+///   denom = √0.00025/0.0316227766 + 1e-8 = 0.50000001, p = 1 − 0.05/0.50000001 = 0.900000002.
+/// * t = 2: m = 0.045 − 0.1 = −0.055, v = 0.00024975 + 0.001 = 0.00124975,
+///   step_size = 0.1/0.19 = 0.5263157895, √(1−0.998001) = 0.0447101778,
+///   denom = 0.0353517963/0.0447101778 + 1e-8 = 0.7906880609,
+///   p = 0.900000002 + 0.5263157895·0.055/0.7906880609 = 0.9366103542.
+///
+/// element 1, p₀ = −2, g = 0 twice: m = v = 0, p stays −2.
+/// element 2, p₀ = 0.5, g₁ = g₂ = 1e-3: t = 1: m = 1e-4, v = 1e-9,
+///   denom = 3.16227766e-5/0.0316227766 + 1e-8 = 0.00100001, p = 0.5 − 1e-4/0.00100001 = 0.4000009999;
+///   t = 2: m = 1.9e-4, v = 1.999e-9, denom = √1.999e-9/0.0447101778 + 1e-8 = 0.00100001,
+///   p = 0.4000009999 − 0.5263157895·1.9e-4/0.00100001 = 0.3000019999.
+pub fn adam_golden<B: Backend>(b: &B) {
+    let mut p = buffer_from(b, &[1.0, -2.0, 0.5]);
+    let (mut m, mut v) = (b.alloc(3), b.alloc(3));
+    let h1 = AdamStep::new(0.1, 0.9, 0.999, 1e-8, 1);
+    assert_eq!(h1.step_size, 1.0f64 as f32);
+    assert_eq!(h1.bias_c2_sqrt, 0.031_622_776_6f64 as f32);
+    b.adam(&mut p, &buffer_from(b, &[0.5, 0.0, 1e-3]), &mut m, &mut v, h1);
+    assert_close("adam t=1 p", &b.download(&p), &[0.900000002, -2.0, 0.4000009999], 2e-7, 0.0);
+    assert_close("adam t=1 m", &b.download(&m), &[0.05, 0.0, 1e-4], 1e-6, 0.0);
+    assert_close("adam t=1 v", &b.download(&v), &[0.00025, 0.0, 1e-9], 1e-6, 0.0);
+    let h2 = AdamStep::new(0.1, 0.9, 0.999, 1e-8, 2);
+    b.adam(&mut p, &buffer_from(b, &[-1.0, 0.0, 1e-3]), &mut m, &mut v, h2);
+    assert_close("adam t=2 p", &b.download(&p), &[0.9366103542, -2.0, 0.3000019999], 2e-7, 0.0);
+    assert_close("adam t=2 m", &b.download(&m), &[-0.055, 0.0, 1.9e-4], 1e-6, 0.0);
+    assert_close("adam t=2 v", &b.download(&v), &[0.00124975, 0.0, 1.999e-9], 1e-6, 0.0);
+}
+
+/// Adam over many steps on random gradients against an f64 transcription of the formula.
+pub fn adam_matches_reference<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(14);
+    let n = 1000;
+    let p0 = rng.vec(n, -1.0, 1.0);
+    let mut pb = buffer_from(b, &p0);
+    let (mut mb, mut vb) = (b.alloc(n), b.alloc(n));
+    let (mut p, mut m, mut v) = (to64(&p0), vec![0.0f64; n], vec![0.0f64; n]);
+    let (lr, b1, b2, eps) = (3e-4f64, 0.9f64, 0.999f64, 1e-8f64);
+    for t in 1..=20u64 {
+        let g = rng.vec(n, -2.0, 2.0);
+        b.adam(&mut pb, &buffer_from(b, &g), &mut mb, &mut vb, AdamStep::new(lr, b1, b2, eps, t));
+        for i in 0..n {
+            let gi = g[i] as f64;
+            m[i] = b1 * m[i] + (1.0 - b1) * gi;
+            v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+            let mh = m[i] / (1.0 - b1.powi(t as i32));
+            let vh = v[i] / (1.0 - b2.powi(t as i32));
+            p[i] -= lr * mh / (vh.sqrt() + eps);
+        }
+    }
+    assert_close("adam p", &b.download(&pb), &p, 0.0, 2e-6);
+    assert_close("adam m", &b.download(&mb), &m, 1e-4, 1e-7);
+    assert_close("adam v", &b.download(&vb), &v, 1e-4, 1e-8);
+}
+
+/// `target ← τ·online + (1 − τ)·target`.
+pub fn polyak<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(15);
+    let n = 77;
+    let (t0, o) = (rng.vec(n, -1.0, 1.0), rng.vec(n, -1.0, 1.0));
+    let mut tb = buffer_from(b, &t0);
+    let tau = 5e-3f32;
+    b.polyak(&mut tb, &buffer_from(b, &o), tau);
+    let want: Vec<f64> = (0..n).map(|i| tau as f64 * o[i] as f64 + (1.0 - tau as f64) * t0[i] as f64).collect();
+    assert_close("polyak", &b.download(&tb), &want, 1e-6, 1e-7);
+    let mut tb = buffer_from(b, &t0);
+    b.polyak(&mut tb, &buffer_from(b, &o), 1.0);
+    assert_eq!(b.download(&tb), o, "τ = 1 copies");
+}

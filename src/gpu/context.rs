@@ -1,0 +1,498 @@
+//! The wgpu context: instance, adapter choice, device and queue, built once per process (or per
+//! test) and shared by every kernel.
+//!
+//! * Adapter choice: `--adapter <substring>` (case-insensitive match on the adapter name) picks
+//!   one by name; otherwise the best by device type, discrete > integrated > virtual > other >
+//!   software (CPU), ties broken by backend (Vulkan, Metal, DX12, GL).
+//! * The device is created with the adapter's real limits (not WebGPU's defaults: storage
+//!   buffers of > 128 MiB and 1024-invocation workgroups are needed) and no optional features.
+//! * Errors: wgpu reports validation and out-of-memory errors asynchronously. [`GpuContext::scoped`]
+//!   wraps work in error scopes and turns them into [`GpuError`]s; anything escaping a scope is
+//!   recorded by the uncaptured-error handler, and a device loss by the device-lost callback; both
+//!   surface at the next [`GpuContext::check`] (called by every `submit_and_wait` / readback)
+//!   instead of panicking inside wgpu.
+//! * The device and queue are public fields and [`GpuContext::from_device`] builds a context
+//!   around an existing pair, so tests can inject their own.
+
+use std::sync::{Arc, Mutex};
+
+use crate::gpu::pipelines::PipelineCache;
+
+/// Errors of the GPU layer.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error(
+        "no wgpu adapter found (backends {backends}); on Linux install a Vulkan driver, e.g. `apt-get install mesa-vulkan-drivers` for the lavapipe software adapter"
+    )]
+    NoAdapter { backends: String },
+    #[error("no wgpu adapter matches --adapter '{wanted}'; available: {available}")]
+    NoMatchingAdapter { wanted: String, available: String },
+    #[error("requesting a device from adapter '{adapter}' failed: {source}")]
+    RequestDevice {
+        adapter: String,
+        #[source]
+        source: wgpu::RequestDeviceError,
+    },
+    #[error("GPU device lost ({reason}): {message}")]
+    DeviceLost { reason: String, message: String },
+    #[error("GPU out of memory during {what}")]
+    OutOfMemory { what: String },
+    #[error("GPU validation error during {what}: {message}")]
+    Validation { what: String, message: String },
+    #[error("GPU internal error during {what}: {message}")]
+    Internal { what: String, message: String },
+    #[error("waiting for the GPU failed: {0}")]
+    Poll(String),
+    #[error("mapping a GPU buffer for readback failed: {0}")]
+    Map(String),
+    #[error("shader composition failed: {0}")]
+    Shader(#[from] crate::gpu::shaders::ShaderError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+pub type Result<T, E = GpuError> = std::result::Result<T, E>;
+
+/// How to choose the adapter.
+#[derive(Clone, Debug, Default)]
+pub struct GpuOptions {
+    /// Case-insensitive substring of the adapter name (`--adapter`).
+    pub adapter: Option<String>,
+    /// Backends to consider; `None`: `WGPU_BACKEND` from the environment, else the primary
+    /// backends (Vulkan, Metal, DX12).
+    pub backends: Option<wgpu::Backends>,
+    /// Refuse software adapters (lavapipe/llvmpipe, SwiftShader, WARP).
+    pub require_hardware: bool,
+}
+
+/// One adapter, for `asac-gpu info` and for choosing.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterSummary {
+    pub name: String,
+    pub backend: wgpu::Backend,
+    pub device_type: wgpu::DeviceType,
+    pub driver: String,
+    pub driver_info: String,
+    pub vendor: u32,
+    pub device: u32,
+    pub software: bool,
+}
+
+impl AdapterSummary {
+    pub fn from_info(info: &wgpu::AdapterInfo) -> Self {
+        Self {
+            name: info.name.clone(),
+            backend: info.backend,
+            device_type: info.device_type,
+            driver: info.driver.clone(),
+            driver_info: info.driver_info.clone(),
+            vendor: info.vendor,
+            device: info.device,
+            software: info_is_software(info),
+        }
+    }
+}
+
+impl std::fmt::Display for AdapterSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} [{} {:?}{}] driver: {} {}",
+            self.name,
+            self.backend,
+            self.device_type,
+            if self.software { ", software" } else { "" },
+            self.driver,
+            self.driver_info
+        )
+    }
+}
+
+/// Whether an adapter is a CPU implementation (lavapipe reports "llvmpipe (LLVM …)").
+pub fn info_is_software(info: &wgpu::AdapterInfo) -> bool {
+    let name = info.name.to_lowercase();
+    info.device_type == wgpu::DeviceType::Cpu
+        || [
+            "llvmpipe",
+            "lavapipe",
+            "swiftshader",
+            "softpipe",
+            "microsoft basic render",
+        ]
+        .iter()
+        .any(|s| name.contains(s))
+}
+
+fn default_backends(opts: &GpuOptions) -> wgpu::Backends {
+    opts.backends
+        .or_else(wgpu::Backends::from_env)
+        .unwrap_or(wgpu::Backends::PRIMARY)
+}
+
+fn new_instance(backends: wgpu::Backends) -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    desc.flags = wgpu::InstanceFlags::from_build_config().with_env();
+    wgpu::Instance::new(desc)
+}
+
+fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
+    let ty = match info.device_type {
+        _ if info_is_software(info) => 0,
+        wgpu::DeviceType::DiscreteGpu => 4,
+        wgpu::DeviceType::IntegratedGpu => 3,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 1,
+        wgpu::DeviceType::Cpu => 0,
+    };
+    let be = match info.backend {
+        wgpu::Backend::Vulkan => 4,
+        wgpu::Backend::Metal => 3,
+        wgpu::Backend::Dx12 => 2,
+        wgpu::Backend::Gl => 1,
+        _ => 0,
+    };
+    (ty, be)
+}
+
+/// Every adapter of the given backends (`None`: as [`GpuOptions::backends`]), best first.
+pub fn adapters(backends: Option<wgpu::Backends>) -> Vec<AdapterSummary> {
+    let opts = GpuOptions {
+        backends,
+        ..Default::default()
+    };
+    let backends = default_backends(&opts);
+    let instance = new_instance(backends);
+    let mut list: Vec<wgpu::AdapterInfo> =
+        pollster::block_on(instance.enumerate_adapters(backends))
+            .iter()
+            .map(|a| a.get_info())
+            .collect();
+    list.sort_by_key(|i| std::cmp::Reverse(rank(i)));
+    list.iter().map(AdapterSummary::from_info).collect()
+}
+
+#[derive(Default)]
+struct ErrorSink {
+    lost: Option<(String, String)>,
+    uncaptured: Vec<String>,
+}
+
+/// The GPU context. Cheap to share by reference; `Send + Sync`.
+pub struct GpuContext {
+    /// `None` when built around an injected device.
+    pub instance: Option<wgpu::Instance>,
+    pub adapter: Option<wgpu::Adapter>,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    /// Compiled pipelines of this device.
+    pub pipelines: PipelineCache,
+    sink: Arc<Mutex<ErrorSink>>,
+}
+
+impl std::fmt::Debug for GpuContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuContext")
+            .field("adapter", &AdapterSummary::from_info(&self.info))
+            .finish()
+    }
+}
+
+impl GpuContext {
+    /// Choose an adapter as `opts` says and open a device on it.
+    pub fn new(opts: &GpuOptions) -> Result<Self> {
+        let backends = default_backends(opts);
+        let instance = new_instance(backends);
+        let mut found = pollster::block_on(instance.enumerate_adapters(backends));
+        if found.is_empty() {
+            return Err(GpuError::NoAdapter {
+                backends: format!("{backends:?}"),
+            });
+        }
+        found.sort_by_key(|a| std::cmp::Reverse(rank(&a.get_info())));
+        let describe = |list: &[wgpu::Adapter]| {
+            list.iter()
+                .map(|a| AdapterSummary::from_info(&a.get_info()).to_string())
+                .collect::<Vec<_>>()
+                .join("; ")
+        };
+        let available = describe(&found);
+        if let Some(want) = &opts.adapter {
+            let w = want.to_lowercase();
+            found.retain(|a| a.get_info().name.to_lowercase().contains(&w));
+            if found.is_empty() {
+                return Err(GpuError::NoMatchingAdapter {
+                    wanted: want.clone(),
+                    available,
+                });
+            }
+        }
+        if opts.require_hardware {
+            found.retain(|a| !info_is_software(&a.get_info()));
+            if found.is_empty() {
+                return Err(GpuError::NoMatchingAdapter {
+                    wanted: "a hardware adapter".into(),
+                    available,
+                });
+            }
+        }
+        let adapter = found.swap_remove(0);
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("asac-gpu"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        };
+        let (device, queue) =
+            pollster::block_on(adapter.request_device(&desc)).map_err(|source| {
+                GpuError::RequestDevice {
+                    adapter: info.name.clone(),
+                    source,
+                }
+            })?;
+        let mut ctx = Self::from_device(device, queue, info);
+        ctx.instance = Some(instance);
+        ctx.adapter = Some(adapter);
+        Ok(ctx)
+    }
+
+    /// Build a context around an existing device and queue (tests inject their own this way).
+    /// Installs the uncaptured-error handler and the device-lost callback on `device`.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Self {
+        let sink = Arc::new(Mutex::new(ErrorSink::default()));
+        let s = sink.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut g = s.lock().unwrap_or_else(|p| p.into_inner());
+            if g.uncaptured.len() < 16 {
+                g.uncaptured.push(e.to_string());
+            }
+        }));
+        let s = sink.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            let mut g = s.lock().unwrap_or_else(|p| p.into_inner());
+            g.lost.get_or_insert((format!("{reason:?}"), message));
+        });
+        let limits = device.limits();
+        Self {
+            instance: None,
+            adapter: None,
+            pipelines: PipelineCache::new(),
+            device,
+            queue,
+            info,
+            limits,
+            sink,
+        }
+    }
+
+    pub fn summary(&self) -> AdapterSummary {
+        AdapterSummary::from_info(&self.info)
+    }
+
+    /// A software (CPU) adapter such as lavapipe: correct but slow, so `--backend auto` should
+    /// prefer the CPU backend on it.
+    pub fn is_software(&self) -> bool {
+        info_is_software(&self.info)
+    }
+
+    /// Errors recorded outside any scope, and device loss, since the last call.
+    pub fn check(&self) -> Result<()> {
+        let mut g = self.sink.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((reason, message)) = &g.lost {
+            return Err(GpuError::DeviceLost {
+                reason: reason.clone(),
+                message: message.clone(),
+            });
+        }
+        if !g.uncaptured.is_empty() {
+            let message = std::mem::take(&mut g.uncaptured).join("\n");
+            return Err(GpuError::Validation {
+                what: "earlier GPU work (uncaptured)".into(),
+                message,
+            });
+        }
+        Ok(())
+    }
+
+    /// Run `f` inside validation, out-of-memory and internal error scopes; the first error any of
+    /// them caught becomes the result.
+    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let internal = self.device.push_error_scope(wgpu::ErrorFilter::Internal);
+        let out = f();
+        let e_internal = pollster::block_on(internal.pop());
+        let e_oom = pollster::block_on(oom.pop());
+        let e_validation = pollster::block_on(validation.pop());
+        if let Some(e) = e_oom.or(e_validation).or(e_internal) {
+            return Err(Self::convert(what, e));
+        }
+        self.check()?;
+        Ok(out)
+    }
+
+    fn convert(what: &str, e: wgpu::Error) -> GpuError {
+        let what = what.to_string();
+        match e {
+            wgpu::Error::OutOfMemory { .. } => GpuError::OutOfMemory { what },
+            wgpu::Error::Validation { description, .. } => GpuError::Validation {
+                what,
+                message: description,
+            },
+            wgpu::Error::Internal { description, .. } => GpuError::Internal {
+                what,
+                message: description,
+            },
+        }
+    }
+
+    /// Submit command buffers and block until they have executed.
+    pub fn submit_and_wait(
+        &self,
+        cmds: impl IntoIterator<Item = wgpu::CommandBuffer>,
+    ) -> Result<()> {
+        let idx = self.scoped("queue submit", || self.queue.submit(cmds))?;
+        self.wait(Some(idx))
+    }
+
+    /// Block until the given submission (or all work) has executed.
+    pub fn wait(&self, idx: Option<wgpu::SubmissionIndex>) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: idx,
+                timeout: None,
+            })
+            .map_err(|e| GpuError::Poll(e.to_string()))?;
+        self.check()
+    }
+
+    /// A storage buffer (STORAGE | COPY_SRC | COPY_DST) of `size` bytes, zero-initialised.
+    pub fn storage_buffer(&self, label: &str, size: u64) -> Result<wgpu::Buffer> {
+        let size = size.max(4).next_multiple_of(4);
+        if size > self.limits.max_buffer_size {
+            return Err(GpuError::Invalid(format!(
+                "buffer '{label}' of {size} bytes exceeds the device's max_buffer_size {}",
+                self.limits.max_buffer_size
+            )));
+        }
+        self.scoped(&format!("creating buffer '{label}' ({size} bytes)"), || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        })
+    }
+
+    /// A storage buffer holding `data`.
+    pub fn storage_buffer_init<T: bytemuck::Pod>(
+        &self,
+        label: &str,
+        data: &[T],
+    ) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let buf = self.storage_buffer(label, bytes.len() as u64)?;
+        if !bytes.is_empty() {
+            self.queue.write_buffer(&buf, 0, bytes);
+        }
+        Ok(buf)
+    }
+
+    /// A uniform buffer (UNIFORM | COPY_DST) holding `value`.
+    pub fn uniform_buffer<T: bytemuck::Pod>(&self, label: &str, value: &T) -> Result<wgpu::Buffer> {
+        let bytes = bytemuck::bytes_of(value);
+        let buf = self.scoped(&format!("creating uniform buffer '{label}'"), || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (bytes.len() as u64).next_multiple_of(16),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        })?;
+        self.queue.write_buffer(&buf, 0, bytes);
+        Ok(buf)
+    }
+
+    /// Copy `size` bytes of `buf` from `offset` back to the host (blocks; never call inside a
+    /// gradient step). `offset` and `size` must be multiples of 4.
+    pub fn read_bytes(&self, buf: &wgpu::Buffer, offset: u64, size: u64) -> Result<Vec<u8>> {
+        if size == 0 {
+            return Ok(Vec::new());
+        }
+        if !offset.is_multiple_of(4) || !size.is_multiple_of(4) || offset + size > buf.size() {
+            return Err(GpuError::Invalid(format!(
+                "readback of {size} bytes at {offset} from a {}-byte buffer (multiples of 4 within it)",
+                buf.size()
+            )));
+        }
+        let staging = self.scoped("creating a readback buffer", || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        })?;
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
+        enc.copy_buffer_to_buffer(buf, offset, &staging, 0, size);
+        self.submit_and_wait([enc.finish()])?;
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait(None)?;
+        rx.recv()
+            .map_err(|_| GpuError::Map("the map callback never ran".into()))?
+            .map_err(|e| GpuError::Map(e.to_string()))?;
+        let data = staging
+            .get_mapped_range(..)
+            .map_err(|e| GpuError::Map(e.to_string()))?
+            .to_vec();
+        staging.unmap();
+        Ok(data)
+    }
+
+    /// Read a whole buffer as `T`s.
+    pub fn read<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer) -> Result<Vec<T>> {
+        let size = buf.size() / std::mem::size_of::<T>() as u64 * std::mem::size_of::<T>() as u64;
+        Ok(bytemuck::pod_collect_to_vec(
+            &self.read_bytes(buf, 0, size)?,
+        ))
+    }
+}
+
+/// For GPU tests: a shared context on the best adapter, or `None` after printing
+/// "SKIP: no wgpu adapter (…)". With `ASAC_REQUIRE_GPU=1` a missing adapter panics instead, so a
+/// CI job that installed lavapipe cannot pass by skipping.
+pub fn test_context() -> Option<&'static GpuContext> {
+    static CTX: std::sync::OnceLock<Option<GpuContext>> = std::sync::OnceLock::new();
+    let ctx = CTX.get_or_init(|| match GpuContext::new(&GpuOptions::default()) {
+        Ok(c) => {
+            eprintln!("gpu tests on: {}", c.summary());
+            Some(c)
+        }
+        Err(e) => {
+            if std::env::var("ASAC_REQUIRE_GPU").is_ok_and(|v| v == "1") {
+                panic!("ASAC_REQUIRE_GPU=1 but no wgpu adapter: {e}");
+            }
+            None
+        }
+    });
+    if ctx.is_none() {
+        println!("SKIP: no wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
+    }
+    ctx.as_ref()
+}

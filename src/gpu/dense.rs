@@ -1,0 +1,467 @@
+//! `shaders/dense.wgsl`: the fused dense-layer product
+//! `C = act(alpha · A·Bᵀ + bias + beta · C)` over strided views, in a naive reference kernel and a
+//! tiled one. [`Gemm`] describes the product (shapes, strides, offsets — in f32 elements, so whole
+//! buffers are bound and views need no alignment), [`DenseOp`] records it against buffers.
+
+use std::sync::Arc;
+
+use crate::gpu::context::{GpuContext, GpuError, Result};
+use crate::gpu::pipelines::Pipeline;
+use crate::gpu::shaders::SpecValue;
+
+/// The activation applied in the epilogue.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Activation {
+    Identity,
+    Relu,
+}
+
+impl Activation {
+    fn code(self) -> u32 {
+        match self {
+            Activation::Identity => 0,
+            Activation::Relu => 1,
+        }
+    }
+}
+
+/// Tile shape of the tiled kernel: a `bm × bn` output tile per workgroup, `bk`-deep staged tiles,
+/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Tiling {
+    pub bm: u32,
+    pub bn: u32,
+    pub bk: u32,
+    pub tm: u32,
+    pub tn: u32,
+}
+
+impl Default for Tiling {
+    fn default() -> Self {
+        Self {
+            bm: 64,
+            bn: 64,
+            bk: 16,
+            tm: 4,
+            tn: 4,
+        }
+    }
+}
+
+impl Tiling {
+    pub fn threads(&self) -> u32 {
+        (self.bm / self.tm) * (self.bn / self.tn)
+    }
+
+    fn check(&self, limits: &wgpu::Limits) -> Result<()> {
+        let t = self;
+        let ok = t.tm > 0
+            && t.tn > 0
+            && t.bk > 0
+            && t.bm.is_multiple_of(t.tm)
+            && t.bn.is_multiple_of(t.tn)
+            && t.bm >= t.tm
+            && t.bn >= t.tn
+            && t.threads() <= limits.max_compute_invocations_per_workgroup
+            && t.bn / t.tn <= limits.max_compute_workgroup_size_x
+            && t.bm / t.tm <= limits.max_compute_workgroup_size_y
+            && 4 * t.bk * (t.bm + t.bn) <= limits.max_compute_workgroup_storage_size;
+        if ok {
+            Ok(())
+        } else {
+            Err(GpuError::Invalid(format!(
+                "dense tiling {t:?} is invalid or exceeds the device limits"
+            )))
+        }
+    }
+}
+
+/// Which kernel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum DenseKernel {
+    /// One invocation per output element.
+    Naive,
+    /// Workgroup-memory and register tiling.
+    Tiled(Tiling),
+}
+
+const NAIVE_WG: (u32, u32) = (16, 16);
+
+/// The uniform block of `dense.wgsl` (`DenseParams`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Gemm {
+    pub m: u32,
+    pub n: u32,
+    pub k: u32,
+    /// bit 0: add `bias[bias_off + n]`; bit 1: accumulate `beta · C`; bit 2: zero where the
+    /// mask input `x[mask_off + m·c_sm + n·c_sn]` is not `> 0` (NaN included).
+    pub flags: u32,
+    pub a_off: u32,
+    pub a_sm: u32,
+    pub a_sk: u32,
+    pub b_off: u32,
+    pub b_sn: u32,
+    pub b_sk: u32,
+    pub c_off: u32,
+    pub c_sm: u32,
+    pub c_sn: u32,
+    pub bias_off: u32,
+    pub alpha: f32,
+    pub beta: f32,
+    /// First element of the ReLU mask input (flag bit 2).
+    pub mask_off: u32,
+    pub _pad: [u32; 3],
+}
+
+impl Gemm {
+    /// The layer forward `Y[batch×out] = X[batch×in] · W[out×in]ᵀ` (then `.bias(..)`).
+    pub fn forward(batch: u32, inp: u32, out: u32) -> Self {
+        Self::plain(batch, out, inp, (inp, 1), (inp, 1), (out, 1))
+    }
+
+    /// The data gradient `dX[batch×in] = dY[batch×out] · W[out×in]`.
+    pub fn data_grad(batch: u32, inp: u32, out: u32) -> Self {
+        Self::plain(batch, inp, out, (out, 1), (1, inp), (inp, 1))
+    }
+
+    /// The weight gradient `dW[out×in] = dY[batch×out]ᵀ · X[batch×in]`.
+    pub fn weight_grad(batch: u32, inp: u32, out: u32) -> Self {
+        Self::plain(out, inp, batch, (1, out), (1, inp), (inp, 1))
+    }
+
+    /// `C[m×n] = Σ_k A(m,k)·B(n,k)` with the given (row, k) strides of A, (col, k) strides of B and
+    /// (row, col) strides of C.
+    pub fn plain(m: u32, n: u32, k: u32, a: (u32, u32), b: (u32, u32), c: (u32, u32)) -> Self {
+        Self {
+            m,
+            n,
+            k,
+            flags: 0,
+            a_off: 0,
+            a_sm: a.0,
+            a_sk: a.1,
+            b_off: 0,
+            b_sn: b.0,
+            b_sk: b.1,
+            c_off: 0,
+            c_sm: c.0,
+            c_sn: c.1,
+            bias_off: 0,
+            alpha: 1.0,
+            beta: 0.0,
+            mask_off: 0,
+            _pad: [0; 3],
+        }
+    }
+
+    /// Element offsets of A, B and C in their buffers.
+    pub fn offsets(mut self, a: u32, b: u32, c: u32) -> Self {
+        self.a_off = a;
+        self.b_off = b;
+        self.c_off = c;
+        self
+    }
+
+    /// Add `bias[off + n]` to column n.
+    pub fn bias(mut self, off: u32) -> Self {
+        self.flags |= 1;
+        self.bias_off = off;
+        self
+    }
+
+    /// `C = … + beta · C`.
+    pub fn accumulate(mut self, beta: f32) -> Self {
+        self.flags |= 2;
+        self.beta = beta;
+        self
+    }
+
+    pub fn alpha(mut self, alpha: f32) -> Self {
+        self.alpha = alpha;
+        self
+    }
+
+    /// Zero the outputs where `x[mask_off + m·c_sm + n·c_sn]` is not `> 0` (bound as the mask
+    /// buffer).
+    pub fn relu_mask(mut self, mask_off: u32) -> Self {
+        self.flags |= 4;
+        self.mask_off = mask_off;
+        self
+    }
+
+    pub fn has_mask(&self) -> bool {
+        self.flags & 4 != 0
+    }
+
+    pub fn has_bias(&self) -> bool {
+        self.flags & 1 != 0
+    }
+
+    /// One past the largest element index each operand touches: (A, B, C, bias).
+    pub fn extents(&self) -> (u64, u64, u64, u64) {
+        let last = |off: u32, r: u32, sr: u32, c: u32, sc: u32| {
+            if r == 0 || c == 0 {
+                0
+            } else {
+                off as u64 + (r as u64 - 1) * sr as u64 + (c as u64 - 1) * sc as u64 + 1
+            }
+        };
+        (
+            last(self.a_off, self.m, self.a_sm, self.k, self.a_sk),
+            last(self.b_off, self.n, self.b_sn, self.k, self.b_sk),
+            last(self.c_off, self.m, self.c_sm, self.n, self.c_sn),
+            if self.has_bias() {
+                self.bias_off as u64 + self.n as u64
+            } else {
+                0
+            },
+        )
+    }
+
+    /// The CPU reference in f64 (tests): `C` given its prior contents (`mask` is read only
+    /// with the mask flag).
+    pub fn reference(
+        &self,
+        act: Activation,
+        a: &[f32],
+        b: &[f32],
+        bias: &[f32],
+        mask: &[f32],
+        c: &mut [f32],
+    ) {
+        for mm in 0..self.m as usize {
+            for nn in 0..self.n as usize {
+                let mut s = 0.0f64;
+                for kk in 0..self.k as usize {
+                    let av =
+                        a[self.a_off as usize + mm * self.a_sm as usize + kk * self.a_sk as usize];
+                    let bv =
+                        b[self.b_off as usize + nn * self.b_sn as usize + kk * self.b_sk as usize];
+                    s += av as f64 * bv as f64;
+                }
+                let ci = self.c_off as usize + mm * self.c_sm as usize + nn * self.c_sn as usize;
+                let mut v = self.alpha as f64 * s;
+                if self.has_bias() {
+                    v += bias[self.bias_off as usize + nn] as f64;
+                }
+                if self.flags & 2 != 0 {
+                    v += self.beta as f64 * c[ci] as f64;
+                }
+                if act == Activation::Relu {
+                    v = v.max(0.0);
+                }
+                let mi = self.mask_off as usize + mm * self.c_sm as usize + nn * self.c_sn as usize;
+                // Not `<= 0`: a NaN input masks out too, as in the CPU backend.
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
+                if self.has_mask() && !(mask[mi] > 0.0) {
+                    v = 0.0;
+                }
+                c[ci] = v as f32;
+            }
+        }
+    }
+}
+
+/// The pipeline entry point, specialisation and dispatch grid of a product: a pure function of
+/// the kernel choice, the activation and the shapes.
+pub struct DensePlan {
+    pub entry: &'static str,
+    pub spec: Vec<(&'static str, SpecValue)>,
+    pub groups: (u32, u32, u32),
+}
+
+impl DensePlan {
+    pub fn new(
+        limits: &wgpu::Limits,
+        kernel: DenseKernel,
+        act: Activation,
+        gemm: &Gemm,
+    ) -> Result<Self> {
+        let (entry, spec, groups) = match kernel {
+            DenseKernel::Naive => (
+                "dense_naive",
+                vec![
+                    ("ACT", act.code().into()),
+                    ("NX", NAIVE_WG.0.into()),
+                    ("NY", NAIVE_WG.1.into()),
+                ],
+                (gemm.n.div_ceil(NAIVE_WG.0), gemm.m.div_ceil(NAIVE_WG.1), 1),
+            ),
+            DenseKernel::Tiled(t) => {
+                t.check(limits)?;
+                let spec: Vec<(&str, SpecValue)> = vec![
+                    ("ACT", act.code().into()),
+                    ("BM", t.bm.into()),
+                    ("BN", t.bn.into()),
+                    ("BK", t.bk.into()),
+                    ("TM", t.tm.into()),
+                    ("TN", t.tn.into()),
+                    ("A_KC", u32::from(gemm.a_sk == 1 || gemm.a_sm != 1).into()),
+                    ("B_KC", u32::from(gemm.b_sk == 1 || gemm.b_sn != 1).into()),
+                ];
+                (
+                    "dense_tiled",
+                    spec,
+                    (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1),
+                )
+            }
+        };
+        let maxd = limits.max_compute_workgroups_per_dimension;
+        if groups.0 > maxd || groups.1 > maxd {
+            return Err(GpuError::Invalid(format!(
+                "dense grid {groups:?} exceeds {maxd} workgroups per dimension"
+            )));
+        }
+        Ok(Self {
+            entry,
+            spec,
+            groups,
+        })
+    }
+}
+
+/// Check that every element `gemm` touches lies inside the bound buffers (sizes in f32 elements;
+/// `bias` and `mask` are only checked when the flags use them).
+pub fn check_extents(gemm: &Gemm, a: u64, b: u64, c: u64, bias: u64, mask: u64) -> Result<()> {
+    let (ea, eb, ec, ebias) = gemm.extents();
+    let emask = if gemm.has_mask() {
+        let mut g = *gemm;
+        g.c_off = g.mask_off;
+        g.extents().2
+    } else {
+        0
+    };
+    for (what, need, have) in [
+        ("A", ea, a),
+        ("B", eb, b),
+        ("C", ec, c),
+        ("bias", ebias, bias),
+        ("mask", emask, mask),
+    ] {
+        if need > have {
+            return Err(GpuError::Invalid(format!(
+                "dense {what}: needs {need} f32 elements, buffer holds {have} ({gemm:?})"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// One recorded product against fixed buffers.
+pub struct DenseOp {
+    pipeline: Arc<Pipeline>,
+    bind: wgpu::BindGroup,
+    pub params: wgpu::Buffer,
+    pub gemm: Gemm,
+    groups: (u32, u32, u32),
+}
+
+impl DenseOp {
+    /// Record `c = act(alpha·A·Bᵀ + bias + beta·c)·mask`. `bias` / `mask` may be `None` when
+    /// `gemm` uses none. `c` must be a different buffer from all the others.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        ctx: &GpuContext,
+        kernel: DenseKernel,
+        act: Activation,
+        gemm: Gemm,
+        a: &wgpu::Buffer,
+        b: &wgpu::Buffer,
+        bias: Option<&wgpu::Buffer>,
+        c: &wgpu::Buffer,
+        mask: Option<&wgpu::Buffer>,
+    ) -> Result<Self> {
+        let len = |b: Option<&wgpu::Buffer>| b.map_or(0, |b| b.size() / 4);
+        check_extents(
+            &gemm,
+            len(Some(a)),
+            len(Some(b)),
+            len(Some(c)),
+            len(bias),
+            len(mask),
+        )?;
+        let plan = DensePlan::new(&ctx.limits, kernel, act, &gemm)?;
+        let pipeline = ctx
+            .pipelines
+            .get(ctx, "dense.wgsl", plan.entry, &plan.spec)?;
+        let params = ctx.uniform_buffer("dense params", &gemm)?;
+        // Unused optional operands are bound to A (read-only, never read).
+        let bias = if gemm.has_bias() {
+            bias.expect("checked above")
+        } else {
+            a
+        };
+        let mask = if gemm.has_mask() {
+            mask.expect("checked above")
+        } else {
+            a
+        };
+        let bind = pipeline.bind(ctx, "dense", &[&params, a, b, bias, c, mask])?;
+        Ok(Self {
+            pipeline,
+            bind,
+            params,
+            gemm,
+            groups: plan.groups,
+        })
+    }
+
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
+        if self.groups.0 == 0 || self.groups.1 == 0 {
+            return;
+        }
+        pass.set_pipeline(&self.pipeline.pipeline);
+        pass.set_bind_group(0, &self.bind, &[]);
+        pass.dispatch_workgroups(self.groups.0, self.groups.1, self.groups.2);
+    }
+}
+
+/// Upload, run one product, read `C` back (tests and tools; blocks). `c0` is C's prior contents;
+/// `bias` and `mask` may be empty when unused.
+#[allow(clippy::too_many_arguments)]
+pub fn dense_host(
+    ctx: &GpuContext,
+    kernel: DenseKernel,
+    act: Activation,
+    gemm: Gemm,
+    a: &[f32],
+    b: &[f32],
+    bias: &[f32],
+    mask: &[f32],
+    c0: &[f32],
+) -> Result<Vec<f32>> {
+    let ab = ctx.storage_buffer_init("dense A", a)?;
+    let bb = ctx.storage_buffer_init("dense B", b)?;
+    let biasb = ctx.storage_buffer_init("dense bias", bias)?;
+    let maskb = ctx.storage_buffer_init("dense mask", mask)?;
+    let cb = ctx.storage_buffer_init("dense C", c0)?;
+    let opt = |v: &[f32], b| if v.is_empty() { None } else { Some(b) };
+    let op = DenseOp::new(
+        ctx,
+        kernel,
+        act,
+        gemm,
+        &ab,
+        &bb,
+        opt(bias, &biasb),
+        &cb,
+        opt(mask, &maskb),
+    )?;
+    let mut enc = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("dense"),
+        });
+    {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("dense"),
+            timestamp_writes: None,
+        });
+        op.encode(&mut pass);
+    }
+    ctx.submit_and_wait([enc.finish()])?;
+    let mut v: Vec<f32> = ctx.read(&cb)?;
+    v.truncate(c0.len());
+    Ok(v)
+}

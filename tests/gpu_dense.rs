@@ -1,0 +1,290 @@
+//! `shaders/dense.wgsl`: the naive and the tiled kernel agree with an f64 loop on random shapes
+//! (non-multiples of the tiles included) for the three layouts a layer needs (forward,
+//! data gradient, weight gradient), with bias, ReLU, offsets and accumulation.
+//! Error metric: |gpu − ref| ≤ 1e-5 · (Σ_k |A·B| + |bias| + |beta·C|), the natural scale of a
+//! float32 dot product (elementwise relative error is unbounded under cancellation).
+//! Skips with "SKIP: no wgpu adapter" when there is none.
+
+use asac_gpu::gpu::context::test_context;
+use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Tiling, dense_host};
+use asac_gpu::rng::Philox;
+
+fn rand_vec(p: &mut Philox, n: usize) -> Vec<f32> {
+    (0..n).map(|_| p.uniform_f32() * 2.0 - 1.0).collect()
+}
+
+/// The scale Σ_k |A(m,k)·B(n,k)| + |bias| + |beta·C0| of every output.
+fn scales(g: &Gemm, a: &[f32], b: &[f32], bias: &[f32], c0: &[f32]) -> Vec<f32> {
+    let mut s = vec![0.0f32; c0.len()];
+    let abs = |v: &[f32]| v.iter().map(|x| x.abs()).collect::<Vec<_>>();
+    let mut g2 = *g;
+    g2.beta = g.beta.abs();
+    g2.alpha = g.alpha.abs();
+    let mut c = abs(c0);
+    g2.flags &= !4; // the mask only zeroes outputs
+    g2.reference(
+        Activation::Identity,
+        &abs(a),
+        &abs(b),
+        &abs(bias),
+        &[],
+        &mut c,
+    );
+    s.copy_from_slice(&c);
+    s
+}
+
+fn check(label: &str, g: Gemm, act: Activation, kernels: &[DenseKernel], p: &mut Philox) -> f32 {
+    let Some(ctx) = test_context() else {
+        return 0.0;
+    };
+    let (ea, eb, ec, _) = g.extents();
+    let a = rand_vec(p, ea as usize + 3);
+    let b = rand_vec(p, eb as usize + 1);
+    let bias = rand_vec(p, g.bias_off as usize + g.n as usize + 2);
+    let c0 = rand_vec(p, ec as usize + 5);
+    // A mask input laid out like C at mask_off: about half of it <= 0.
+    let mask = if g.has_mask() {
+        rand_vec(p, g.mask_off as usize + c0.len())
+    } else {
+        vec![]
+    };
+    let mut want = c0.clone();
+    g.reference(act, &a, &b, &bias, &mask, &mut want);
+    let scale = scales(&g, &a, &b, &bias, &c0);
+    let mut worst = 0.0f32;
+    for &kernel in kernels {
+        let got = dense_host(ctx, kernel, act, g, &a, &b, &bias, &mask, &c0).unwrap();
+        assert_eq!(got.len(), want.len());
+        for i in 0..got.len() {
+            let err = (got[i] - want[i]).abs();
+            let rel = err / scale[i].max(1e-30);
+            worst = worst.max(if err == 0.0 { 0.0 } else { rel });
+            assert!(
+                err <= 1e-5 * scale[i] || err == 0.0,
+                "{label} {kernel:?} {act:?}: element {i}: gpu {} ref {} (scale {})",
+                got[i],
+                want[i],
+                scale[i]
+            );
+        }
+    }
+    worst
+}
+
+const TILINGS: &[Tiling] = &[
+    Tiling {
+        bm: 64,
+        bn: 64,
+        bk: 16,
+        tm: 4,
+        tn: 4,
+    },
+    Tiling {
+        bm: 32,
+        bn: 32,
+        bk: 8,
+        tm: 2,
+        tn: 4,
+    },
+    Tiling {
+        bm: 16,
+        bn: 16,
+        bk: 16,
+        tm: 1,
+        tn: 1,
+    },
+    Tiling {
+        bm: 128,
+        bn: 64,
+        bk: 8,
+        tm: 8,
+        tn: 4,
+    },
+];
+
+fn kernels() -> Vec<DenseKernel> {
+    let mut v = vec![DenseKernel::Naive];
+    v.extend(TILINGS.iter().map(|&t| DenseKernel::Tiled(t)));
+    v
+}
+
+/// (batch, in, out)
+const SHAPES: &[(u32, u32, u32)] = &[
+    (1, 1, 1),
+    (3, 7, 5),
+    (17, 65, 33),
+    (64, 16, 64),
+    (65, 17, 63),
+    (130, 200, 70),
+    (5, 11, 300),
+    (256, 24, 6),
+];
+
+#[test]
+fn forward_with_bias_and_relu() {
+    let mut p = Philox::new(11, 0);
+    let mut worst = 0.0f32;
+    for &(batch, inp, out) in SHAPES {
+        for act in [Activation::Identity, Activation::Relu] {
+            let g = Gemm::forward(batch, inp, out).bias(0);
+            worst = worst.max(check(
+                &format!("forward {batch}x{inp}->{out}"),
+                g,
+                act,
+                &kernels(),
+                &mut p,
+            ));
+        }
+    }
+    println!("forward: worst error {worst:e} of the dot-product scale");
+}
+
+#[test]
+fn data_and_weight_gradients() {
+    let mut p = Philox::new(12, 0);
+    let mut worst = 0.0f32;
+    for &(batch, inp, out) in SHAPES {
+        let g = Gemm::data_grad(batch, inp, out).relu_mask(0);
+        worst = worst.max(check(
+            &format!("data_grad masked {batch}x{inp}->{out}"),
+            g,
+            Activation::Identity,
+            &kernels(),
+            &mut p,
+        ));
+        let g = Gemm::data_grad(batch, inp, out);
+        worst = worst.max(check(
+            &format!("data_grad {batch}x{inp}->{out}"),
+            g,
+            Activation::Identity,
+            &kernels(),
+            &mut p,
+        ));
+        // Mean over the batch folded into alpha, accumulated into an existing gradient.
+        let g = Gemm::weight_grad(batch, inp, out)
+            .alpha(1.0 / batch as f32)
+            .accumulate(1.0);
+        worst = worst.max(check(
+            &format!("weight_grad {batch}x{inp}->{out}"),
+            g,
+            Activation::Identity,
+            &kernels(),
+            &mut p,
+        ));
+    }
+    println!("gradients: worst error {worst:e} of the dot-product scale");
+}
+
+#[test]
+fn offsets_and_strided_views() {
+    let mut p = Philox::new(13, 0);
+    // Operands at element offsets inside bigger buffers (flat parameter buffers), bias after W.
+    let (batch, inp, out) = (37u32, 29u32, 45u32);
+    let g = Gemm::forward(batch, inp, out)
+        .offsets(5, 11, 3)
+        .bias(11 + out * inp);
+    check(
+        "forward with offsets",
+        g,
+        Activation::Relu,
+        &kernels(),
+        &mut p,
+    );
+    // Output written transposed (column-major C), accumulate with beta = 0.5.
+    let g = Gemm::plain(19, 23, 31, (31, 1), (31, 1), (1, 19)).accumulate(0.5);
+    check(
+        "transposed output",
+        g,
+        Activation::Identity,
+        &kernels(),
+        &mut p,
+    );
+    // Both operands m/n-contiguous (the tiled kernel's non-k-fastest loads).
+    let g = Gemm::plain(33, 21, 40, (1, 33), (1, 21), (21, 1));
+    check("mn-contiguous", g, Activation::Identity, &kernels(), &mut p);
+}
+
+#[test]
+fn naive_and_tiled_agree_closely() {
+    let Some(ctx) = test_context() else { return };
+    let mut p = Philox::new(14, 0);
+    let (batch, inp, out) = (100u32, 96u32, 80u32);
+    let g = Gemm::forward(batch, inp, out).bias(0);
+    let a = rand_vec(&mut p, (batch * inp) as usize);
+    let b = rand_vec(&mut p, (out * inp) as usize);
+    let bias = rand_vec(&mut p, out as usize);
+    let c0 = vec![0.0; (batch * out) as usize];
+    let naive = dense_host(
+        ctx,
+        DenseKernel::Naive,
+        Activation::Relu,
+        g,
+        &a,
+        &b,
+        &bias,
+        &[],
+        &c0,
+    )
+    .unwrap();
+    let tiled = dense_host(
+        ctx,
+        DenseKernel::Tiled(Tiling::default()),
+        Activation::Relu,
+        g,
+        &a,
+        &b,
+        &bias,
+        &[],
+        &c0,
+    )
+    .unwrap();
+    let worst = naive
+        .iter()
+        .zip(&tiled)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-5, "naive vs tiled differ by {worst}");
+    println!("naive vs tiled: max |difference| {worst:e}");
+}
+
+#[test]
+fn bad_shapes_are_clear_errors() {
+    let Some(ctx) = test_context() else { return };
+    let g = Gemm::forward(4, 4, 4);
+    let err = dense_host(
+        ctx,
+        DenseKernel::Naive,
+        Activation::Identity,
+        g,
+        &[0.0; 15],
+        &[0.0; 16],
+        &[],
+        &[],
+        &[0.0; 16],
+    );
+    assert!(
+        err.unwrap_err()
+            .to_string()
+            .contains("needs 16 f32 elements")
+    );
+    let t = Tiling {
+        bm: 64,
+        bn: 64,
+        bk: 16,
+        tm: 3,
+        tn: 4,
+    };
+    let err = dense_host(
+        ctx,
+        DenseKernel::Tiled(t),
+        Activation::Identity,
+        g,
+        &[0.0; 16],
+        &[0.0; 16],
+        &[],
+        &[],
+        &[0.0; 16],
+    );
+    assert!(err.is_err());
+}
