@@ -2,6 +2,9 @@
 //
 //     C[m, n] = act( alpha · Σ_k A(m, k) · B(n, k)  +  bias[n]  +  beta · C[m, n] ) · mask(m, n)
 //
+// (flag bit 3, the fused bias gradient: B's last column n − 1 is a virtual column of ones and output
+// column n − 1 is stored at c[ones_off + m]; Σ_k A(m, k)·1 sums in the same k order as a separate
+// column sum, so it is bitwise that sum)
 // with the optional mask(m, n) = [x[mask_off + m·c_sm + n·c_sn] > 0] (0 for NaN x) (the ReLU derivative of the
 // layer input x, fusing the previous layer's activation backward into the data gradient)
 // with A(m, k) = a[a_off + m·a_sm + k·a_sk], B(n, k) = b[b_off + n·b_sn + k·b_sk] and
@@ -16,6 +19,20 @@
 //                memory, each invocation accumulating a TM×TN register tile (rows ty + i·TY,
 //                columns tx + j·TX, so neighbouring invocations touch neighbouring columns).
 //
+// Paired variant (PAIR = 1, the twin critics as one ensemble dispatch): grid z selects member
+// 0 or 1; member 1 reads a1, b1, bias1, mask1 and writes c1 (bindings 6–10) with the same shape
+// and offsets, so each member's outputs are exactly those of a single dispatch on its buffers.
+// With SUM = 1 as well (dense_naive only, grid z = 1) every output is the sum of both members'
+// products, acc₀ + acc₁ (each summed in k order), stored to c — the summed input gradient of
+// the pair; flags must be 0 and alpha 1 then.
+//
+// Dual variant (DUAL = 1, a hidden layer's whole backward in one dispatch): two jobs sharing A
+// (= dY) laid end to end along grid x — job 0 (the first split.x workgroups, split.y per row of
+// tiles) is the weight gradient C = c with B = b (= X); job 1 (split.z per row) is the data
+// gradient with B read from the `bias` binding (= W), the mask from `mask` (= X) and C stored to
+// c2 (binding 11; member 1's at 12). Each job has its own DenseParams; A_KC = B_KC = 2 reads
+// the load orders from flags bits 4 and 5. Per output, exactly the single dispatch's arithmetic.
+//
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
 
@@ -25,10 +42,13 @@ const BN: u32 = 64u;   // @spec tile columns (N) per workgroup
 const BK: u32 = 16u;   // @spec k depth of a staged tile
 const TM: u32 = 4u;    // @spec register-tile rows per invocation
 const TN: u32 = 4u;    // @spec register-tile columns per invocation
-const A_KC: u32 = 1u;  // @spec 1: load A tiles k-fastest (a_sk = 1), 0: m-fastest (a_sm = 1)
-const B_KC: u32 = 1u;  // @spec 1: load B tiles k-fastest (b_sk = 1), 0: n-fastest (b_sn = 1)
+const A_KC: u32 = 1u;  // @spec 1: load A tiles k-fastest (a_sk = 1), 0: m-fastest (a_sm = 1), 2: flags bit 4
+const B_KC: u32 = 1u;  // @spec 1: load B tiles k-fastest (b_sk = 1), 0: n-fastest (b_sn = 1), 2: flags bit 5
 const NX: u32 = 16u;   // @spec dense_naive workgroup width (n)
 const NY: u32 = 16u;   // @spec dense_naive workgroup height (m)
+const PAIR: u32 = 0u;  // @spec 1: two members (bindings 6–10, grid z)
+const SUM: u32 = 0u;   // @spec 1 (with PAIR, dense_naive): store the sum of both members
+const DUAL: u32 = 0u;  // @spec 1: two jobs (weight and data gradient of a layer), binding 11 (12)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -36,7 +56,7 @@ const NT: u32 = TX * TY; // invocations per workgroup
 
 struct DenseParams {
     m: u32, n: u32, k: u32,
-    flags: u32,   // bit 0: add bias, bit 1: accumulate (read C, beta), bit 2: ReLU mask
+    flags: u32,   // bit 0: add bias, bit 1: accumulate (read C, beta), bit 2: ReLU mask, bit 3: ones column
     a_off: u32, a_sm: u32, a_sk: u32,
     b_off: u32, b_sn: u32, b_sk: u32,
     c_off: u32, c_sm: u32, c_sn: u32,
@@ -44,17 +64,104 @@ struct DenseParams {
     alpha: f32,
     beta: f32,
     mask_off: u32,
-    _pad0: u32,
+    ones_off: u32, // flag bit 3: where output column n − 1 goes (c[ones_off + m])
     _pad1: u32,
     _pad2: u32,
 }
 
+// #if DUAL
+struct DualParams {
+    j0: DenseParams,
+    j1: DenseParams,
+    split: vec4<u32>, // (workgroups of job 0, tiles per row of job 0, tiles per row of job 1, 0)
+}
+@group(0) @binding(0) var<uniform> pu: DualParams;
+var<private> p: DenseParams;
+// #else
 @group(0) @binding(0) var<uniform> p: DenseParams;
+// #endif
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> c: array<f32>;
 @group(0) @binding(5) var<storage, read> mask: array<f32>;
+
+// The member this invocation works on (grid z; always 0 without PAIR) and its job (DUAL).
+var<private> member: u32;
+var<private> job: u32;
+
+// #if PAIR
+@group(0) @binding(6) var<storage, read> a1: array<f32>;
+@group(0) @binding(7) var<storage, read> b1: array<f32>;
+@group(0) @binding(8) var<storage, read> bias1: array<f32>;
+@group(0) @binding(9) var<storage, read_write> c1: array<f32>;
+@group(0) @binding(10) var<storage, read> mask1: array<f32>;
+
+fn ld_a(i: u32) -> f32 { if (member == 1u) { return a1[i]; } return a[i]; }
+fn rd_b(i: u32) -> f32 { if (member == 1u) { return b1[i]; } return b[i]; }
+fn ld_bias(i: u32) -> f32 { if (member == 1u) { return bias1[i]; } return bias[i]; }
+fn ld_mask(i: u32) -> f32 { if (member == 1u) { return mask1[i]; } return mask[i]; }
+fn ld_c(i: u32) -> f32 { if (member == 1u) { return c1[i]; } return c[i]; }
+fn wr_c(i: u32, v: f32) { if (member == 1u) { c1[i] = v; } else { c[i] = v; } }
+// #else
+fn ld_a(i: u32) -> f32 { return a[i]; }
+fn rd_b(i: u32) -> f32 { return b[i]; }
+fn ld_bias(i: u32) -> f32 { return bias[i]; }
+fn ld_mask(i: u32) -> f32 { return mask[i]; }
+fn ld_c(i: u32) -> f32 { return c[i]; }
+fn wr_c(i: u32, v: f32) { c[i] = v; }
+// #endif
+
+// #if DUAL
+@group(0) @binding(11) var<storage, read_write> c2: array<f32>;
+// #if PAIR
+@group(0) @binding(12) var<storage, read_write> c21: array<f32>;
+fn wr_c2(i: u32, v: f32) { if (member == 1u) { c21[i] = v; } else { c2[i] = v; } }
+// #else
+fn wr_c2(i: u32, v: f32) { c2[i] = v; }
+// #endif
+// Job 1 (the data gradient) reads B = W from the bias binding and stores to c2.
+fn ld_b(i: u32) -> f32 { if (job == 1u) { return ld_bias(i); } return rd_b(i); }
+fn st_c(i: u32, v: f32) { if (job == 1u) { wr_c2(i, v); } else { wr_c(i, v); } }
+
+// Select this workgroup's job from its linear index along x: sets p and job, returns the
+// job-local tile coordinates.
+fn pick_job(wx: u32) -> vec2<u32> {
+    if (wx < pu.split.x) {
+        job = 0u;
+        p = pu.j0;
+        return vec2<u32>(wx % pu.split.y, wx / pu.split.y);
+    }
+    job = 1u;
+    p = pu.j1;
+    let t = wx - pu.split.x;
+    return vec2<u32>(t % pu.split.z, t / pu.split.z);
+}
+
+// The k extent of this workgroup's job, from uniform values only (it bounds a loop with barriers).
+fn k_of(wx: u32) -> u32 {
+    return select(pu.j1.k, pu.j0.k, wx < pu.split.x);
+}
+// #else
+fn ld_b(i: u32) -> f32 { return rd_b(i); }
+fn st_c(i: u32, v: f32) { wr_c(i, v); }
+fn pick_job(wx: u32) -> vec2<u32> { return vec2<u32>(0u, 0u); }
+fn k_of(wx: u32) -> u32 { return p.k; }
+// #endif
+
+fn a_kc() -> bool {
+    if (A_KC == 2u) {
+        return (p.flags & 16u) != 0u;
+    }
+    return A_KC == 1u;
+}
+
+fn b_kc() -> bool {
+    if (B_KC == 2u) {
+        return (p.flags & 32u) != 0u;
+    }
+    return B_KC == 1u;
+}
 
 fn activate(x: f32) -> f32 {
     if (ACT == 1u) {
@@ -63,37 +170,74 @@ fn activate(x: f32) -> f32 {
     return x;
 }
 
+// Whether (flag bit 3) column nn is the virtual ones column.
+fn is_ones(nn: u32) -> bool {
+    return (p.flags & 8u) != 0u && nn + 1u == p.n;
+}
+
+// B(nn, kk): the ones column reads 1, everything else the buffer.
+fn load_b(nn: u32, kk: u32) -> f32 {
+    if (is_ones(nn)) {
+        return 1.0;
+    }
+    return ld_b(p.b_off + nn * p.b_sn + kk * p.b_sk);
+}
+
 // The epilogue shared by both kernels: scale, bias, accumulation, activation, store.
 fn finish(mm: u32, nn: u32, dot: f32) {
     var v = p.alpha * dot;
     if ((p.flags & 1u) != 0u) {
-        v = v + bias[p.bias_off + nn];
+        v = v + ld_bias(p.bias_off + nn);
     }
-    let ci = p.c_off + mm * p.c_sm + nn * p.c_sn;
+    var ci = p.c_off + mm * p.c_sm + nn * p.c_sn;
+    if (is_ones(nn)) {
+        ci = p.ones_off + mm;
+    }
     if ((p.flags & 2u) != 0u) {
-        v = v + p.beta * c[ci];
+        v = v + p.beta * ld_c(ci);
     }
     v = activate(v);
     if ((p.flags & 4u) != 0u) {
-        if (!(mask[p.mask_off + mm * p.c_sm + nn * p.c_sn] > 0.0)) { // NaN masks out too
+        if (!(ld_mask(p.mask_off + mm * p.c_sm + nn * p.c_sn) > 0.0)) { // NaN masks out too
             v = 0.0;
         }
     }
-    c[ci] = v;
+    st_c(ci, v);
+}
+
+fn naive_dot(mm: u32, nn: u32) -> f32 {
+    var acc = 0.0;
+    for (var kk = 0u; kk < p.k; kk = kk + 1u) {
+        acc = acc + ld_a(p.a_off + mm * p.a_sm + kk * p.a_sk) * load_b(nn, kk);
+    }
+    return acc;
 }
 
 @compute @workgroup_size(NX, NY)
-fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let nn = gid.x;
-    let mm = gid.y;
+fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
+               @builtin(workgroup_id) wid: vec3<u32>,
+               @builtin(local_invocation_id) lid3: vec3<u32>) {
+    var nn = gid.x;
+    var mm = gid.y;
+    member = gid.z;
+    if (DUAL == 1u) {
+        let t = pick_job(wid.x);
+        nn = t.x * NX + lid3.x;
+        mm = t.y * NY + lid3.y;
+    }
     if (mm >= p.m || nn >= p.n) {
         return;
     }
-    var acc = 0.0;
-    for (var kk = 0u; kk < p.k; kk = kk + 1u) {
-        acc = acc + a[p.a_off + mm * p.a_sm + kk * p.a_sk] * b[p.b_off + nn * p.b_sn + kk * p.b_sk];
+    if (SUM == 1u) {
+        member = 0u;
+        let acc0 = naive_dot(mm, nn);
+        member = 1u;
+        let acc1 = naive_dot(mm, nn);
+        member = 0u;
+        finish(mm, nn, acc0 + acc1);
+        return;
     }
-    finish(mm, nn, acc);
+    finish(mm, nn, naive_dot(mm, nn));
 }
 
 var<workgroup> a_tile: array<f32, BK * BM>; // [kk][mm]
@@ -103,8 +247,14 @@ var<workgroup> b_tile: array<f32, BK * BN>; // [kk][nn]
 fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_id) lid3: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
-    let m0 = wid.y * BM;
-    let n0 = wid.x * BN;
+    var m0 = wid.y * BM;
+    var n0 = wid.x * BN;
+    member = wid.z;
+    if (DUAL == 1u) {
+        let t = pick_job(wid.x);
+        n0 = t.x * BN;
+        m0 = t.y * BM;
+    }
     let tx = lid3.x;
     let ty = lid3.y;
     var acc: array<f32, TM * TN>;
@@ -113,31 +263,31 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     }
     var a_reg: array<f32, TM>;
     var b_reg: array<f32, TN>;
-    let num_k_tiles = (p.k + BK - 1u) / BK;
+    let num_k_tiles = (k_of(wid.x) + BK - 1u) / BK;
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
         let k0 = t * BK;
         // Stage A(m0.., k0..) and B(n0.., k0..) (zero outside the matrices).
         for (var e = lid; e < BM * BK; e = e + NT) {
             var mm: u32;
             var kk: u32;
-            if (A_KC == 1u) { mm = e / BK; kk = e % BK; } else { kk = e / BM; mm = e % BM; }
+            if (a_kc()) { mm = e / BK; kk = e % BK; } else { kk = e / BM; mm = e % BM; }
             let gm = m0 + mm;
             let gk = k0 + kk;
             var v = 0.0;
             if (gm < p.m && gk < p.k) {
-                v = a[p.a_off + gm * p.a_sm + gk * p.a_sk];
+                v = ld_a(p.a_off + gm * p.a_sm + gk * p.a_sk);
             }
             a_tile[kk * BM + mm] = v;
         }
         for (var e = lid; e < BN * BK; e = e + NT) {
             var nn: u32;
             var kk: u32;
-            if (B_KC == 1u) { nn = e / BK; kk = e % BK; } else { kk = e / BN; nn = e % BN; }
+            if (b_kc()) { nn = e / BK; kk = e % BK; } else { kk = e / BN; nn = e % BN; }
             let gn = n0 + nn;
             let gk = k0 + kk;
             var v = 0.0;
             if (gn < p.n && gk < p.k) {
-                v = b[p.b_off + gn * p.b_sn + gk * p.b_sk];
+                v = load_b(gn, gk);
             }
             b_tile[kk * BN + nn] = v;
         }

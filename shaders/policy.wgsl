@@ -3,6 +3,7 @@
 // tanh and softplus from math.wgsl (driver-independent, a few ulp).
 
 // #include "math.wgsl"
+// #include "rng.wgsl"
 
 const WG: u32 = 64u; // @spec workgroup size
 const LOG_STD_MIN: f32 = -20.0;
@@ -15,6 +16,13 @@ struct PolicyParams {
     na: u32,
     _pad0: u32,
     _pad1: u32,
+    // sample_into only: the noise draw and where a also goes
+    seed: vec2<u32>,
+    stream: vec2<u32>,
+    step: u32,
+    elem_offset: u32,
+    sa_stride: u32,
+    sa_off: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: PolicyParams;
@@ -25,6 +33,8 @@ struct PolicyParams {
 @group(0) @binding(5) var<storage, read> g_logp: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out_a: array<f32>;    // sample: a; backward: d_head
 @group(0) @binding(7) var<storage, read_write> out_logp: array<f32>; // sample: logp
+@group(0) @binding(8) var<storage, read_write> out_eps: array<f32>;  // sample_into: ε
+@group(0) @binding(9) var<storage, read_write> out_sa: array<f32>;   // sample_into: a into concat(s, a)
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.x + wid.y * nwg.x) * WG + lid;
@@ -74,3 +84,33 @@ fn tanh_gaussian_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wo
     }
     out_a[r * 2u * na + na + j] = dr;
 }
+
+// The sample of a gradient step in one dispatch, one invocation per row: ε_j is draw_normal's
+// element g = elem_offset + r·A + j (rng_fill.wgsl, same code), stored to out_eps; then exactly
+// tanh_gaussian_sample; a also stored to out_sa[r·sa_stride + sa_off + j].
+@compute @workgroup_size(WG)
+fn sample_into(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let r = linear_id(wid, nwg, lid);
+    if (r >= p.rows) {
+        return;
+    }
+    let na = p.na;
+    var lp = 0.0;
+    for (var j = 0u; j < na; j = j + 1u) {
+        let g = p.elem_offset + r * na + j;
+        let w = rng_block(p.seed, p.stream, vec2<u32>(g >> 2u, p.step));
+        let q = (g >> 1u) & 1u;
+        let z = rng_normal_pair(w[2u * q], w[2u * q + 1u]);
+        let e = select(z.y, z.x, (g & 1u) == 0u);
+        out_eps[r * na + j] = e;
+        let ls = clamp(head[r * 2u * na + na + j], LOG_STD_MIN, LOG_STD_MAX);
+        let u = head[r * 2u * na + j] + m_exp(ls) * e;
+        let a = m_tanh(u);
+        out_a[r * na + j] = a;
+        out_sa[r * p.sa_stride + p.sa_off + j] = a;
+        lp = lp + ((((-0.5 * e) * e - ls) - HALF_LN_2PI) - 2.0 * ((LN_2 - u) - m_softplus(-2.0 * u)));
+    }
+    out_logp[r] = lp;
+}
+

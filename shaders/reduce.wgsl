@@ -27,6 +27,7 @@ struct RedParams {
 @group(0) @binding(6) var<storage, read_write> out1: array<f32>;
 @group(0) @binding(7) var<storage, read_write> out2: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out3: array<f32>;
+@group(0) @binding(9) var<storage, read> in4: array<f32>;
 
 var<workgroup> partial: array<f32, WG>;
 
@@ -125,3 +126,82 @@ fn col_sum(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     out0[p.off + c] = s;
 }
+
+// Two half_mse_grads of one target in one dispatch (the twin critics), each exactly as
+// half_mse_grad: e = pred_m − target; grad_m = e / n; metrics[slot_m] = ½·(Σe² / n).
+// pred₀ = in0, target = in1, pred₁ = in2; grad₀ = out0, metrics = out1, grad₁ = out2;
+// slot₀ = p.slot, slot₁ = p.cols.
+@compute @workgroup_size(WG)
+fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
+    let nf = f32(p.n);
+    var s0 = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        let e = in0[i] - in1[i];
+        s0 = s0 + e * e;
+        out0[i] = e / nf;
+    }
+    let t0 = tree_sum(lid, s0);
+    if (lid == 0u) {
+        out1[p.slot] = 0.5 * (t0 / nf);
+    }
+    workgroupBarrier();
+    var s1 = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        let e = in2[i] - in1[i];
+        s1 = s1 + e * e;
+        out2[i] = e / nf;
+    }
+    let t1 = tree_sum(lid, s1);
+    if (lid == 0u) {
+        out1[p.cols] = 0.5 * (t1 / nf);
+    }
+}
+
+// Up to three means of one length in one dispatch, each exactly as `mean`:
+// out0[slot_m] = (Σ in_m[..n]) / n for m < f0 (the count); slots p.slot, p.cols, p.off.
+@compute @workgroup_size(WG)
+fn mean3(@builtin(local_invocation_index) lid: u32) {
+    let count = u32(p.f0);
+    for (var m = 0u; m < 3u; m = m + 1u) {
+        if (m < count) {
+            var s = 0.0;
+            for (var i = lid; i < p.n; i = i + WG) {
+                if (m == 0u) {
+                    s = s + in0[i];
+                } else if (m == 1u) {
+                    s = s + in1[i];
+                } else {
+                    s = s + in2[i];
+                }
+            }
+            let total = tree_sum(lid, s);
+            if (lid == 0u) {
+                let slot = select(select(p.off, p.cols, m == 1u), p.slot, m == 0u);
+                out0[slot] = total / f32(p.n);
+            }
+            workgroupBarrier();
+        }
+    }
+}
+
+// The SAC-v1 value loss in one dispatch, exactly soft_value_target then half_mse_grad:
+// t = min(q1, q2) − α·logp → out0 (the target); e = pred − t; grad (out1) = e / n;
+// metrics (out2)[slot] = ½·(Σe² / n). pred = in0, q1 = in1, q2 = in2, logp = in3, α = in4[0].
+@compute @workgroup_size(WG)
+fn value_loss_grad(@builtin(local_invocation_index) lid: u32) {
+    let nf = f32(p.n);
+    let al = in4[0];
+    var s = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        let t = min(in1[i], in2[i]) - al * in3[i];
+        out0[i] = t;
+        let e = in0[i] - t;
+        s = s + e * e;
+        out1[i] = e / nf;
+    }
+    let total = tree_sum(lid, s);
+    if (lid == 0u) {
+        out2[p.slot] = 0.5 * (total / nf);
+    }
+}
+

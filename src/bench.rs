@@ -76,15 +76,30 @@ pub fn bench_env(pool: &mut EnvPool, steps: usize) -> Result<EnvBench> {
     })
 }
 
+/// One `bench-update` measurement.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct UpdateBench {
+    /// Gradient steps per second (wall clock, recorded work completed).
+    pub steps_per_s: f64,
+    /// Host time spent recording (inside `Learner::update`) per step, in µs.
+    pub host_us_per_step: f64,
+    /// Device dispatches per gradient step (GPU backends).
+    pub dispatches_per_step: Option<f64>,
+    /// Per-kernel device time per step, `(kernel, dispatches per step, µs per step)`, largest
+    /// first, when the backend profiles (`ASAC_PROFILE=1` on wgpu; timings then include the
+    /// profiler's stalls, so `steps_per_s` is not the unprofiled rate).
+    pub profile: Option<Vec<(String, f64, f64)>>,
+}
+
 /// Gradient steps/s of one learner configuration on random replay data (`obs_dim`, `act_dim`),
-/// after `warmup` untimed steps; `steps` timed steps in chunks of `chunk` per `update` call.
+/// after 5 untimed steps; `steps` timed steps in chunks of 50 per `update` call.
 pub fn bench_update<B: crate::backend::Backend>(
     backend: B,
     cfg: crate::learner::LearnerConfig,
     obs_dim: usize,
     act_dim: usize,
     steps: usize,
-) -> Result<f64> {
+) -> Result<UpdateBench> {
     let mut cfg = cfg;
     cfg.replay_capacity = cfg.replay_capacity.min(100_000);
     let mut learner = crate::learner::Learner::new(backend, cfg, obs_dim, act_dim, 0)?;
@@ -96,15 +111,32 @@ pub fn bench_update<B: crate::backend::Backend>(
     let term: Vec<bool> = (0..rows).map(|i| i % 97 == 0).collect();
     replay.push(learner.backend(), &obs, &act, &rew, &next, &term);
     learner.update(&replay, 5);
+    let _ = learner.metrics(); // warm-up done on the device too
     let chunk = 50;
+    let d0 = learner.backend().dispatch_count();
+    learner.backend().profile_reset();
     let t = Instant::now();
+    let mut host = 0.0;
     let mut done = 0;
     while done < steps {
         let k = chunk.min(steps - done);
+        let h = Instant::now();
         learner.update(&replay, k);
+        host += h.elapsed().as_secs_f64();
         done += k;
     }
     let m = learner.metrics(); // forces completion on asynchronous backends
+    let wall = t.elapsed().as_secs_f64();
     anyhow::ensure!(m.q_loss.is_finite(), "bench-update: the loss became non-finite");
-    Ok(done as f64 / t.elapsed().as_secs_f64())
+    let d1 = learner.backend().dispatch_count();
+    let profile = learner
+        .backend()
+        .profile_report()
+        .map(|v| v.into_iter().map(|(k, n, t)| (k, n as f64 / done as f64, t / done as f64)).collect());
+    Ok(UpdateBench {
+        profile,
+        steps_per_s: done as f64 / wall,
+        host_us_per_step: 1e6 * host / done as f64,
+        dispatches_per_step: d0.zip(d1).map(|(a, b)| (b - a) as f64 / done as f64),
+    })
 }

@@ -102,11 +102,8 @@ impl Drop for TmpGuard<'_> {
 }
 
 fn tmp_path(path: &Path) -> Result<(PathBuf, PathBuf)> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| anyhow!("{}: not a file path", path.display()))?
-        .to_string_lossy()
-        .into_owned();
+    let name =
+        path.file_name().ok_or_else(|| anyhow!("{}: not a file path", path.display()))?.to_string_lossy().into_owned();
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -114,15 +111,8 @@ fn tmp_path(path: &Path) -> Result<(PathBuf, PathBuf)> {
     Ok((dir.join(format!(".{name}.tmp")), dir))
 }
 
-fn write_tmp(
-    tmp: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>,
-) -> io::Result<()> {
-    let file = OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(tmp)?;
+fn write_tmp(tmp: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> io::Result<()> {
+    let file = OpenOptions::new().write(true).create(true).truncate(true).open(tmp)?;
     let mut w = BufWriter::with_capacity(1 << 20, file);
     write(&mut w)?;
     let file = w.into_inner().map_err(|e| e.into_error())?;
@@ -139,20 +129,11 @@ fn sync_dir(dir: &Path) {
 /// Writes `path` atomically (see the module docs): `write` fills a temporary file, which
 /// replaces `path` only once it is complete and on disk. If `write` fails (or panics) the
 /// temporary file is removed and `path` is untouched.
-pub fn atomic_write(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>,
-) -> Result<()> {
+pub fn atomic_write(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> Result<()> {
     let (tmp, dir) = tmp_path(path)?;
     let mut guard = TmpGuard(&tmp, false);
     write_tmp(&tmp, write).map_err(|e| anyhow!("writing {}: {e}", path.display()))?;
-    fs::rename(&tmp, path).map_err(|e| {
-        anyhow!(
-            "writing {}: rename from {}: {e}",
-            path.display(),
-            tmp.display()
-        )
-    })?;
+    fs::rename(&tmp, path).map_err(|e| anyhow!("writing {}: rename from {}: {e}", path.display(), tmp.display()))?;
     guard.1 = true;
     sync_dir(&dir);
     Ok(())
@@ -160,10 +141,7 @@ pub fn atomic_write(
 
 /// Like [`atomic_write`], but fails with `AlreadyExists` in the error chain (and writes
 /// nothing) when `path` exists, also against a concurrent writer (hard link, no clobber).
-pub fn atomic_write_new(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>,
-) -> Result<()> {
+pub fn atomic_write_new(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> Result<()> {
     if path.exists() {
         bail!("{} already exists", path.display());
     }
@@ -206,16 +184,15 @@ pub fn f64_value(x: f64) -> Value {
 }
 
 fn at<'a>(meta: &'a Value, pointer: &str) -> Result<&'a Value> {
-    meta.pointer(pointer)
-        .ok_or_else(|| anyhow!("metadata has no value at {pointer:?}"))
+    meta.pointer(pointer).ok_or_else(|| anyhow!("metadata has no value at {pointer:?}"))
 }
 
 fn as_u64(v: &Value, pointer: &str) -> Result<u64> {
     match v {
         Value::Number(n) if n.as_u64().is_some() => Ok(n.as_u64().unwrap()),
-        Value::String(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => s
-            .parse()
-            .map_err(|_| anyhow!("metadata value at {pointer:?} ({s:?}) overflows u64")),
+        Value::String(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => {
+            s.parse().map_err(|_| anyhow!("metadata value at {pointer:?} ({s:?}) overflows u64"))
+        }
         other => {
             bail!("metadata value at {pointer:?} is {other}, not a u64 (integer or decimal string)")
         }
@@ -239,12 +216,8 @@ pub fn meta_u64s(meta: &Value, pointer: &str) -> Result<Vec<u64>> {
 /// The `f64` at `pointer`: a string written by [`f64_value`] (exact) or a JSON number.
 pub fn meta_f64(meta: &Value, pointer: &str) -> Result<f64> {
     match at(meta, pointer)? {
-        Value::String(s) => s
-            .parse()
-            .map_err(|_| anyhow!("metadata value at {pointer:?} ({s:?}) is not a number")),
-        Value::Number(n) => n
-            .as_f64()
-            .ok_or_else(|| anyhow!("metadata value at {pointer:?} is not an f64")),
+        Value::String(s) => s.parse().map_err(|_| anyhow!("metadata value at {pointer:?} ({s:?}) is not a number")),
+        Value::Number(n) => n.as_f64().ok_or_else(|| anyhow!("metadata value at {pointer:?} is not an f64")),
         other => bail!("metadata value at {pointer:?} is {other}, not an f64"),
     }
 }
@@ -328,11 +301,7 @@ pub fn save_file(path: &Path, tensors: &[TensorRef<'_>], meta: &Value) -> Result
     sorted.sort_by(|a, b| a.0.cmp(b.0));
     for w in sorted.windows(2) {
         if w[0].0 == w[1].0 {
-            bail!(
-                "checkpoint {}: tensor name '{}' given twice",
-                path.display(),
-                w[0].0
-            );
+            bail!("checkpoint {}: tensor name '{}' given twice", path.display(), w[0].0);
         }
     }
     for &(name, shape, data) in &sorted {
@@ -341,11 +310,7 @@ pub fn save_file(path: &Path, tensors: &[TensorRef<'_>], meta: &Value) -> Result
         }
         let n = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
         if n != Some(data.len()) {
-            bail!(
-                "checkpoint {}: tensor '{name}' has shape {shape:?} but {} values",
-                path.display(),
-                data.len()
-            );
+            bail!("checkpoint {}: tensor '{name}' has shape {shape:?} but {} values", path.display(), data.len());
         }
     }
     let mut info = HashMap::new();
@@ -353,9 +318,7 @@ pub fn save_file(path: &Path, tensors: &[TensorRef<'_>], meta: &Value) -> Result
     info.insert(KEY_VERSION.to_string(), FORMAT_VERSION.to_string());
     info.insert(KEY_META.to_string(), serde_json::to_string(meta)?);
     info.insert(KEY_SHA.to_string(), tensor_digest(sorted.iter().copied()));
-    let views = sorted
-        .iter()
-        .map(|&(name, shape, data)| (name, F32View { shape, data }));
+    let views = sorted.iter().map(|&(name, shape, data)| (name, F32View { shape, data }));
     let bytes = safetensors::serialize(views, Some(info))
         .map_err(|e| anyhow!("checkpoint {}: cannot serialize: {e}", path.display()))?;
     atomic_write(path, |w| w.write_all(&bytes))
@@ -381,10 +344,9 @@ pub fn load_file(path: &Path) -> Result<Checkpoint> {
         }
         Err(e) => bail!("{p}: cannot read checkpoint: {e}"),
     };
-    let (_, header) = SafeTensors::read_metadata(&bytes)
-        .map_err(|e| anyhow!("{p}: not a valid safetensors file ({e})"))?;
-    let st = SafeTensors::deserialize(&bytes)
-        .map_err(|e| anyhow!("{p}: not a valid safetensors file ({e})"))?;
+    let (_, header) =
+        SafeTensors::read_metadata(&bytes).map_err(|e| anyhow!("{p}: not a valid safetensors file ({e})"))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| anyhow!("{p}: not a valid safetensors file ({e})"))?;
     let empty = HashMap::new();
     let md = header.metadata().as_ref().unwrap_or(&empty);
     match md.get(KEY_FORMAT) {
@@ -399,56 +361,30 @@ pub fn load_file(path: &Path) -> Result<Checkpoint> {
         }
         _ => bail!("{p}: missing or malformed {KEY_VERSION} metadata"),
     }
-    let meta_text = md
-        .get(KEY_META)
-        .ok_or_else(|| anyhow!("{p}: no {KEY_META} metadata"))?;
-    let meta: Value = serde_json::from_str(meta_text)
-        .map_err(|e| anyhow!("{p}: {KEY_META} metadata is not valid JSON ({e})"))?;
+    let meta_text = md.get(KEY_META).ok_or_else(|| anyhow!("{p}: no {KEY_META} metadata"))?;
+    let meta: Value =
+        serde_json::from_str(meta_text).map_err(|e| anyhow!("{p}: {KEY_META} metadata is not valid JSON ({e})"))?;
     let mut tensors = Vec::with_capacity(st.len());
     for (name, view) in st.iter() {
         if view.dtype() != Dtype::F32 {
-            bail!(
-                "{p}: tensor '{name}' has dtype {:?}, expected F32",
-                view.dtype()
-            );
+            bail!("{p}: tensor '{name}' has dtype {:?}, expected F32", view.dtype());
         }
-        let data = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-            .collect();
-        tensors.push(Tensor {
-            name: name.to_string(),
-            shape: view.shape().to_vec(),
-            data,
-        });
+        let data = view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+        tensors.push(Tensor { name: name.to_string(), shape: view.shape().to_vec(), data });
     }
     tensors.sort_by(|a, b| a.name.cmp(&b.name));
-    let want = md
-        .get(KEY_SHA)
-        .ok_or_else(|| anyhow!("{p}: no {KEY_SHA} metadata"))?;
-    let got = tensor_digest(
-        tensors
-            .iter()
-            .map(|t| (t.name.as_str(), t.shape.as_slice(), t.data.as_slice())),
-    );
+    let want = md.get(KEY_SHA).ok_or_else(|| anyhow!("{p}: no {KEY_SHA} metadata"))?;
+    let got = tensor_digest(tensors.iter().map(|t| (t.name.as_str(), t.shape.as_slice(), t.data.as_slice())));
     if &got != want {
         bail!("{p}: tensor data does not match its SHA-256 (file corrupted)");
     }
-    Ok(Checkpoint {
-        path: path.to_path_buf(),
-        tensors,
-        meta,
-    })
+    Ok(Checkpoint { path: path.to_path_buf(), tensors, meta })
 }
 
 impl Checkpoint {
     /// The tensor called `name`, if present.
     pub fn get(&self, name: &str) -> Option<&Tensor> {
-        self.tensors
-            .binary_search_by(|t| t.name.as_str().cmp(name))
-            .ok()
-            .map(|i| &self.tensors[i])
+        self.tensors.binary_search_by(|t| t.name.as_str().cmp(name)).ok().map(|i| &self.tensors[i])
     }
 
     /// Names of all tensors, sorted.
@@ -459,27 +395,15 @@ impl Checkpoint {
     fn missing(&self, name: &str) -> anyhow::Error {
         let names = self.names();
         let shown: Vec<&str> = names.iter().take(8).copied().collect();
-        let more = if names.len() > 8 {
-            format!(", ... ({} in all)", names.len())
-        } else {
-            String::new()
-        };
-        anyhow!(
-            "{}: no tensor '{name}' (it has: {}{more})",
-            self.path.display(),
-            shown.join(", ")
-        )
+        let more = if names.len() > 8 { format!(", ... ({} in all)", names.len()) } else { String::new() };
+        anyhow!("{}: no tensor '{name}' (it has: {}{more})", self.path.display(), shown.join(", "))
     }
 
     /// The data of tensor `name`, checking that its shape is `shape`.
     pub fn tensor(&self, name: &str, shape: &[usize]) -> Result<&[f32]> {
         let t = self.get(name).ok_or_else(|| self.missing(name))?;
         if t.shape != shape {
-            bail!(
-                "{}: tensor '{name}' has shape {:?}, expected {shape:?}",
-                self.path.display(),
-                t.shape
-            );
+            bail!("{}: tensor '{name}' has shape {:?}, expected {shape:?}", self.path.display(), t.shape);
         }
         Ok(&t.data)
     }
@@ -488,12 +412,7 @@ impl Checkpoint {
     pub fn copy_into(&self, name: &str, shape: &[usize], out: &mut [f32]) -> Result<()> {
         let d = self.tensor(name, shape)?;
         if d.len() != out.len() {
-            bail!(
-                "{}: tensor '{name}' has {} values, the destination {}",
-                self.path.display(),
-                d.len(),
-                out.len()
-            );
+            bail!("{}: tensor '{name}' has {} values, the destination {}", self.path.display(), d.len(), out.len());
         }
         out.copy_from_slice(d);
         Ok(())
@@ -504,16 +423,8 @@ impl Checkpoint {
         let mut want: Vec<&str> = names.to_vec();
         want.sort_unstable();
         let have = self.names();
-        let missing: Vec<&str> = want
-            .iter()
-            .filter(|n| self.get(n).is_none())
-            .copied()
-            .collect();
-        let extra: Vec<&str> = have
-            .iter()
-            .filter(|n| want.binary_search(n).is_err())
-            .copied()
-            .collect();
+        let missing: Vec<&str> = want.iter().filter(|n| self.get(n).is_none()).copied().collect();
+        let extra: Vec<&str> = have.iter().filter(|n| want.binary_search(n).is_err()).copied().collect();
         if !missing.is_empty() || !extra.is_empty() {
             bail!(
                 "{}: tensors do not match this model (missing: [{}]; unexpected: [{}])",
@@ -608,32 +519,16 @@ impl ReplayData {
 
 /// Exact length of a `replay.bin` with these dimensions, or None on overflow.
 pub fn replay_file_len(obs_dim: usize, act_dim: usize, size: u64) -> Option<u64> {
-    let row = (obs_dim as u64)
-        .checked_mul(2)?
-        .checked_add(act_dim as u64)?
-        .checked_add(2)?
-        .checked_mul(4)?;
-    row.checked_mul(size)?
-        .checked_add((REPLAY_HEADER_LEN + 32) as u64)
+    let row = (obs_dim as u64).checked_mul(2)?.checked_add(act_dim as u64)?.checked_add(2)?.checked_mul(4)?;
+    row.checked_mul(size)?.checked_add((REPLAY_HEADER_LEN + 32) as u64)
 }
 
-fn replay_rows<'a>(
-    p: &str,
-    name: &str,
-    a: &'a [f32],
-    dim: usize,
-    r: &ReplayRef<'_>,
-) -> Result<&'a [f32]> {
+fn replay_rows<'a>(p: &str, name: &str, a: &'a [f32], dim: usize, r: &ReplayRef<'_>) -> Result<&'a [f32]> {
     let size = usize::try_from(r.size).map_err(|_| anyhow!("replay {p}: size overflows usize"))?;
     let cap = usize::try_from(r.capacity).ok();
-    let n = size
-        .checked_mul(dim)
-        .ok_or_else(|| anyhow!("replay {p}: size × {name} width overflows"))?;
+    let n = size.checked_mul(dim).ok_or_else(|| anyhow!("replay {p}: size × {name} width overflows"))?;
     if a.len() != n && Some(a.len()) != cap.and_then(|c| c.checked_mul(dim)) {
-        bail!(
-            "replay {p}: {name} has {} values; expected size × {dim} = {n} or capacity × {dim}",
-            a.len()
-        );
+        bail!("replay {p}: {name} has {} values; expected size × {dim} = {n} or capacity × {dim}", a.len());
     }
     Ok(&a[..n])
 }
@@ -689,10 +584,7 @@ pub fn write_replay_file(path: &Path, r: &ReplayRef<'_>) -> Result<()> {
     let next_obs = replay_rows(&ps, "next_obs", r.next_obs, o, r)?;
     let done = replay_rows(&ps, "done", r.done, 1, r)?;
     atomic_write(path, |w| {
-        let mut h = HashWriter {
-            inner: w,
-            hasher: Sha256::new(),
-        };
+        let mut h = HashWriter { inner: w, hasher: Sha256::new() };
         h.put(&REPLAY_MAGIC)?;
         h.put(&REPLAY_VERSION.to_le_bytes())?;
         h.put(&(o as u32).to_le_bytes())?;
@@ -727,14 +619,10 @@ pub fn read_replay_file(path: &Path) -> Result<ReplayData> {
     let file_len = file.metadata().with_context(|| format!("{p}: stat"))?.len();
     let mut rd = BufReader::with_capacity(1 << 20, file);
     let mut hdr = [0u8; REPLAY_HEADER_LEN];
-    rd.read_exact(&mut hdr).map_err(|_| {
-        anyhow!("{p}: not a replay file (shorter than the {REPLAY_HEADER_LEN}-byte header)")
-    })?;
+    rd.read_exact(&mut hdr)
+        .map_err(|_| anyhow!("{p}: not a replay file (shorter than the {REPLAY_HEADER_LEN}-byte header)"))?;
     if hdr[..8] != REPLAY_MAGIC {
-        bail!(
-            "{p}: not a replay file (bad magic {:?})",
-            String::from_utf8_lossy(&hdr[..8])
-        );
+        bail!("{p}: not a replay file (bad magic {:?})", String::from_utf8_lossy(&hdr[..8]));
     }
     let u32_at = |i: usize| u32::from_le_bytes(hdr[i..i + 4].try_into().unwrap());
     let u64_at = |i: usize| u64::from_le_bytes(hdr[i..i + 8].try_into().unwrap());
@@ -749,12 +637,10 @@ pub fn read_replay_file(path: &Path) -> Result<ReplayData> {
             "{p}: malformed replay header (obs_dim {o}, act_dim {a}, flags {flags}, capacity {capacity}, size {size}, cursor {cursor})"
         );
     }
-    let want_len = replay_file_len(o, a, size)
-        .ok_or_else(|| anyhow!("{p}: malformed replay header (size overflows)"))?;
+    let want_len =
+        replay_file_len(o, a, size).ok_or_else(|| anyhow!("{p}: malformed replay header (size overflows)"))?;
     if file_len != want_len {
-        bail!(
-            "{p}: file is {file_len} bytes, its header implies {want_len} (truncated or corrupt)"
-        );
+        bail!("{p}: file is {file_len} bytes, its header implies {want_len} (truncated or corrupt)");
     }
     let size_us = usize::try_from(size)?;
     let mut hasher = Sha256::new();
@@ -765,14 +651,9 @@ pub fn read_replay_file(path: &Path) -> Result<ReplayData> {
         let mut left = n * 4;
         while left > 0 {
             let k = left.min(buf.len());
-            rd.read_exact(&mut buf[..k])
-                .map_err(|e| anyhow!("{p}: read failed: {e}"))?;
+            rd.read_exact(&mut buf[..k]).map_err(|e| anyhow!("{p}: read failed: {e}"))?;
             hasher.update(&buf[..k]);
-            out.extend(
-                buf[..k]
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes(c.try_into().unwrap())),
-            );
+            out.extend(buf[..k].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())));
             left -= k;
         }
         Ok(out)
@@ -783,23 +664,11 @@ pub fn read_replay_file(path: &Path) -> Result<ReplayData> {
     let next_obs = read_f32s(size_us * o)?;
     let done = read_f32s(size_us)?;
     let mut digest = [0u8; 32];
-    rd.read_exact(&mut digest)
-        .map_err(|e| anyhow!("{p}: read failed: {e}"))?;
+    rd.read_exact(&mut digest).map_err(|e| anyhow!("{p}: read failed: {e}"))?;
     if hasher.finalize().as_slice() != digest {
         bail!("{p}: contents do not match the SHA-256 trailer (file corrupted)");
     }
-    Ok(ReplayData {
-        obs_dim: o,
-        act_dim: a,
-        capacity,
-        size,
-        cursor,
-        obs,
-        act,
-        rew,
-        next_obs,
-        done,
-    })
+    Ok(ReplayData { obs_dim: o, act_dim: a, capacity, size, cursor, obs, act, rew, next_obs, done })
 }
 
 #[cfg(test)]
@@ -822,28 +691,12 @@ mod tests {
         });
         assert_eq!(meta_u64(&meta, "/a").unwrap(), u64::MAX);
         assert_eq!(meta_u64(&meta, "/b").unwrap(), 12345);
-        assert_eq!(
-            meta_u64s(&meta, "/rng").unwrap(),
-            vec![0, 1 << 63, u64::MAX]
-        );
-        assert_eq!(
-            meta_f64(&meta, "/x").unwrap().to_bits(),
-            (0.1f64 + 0.2).to_bits()
-        );
+        assert_eq!(meta_u64s(&meta, "/rng").unwrap(), vec![0, 1 << 63, u64::MAX]);
+        assert_eq!(meta_f64(&meta, "/x").unwrap().to_bits(), (0.1f64 + 0.2).to_bits());
         assert!(meta_f64(&meta, "/nan").unwrap().is_nan());
-        assert!(
-            meta_u64(&meta, "/bad")
-                .unwrap_err()
-                .to_string()
-                .contains("not a u64")
-        );
+        assert!(meta_u64(&meta, "/bad").unwrap_err().to_string().contains("not a u64"));
         assert!(meta_u64(&meta, "/neg").is_err());
-        assert!(
-            meta_u64(&meta, "/missing")
-                .unwrap_err()
-                .to_string()
-                .contains("no value at")
-        );
+        assert!(meta_u64(&meta, "/missing").unwrap_err().to_string().contains("no value at"));
     }
 
     #[test]

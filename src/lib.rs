@@ -1,12 +1,13 @@
 //! asac-gpu: Soft Actor-Critic and Averaged-SAC on the Gymnasium-v5 MuJoCo tasks.
 //! See ARCHITECTURE.md for the code map and the invariants.
 
-pub mod envs;
-pub mod rng;
-pub mod gpu;
-pub mod checkpoint;
-pub mod metrics;
-pub mod rundir;
+pub mod backend;
 pub mod bench;
-pub mod backend; pub mod learner;
+pub mod checkpoint;
+pub mod envs;
+pub mod gpu;
+pub mod learner;
+pub mod metrics;
+pub mod rng;
+pub mod rundir;
 pub mod train;

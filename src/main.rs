@@ -174,9 +174,10 @@ impl TrainArgs {
             },
         }
         let algo = if l.variant == Variant::V1 { "asac" } else { "sac-v2" };
-        let out = self.out.clone().unwrap_or_else(|| {
-            PathBuf::from(format!("runs/{}-{algo}-k{}-s{}", self.env, self.k, self.seed))
-        });
+        let out = self
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{algo}-k{}-s{}", self.env, self.k, self.seed)));
         let cfg = TrainConfig {
             env: self.env.clone(),
             num_envs: self.num_envs,
@@ -243,6 +244,10 @@ enum Cmd {
         /// Timed gradient steps per configuration.
         #[arg(long, default_value_t = 500)]
         steps: usize,
+        /// wgpu: record the simple unfused dispatch chains (tiled GEMMs, tree reductions, no
+        /// fused ops) instead of the fused kernels — the before/after of benches/NOTES.md.
+        #[arg(long)]
+        unfused: bool,
     },
     /// List the tasks: id, observation and action dims, dt, action bounds.
     Envs(AssetsArg),
@@ -299,13 +304,16 @@ fn resolve_backend(choice: BackendChoice, adapter: Option<&str>) -> Resolved {
 /// Run `$body` with `$b` bound to the backend `--backend` selects.
 macro_rules! with_backend {
     ($choice:expr, $adapter:expr, |$b:ident| $body:expr) => {
+        with_backend!($choice, $adapter, WgpuOptions::default(), |$b| $body)
+    };
+    ($choice:expr, $adapter:expr, $wopts:expr, |$b:ident| $body:expr) => {
         match resolve_backend($choice, $adapter) {
             Resolved::Cpu => {
                 let $b = CpuBackend::new();
                 $body
             }
             Resolved::Wgpu(opts) => {
-                let $b = WgpuBackend::open(&opts, WgpuOptions::default()).map_err(anyhow::Error::from)?;
+                let $b = WgpuBackend::open(&opts, $wopts).map_err(anyhow::Error::from)?;
                 eprintln!("backend: {}", $b.name());
                 $body
             }
@@ -340,9 +348,9 @@ fn train(args: TrainArgs, m: &ArgMatches) -> Result<()> {
         };
         return with_backend!(choice, adapter.as_deref(), |b| {
             let mut t = Trainer::resume(b, dir, total, &assets)?;
-        if args.threads.is_some() {
-            eprintln!("note: --threads does not change results; the saved value is kept in config.json");
-        }
+            if args.threads.is_some() {
+                eprintln!("note: --threads does not change results; the saved value is kept in config.json");
+            }
             eprintln!("resuming {} at env step {}", dir.display(), t.env_steps());
             drive(&mut t)
         });
@@ -380,6 +388,8 @@ fn drive<B: Backend>(t: &mut Trainer<B>) -> Result<()> {
     });
     bar.finish();
     r?;
+    eprintln!("{}", t.time_split());
+    eprintln!("{}", t.status_line());
     if let Some((m, s)) = t.last_eval() {
         println!("final eval return {m:.2} ± {s:.2} at env step {} ({})", t.env_steps(), t.run_dir().display());
     }
@@ -391,7 +401,8 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
         Cmd::Train(args) => train(args, m.subcommand_matches("train").expect("train matches")),
         Cmd::Eval { checkpoint, episodes, assets } => {
             let assets = Assets::resolve(assets.assets.as_deref())?;
-            let (mean, std, n) = asac_gpu::train::eval::evaluate_checkpoint(CpuBackend::new(), &checkpoint, episodes, &assets)?;
+            let (mean, std, n) =
+                asac_gpu::train::eval::evaluate_checkpoint(CpuBackend::new(), &checkpoint, episodes, &assets)?;
             println!("{}: eval return {mean:.2} ± {std:.2} over {n} episodes", checkpoint.display());
             Ok(())
         }
@@ -413,7 +424,7 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
             }
             Ok(())
         }
-        Cmd::BenchUpdate { backend, adapter, batch_size, hidden, k, algo, obs_dim, act_dim, steps } => {
+        Cmd::BenchUpdate { backend, adapter, batch_size, hidden, k, algo, obs_dim, act_dim, steps, unfused } => {
             for &kk in &k {
                 let mut cfg = match algo {
                     Algo::Asac => LearnerConfig::default(),
@@ -424,13 +435,26 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                 cfg.hidden = hidden.clone();
                 // Fill the ring right away so every step averages K sets.
                 cfg.snapshot_interval = 1;
-                let (name, sps) = with_backend!(backend, adapter.as_deref(), |b| {
+                let wopts = WgpuOptions { fuse: !unfused, ..WgpuOptions::default() };
+                let (name, r) = with_backend!(backend, adapter.as_deref(), wopts, |b| {
                     let name = b.name();
                     (name, asac_gpu::bench::bench_update(b, cfg, obs_dim, act_dim, steps)?)
                 });
+                let disp = r.dispatches_per_step.map_or(String::new(), |d| format!(", {d:.1} dispatches/step"));
                 println!(
-                    "bench-update {name}: {algo:?} batch {batch_size} hidden {hidden:?} K={kk}: {sps:.1} gradient steps/s"
+                    "bench-update {name}: {algo:?} batch {batch_size} hidden {hidden:?} K={kk}{}: {:.1} gradient steps/s \
+                     (host {:.1} µs/step{disp})",
+                    if unfused { " unfused" } else { "" },
+                    r.steps_per_s,
+                    r.host_us_per_step
                 );
+                if let Some(prof) = &r.profile {
+                    let total: f64 = prof.iter().map(|p| p.2).sum();
+                    println!("  device time per step (ASAC_PROFILE=1): {total:.1} µs over {} kernel kinds", prof.len());
+                    for (k, n, t) in prof {
+                        println!("  {t:9.2} µs {:5.1}%  {n:5.2}×  {k}", 100.0 * t / total);
+                    }
+                }
             }
             Ok(())
         }

@@ -28,14 +28,7 @@ pub const CONFIG_FILE: &str = "config.json";
 /// The run files present in `path` (empty when it holds no run or does not exist).
 pub fn run_files(path: &Path) -> Vec<String> {
     let mut found = Vec::new();
-    for f in [
-        CONFIG_FILE,
-        CHECKPOINT_FILE,
-        REPLAY_FILE,
-        SCALARS_CSV,
-        SCALARS_JSONL,
-        PERF_CSV,
-    ] {
+    for f in [CONFIG_FILE, CHECKPOINT_FILE, REPLAY_FILE, SCALARS_CSV, SCALARS_JSONL, PERF_CSV] {
         if path.join(f).exists() {
             found.push(f.to_string());
         }
@@ -71,10 +64,7 @@ impl RunDir {
     pub fn create(path: impl AsRef<Path>, config: &Value) -> Result<Self> {
         let path = path.as_ref();
         if path.exists() && !path.is_dir() {
-            bail!(
-                "run directory {} exists and is not a directory",
-                path.display()
-            );
+            bail!("run directory {} exists and is not a directory", path.display());
         }
         let found = run_files(path);
         if !found.is_empty() {
@@ -85,25 +75,17 @@ impl RunDir {
             );
         }
         let text = serde_json::to_string_pretty(config)? + "\n";
-        std::fs::create_dir_all(path)
-            .map_err(|e| anyhow!("cannot create run directory {}: {e}", path.display()))?;
+        std::fs::create_dir_all(path).map_err(|e| anyhow!("cannot create run directory {}: {e}", path.display()))?;
         checkpoint::atomic_write_new(&path.join(CONFIG_FILE), |w| w.write_all(text.as_bytes()))
             .map_err(|e| anyhow!("run directory {}: {e:#}", path.display()))?;
-        Ok(RunDir {
-            path: path.to_path_buf(),
-            config: config.clone(),
-            resumed: false,
-        })
+        Ok(RunDir { path: path.to_path_buf(), config: config.clone(), resumed: false })
     }
 
     /// Opens the existing run in `path`, reading its saved `config.json`.
     pub fn resume(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         if !path.exists() {
-            bail!(
-                "run directory {} does not exist (nothing to resume)",
-                path.display()
-            );
+            bail!("run directory {} does not exist (nothing to resume)", path.display());
         }
         if !path.is_dir() {
             bail!("run directory {} is not a directory", path.display());
@@ -112,36 +94,21 @@ impl RunDir {
         let text = match std::fs::read_to_string(&cfg) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                bail!(
-                    "{} is not a run directory: it has no {CONFIG_FILE}",
-                    path.display()
-                )
+                bail!("{} is not a run directory: it has no {CONFIG_FILE}", path.display())
             }
             Err(e) => bail!("{}: cannot read: {e}", cfg.display()),
         };
-        let config: Value = serde_json::from_str(&text)
-            .map_err(|e| anyhow!("{}: malformed JSON ({e})", cfg.display()))?;
+        let config: Value =
+            serde_json::from_str(&text).map_err(|e| anyhow!("{}: malformed JSON ({e})", cfg.display()))?;
         if !config.is_object() {
-            bail!(
-                "{}: expected a JSON object, found {}",
-                cfg.display(),
-                kind(&config)
-            );
+            bail!("{}: expected a JSON object, found {}", cfg.display(), kind(&config));
         }
-        Ok(RunDir {
-            path: path.to_path_buf(),
-            config,
-            resumed: true,
-        })
+        Ok(RunDir { path: path.to_path_buf(), config, resumed: true })
     }
 
     /// [`RunDir::resume`] when `resume`, else [`RunDir::create`] with `config`.
     pub fn open(path: impl AsRef<Path>, config: &Value, resume: bool) -> Result<Self> {
-        if resume {
-            Self::resume(path)
-        } else {
-            Self::create(path, config)
-        }
+        if resume { Self::resume(path) } else { Self::create(path, config) }
     }
 
     /// The directory.
@@ -253,12 +220,7 @@ pub fn versions(backend: &str) -> Versions {
         asac_gpu: env!("CARGO_PKG_VERSION").to_string(),
         mujoco: mujoco_rs::mujoco_version().to_string(),
         target,
-        profile: if cfg!(debug_assertions) {
-            "debug"
-        } else {
-            "release"
-        }
-        .to_string(),
+        profile: if cfg!(debug_assertions) { "debug" } else { "release" }.to_string(),
         backend: backend.to_string(),
     }
 }

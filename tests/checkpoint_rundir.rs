@@ -11,8 +11,7 @@ use asac_gpu::rundir::{self, CONFIG_FILE, RunDir, Versions};
 use serde_json::json;
 
 fn tmp(tag: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("checkpoint_rundir-{tag}-{}", std::process::id()));
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("checkpoint_rundir-{tag}-{}", std::process::id()));
     let _ = fs::remove_dir_all(&d);
     d
 }
@@ -24,10 +23,7 @@ fn snapshot(d: &Path) -> BTreeMap<String, (u64, SystemTime)> {
         .map(|e| {
             let e = e.unwrap();
             let m = e.metadata().unwrap();
-            (
-                e.file_name().to_string_lossy().into_owned(),
-                (m.len(), m.modified().unwrap()),
-            )
+            (e.file_name().to_string_lossy().into_owned(), (m.len(), m.modified().unwrap()))
         })
         .collect()
 }
@@ -48,15 +44,8 @@ fn create_then_resume_returns_the_saved_config() {
     assert!(!run.is_resumed() && !run.has_checkpoint());
     assert_eq!(run.config(), &cfg);
     let text = fs::read_to_string(d.join(CONFIG_FILE)).unwrap();
-    assert!(
-        text.ends_with("}\n") && text.contains("\n  \"algo\": \"asac\""),
-        "pretty JSON: {text}"
-    );
-    assert_eq!(
-        fs::read_dir(&d).unwrap().count(),
-        1,
-        "only config.json, no temp file"
-    );
+    assert!(text.ends_with("}\n") && text.contains("\n  \"algo\": \"asac\""), "pretty JSON: {text}");
+    assert_eq!(fs::read_dir(&d).unwrap().count(), 1, "only config.json, no temp file");
     let back = RunDir::resume(&d).unwrap();
     assert!(back.is_resumed());
     assert_eq!(back.config(), &cfg);
@@ -76,36 +65,21 @@ fn create_refuses_a_directory_holding_a_run_and_touches_nothing() {
     let d = tmp("refuse");
     RunDir::create(&d, &json!({"seed": 1})).unwrap();
     let before = snapshot(&d);
-    let e = RunDir::create(&d, &json!({"seed": 2}))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("already holds a run (config.json)") && !e.contains('\n'),
-        "{e}"
-    );
-    let e = RunDir::open(&d, &json!({"seed": 2}), false)
-        .unwrap_err()
-        .to_string();
+    let e = RunDir::create(&d, &json!({"seed": 2})).unwrap_err().to_string();
+    assert!(e.contains("already holds a run (config.json)") && !e.contains('\n'), "{e}");
+    let e = RunDir::open(&d, &json!({"seed": 2}), false).unwrap_err().to_string();
     assert!(e.contains("already holds a run"), "{e}");
     assert_eq!(snapshot(&d), before);
     assert_eq!(RunDir::resume(&d).unwrap().config(), &json!({"seed": 1}));
     fs::remove_dir_all(&d).unwrap();
 
     // Any run file counts, not only config.json.
-    for marker in [
-        "checkpoint.safetensors",
-        "replay.bin",
-        "scalars.csv",
-        "events.out.tfevents.1700000000.host",
-    ] {
+    for marker in ["checkpoint.safetensors", "replay.bin", "scalars.csv", "events.out.tfevents.1700000000.host"] {
         fs::create_dir_all(&d).unwrap();
         fs::write(d.join(marker), b"x").unwrap();
         let before = snapshot(&d);
         let e = RunDir::create(&d, &json!({})).unwrap_err().to_string();
-        assert!(
-            e.contains("already holds a run") && e.contains(marker),
-            "{e}"
-        );
+        assert!(e.contains("already holds a run") && e.contains(marker), "{e}");
         assert_eq!(snapshot(&d), before);
         assert!(rundir::is_run(&d));
         fs::remove_dir_all(&d).unwrap();
@@ -126,39 +100,20 @@ fn create_refuses_a_directory_holding_a_run_and_touches_nothing() {
 fn resume_errors_say_what_is_wrong() {
     let d = tmp("resume-err");
     let e = RunDir::resume(&d).unwrap_err().to_string();
-    assert!(
-        e.contains("does not exist") && e.contains(&*d.to_string_lossy()),
-        "{e}"
-    );
+    assert!(e.contains("does not exist") && e.contains(&*d.to_string_lossy()), "{e}");
     fs::create_dir_all(&d).unwrap();
     let e = RunDir::resume(&d).unwrap_err().to_string();
-    assert!(
-        e.contains("is not a run directory: it has no config.json"),
-        "{e}"
-    );
+    assert!(e.contains("is not a run directory: it has no config.json"), "{e}");
     fs::write(d.join(CONFIG_FILE), "{\"seed\": 1,\n").unwrap();
     let e = RunDir::resume(&d).unwrap_err().to_string();
-    assert!(
-        e.contains("config.json: malformed JSON") && e.contains("line 2") && !e.contains('\n'),
-        "{e}"
-    );
+    assert!(e.contains("config.json: malformed JSON") && e.contains("line 2") && !e.contains('\n'), "{e}");
     fs::write(d.join(CONFIG_FILE), "[1, 2]").unwrap();
     let e = RunDir::resume(&d).unwrap_err().to_string();
     assert!(e.contains("expected a JSON object, found an array"), "{e}");
     let file = d.join("file");
     fs::write(&file, b"").unwrap();
-    assert!(
-        RunDir::resume(&file)
-            .unwrap_err()
-            .to_string()
-            .contains("is not a directory")
-    );
-    assert!(
-        RunDir::create(&file, &json!({}))
-            .unwrap_err()
-            .to_string()
-            .contains("is not a directory")
-    );
+    assert!(RunDir::resume(&file).unwrap_err().to_string().contains("is not a directory"));
+    assert!(RunDir::create(&file, &json!({})).unwrap_err().to_string().contains("is not a directory"));
     fs::remove_dir_all(&d).unwrap();
 }
 
@@ -187,12 +142,7 @@ fn train(d: &Path, total: u64, crash_after: Option<u64>) {
         lg.log(step, metrics::GRAD_SPS, step as f64 * 1.5).unwrap();
         if step % 4 == 0 {
             lg.sync().unwrap();
-            checkpoint::save(
-                run.path(),
-                &[("w", &[3], &w)],
-                &json!({"step": checkpoint::u64_value(step)}),
-            )
-            .unwrap();
+            checkpoint::save(run.path(), &[("w", &[3], &w)], &json!({"step": checkpoint::u64_value(step)})).unwrap();
         }
         if Some(step) == crash_after {
             return;
@@ -208,17 +158,8 @@ fn interrupted_and_resumed_run_matches_an_uninterrupted_one() {
     train(&b, 20, Some(10)); // crash after step 10: steps 9, 10 logged past the checkpoint at 8
     train(&b, 20, Some(15));
     train(&b, 20, None);
-    for f in [
-        metrics::SCALARS_CSV,
-        metrics::SCALARS_JSONL,
-        metrics::PERF_CSV,
-        CONFIG_FILE,
-    ] {
-        assert_eq!(
-            fs::read(a.join(f)).unwrap(),
-            fs::read(b.join(f)).unwrap(),
-            "{f}"
-        );
+    for f in [metrics::SCALARS_CSV, metrics::SCALARS_JSONL, metrics::PERF_CSV, CONFIG_FILE] {
+        assert_eq!(fs::read(a.join(f)).unwrap(), fs::read(b.join(f)).unwrap(), "{f}");
     }
     let (ca, cb) = (checkpoint::load(&a).unwrap(), checkpoint::load(&b).unwrap());
     assert_eq!((ca.tensors, ca.meta), (cb.tensors, cb.meta));

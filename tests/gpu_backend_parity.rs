@@ -13,19 +13,12 @@ use asac_gpu::rng::streams;
 /// Largest |x − y| / max(|x|, |y|, floor).
 fn max_rel(a: &[f32], b: &[f32], floor: f32) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs() / x.abs().max(y.abs()).max(floor))
-        .fold(0.0, f32::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() / x.abs().max(y.abs()).max(floor)).fold(0.0, f32::max)
 }
 
 /// Largest |x − y| and where.
 fn max_abs(a: &[f32], b: &[f32]) -> (f32, usize) {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .enumerate()
-        .fold((0.0, 0), |m, (i, e)| if e > m.0 { (e, i) } else { m })
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).enumerate().fold((0.0, 0), |m, (i, e)| if e > m.0 { (e, i) } else { m })
 }
 
 fn gpu(opts: WgpuOptions) -> Option<WgpuBackend> {
@@ -90,29 +83,16 @@ fn mini_training<B: Backend>(b: &B, steps: u32) -> Vec<Vec<f32>> {
     let replay_s = buffer_from(b, &rng.vec(cap * obs, -1.0, 1.0));
     let replay_a = buffer_from(b, &rng.vec(cap * act, -1.0, 1.0));
     let replay_r = buffer_from(b, &rng.vec(cap, -1.0, 1.0));
-    let replay_d = buffer_from(
-        b,
-        &(0..cap)
-            .map(|i| (i % 7 == 0) as u32 as f32)
-            .collect::<Vec<_>>(),
-    );
+    let replay_d = buffer_from(b, &(0..cap).map(|i| (i % 7 == 0) as u32 as f32).collect::<Vec<_>>());
     let mut v = buffer_from(b, &vnet.init_params(1, draws::NET_V));
     let mut vt = buffer_from(b, &vnet.init_params(1, draws::NET_V));
     let mut q = buffer_from(b, &qnet.init_params(1, draws::NET_Q1));
-    let (mut vm, mut vv, mut qm, mut qv) = (
-        b.alloc(vnet.n_params()),
-        b.alloc(vnet.n_params()),
-        b.alloc(qnet.n_params()),
-        b.alloc(qnet.n_params()),
-    );
+    let (mut vm, mut vv, mut qm, mut qv) =
+        (b.alloc(vnet.n_params()), b.alloc(vnet.n_params()), b.alloc(qnet.n_params()), b.alloc(qnet.n_params()));
     let (mut vg, mut qg) = (b.alloc(vnet.n_params()), b.alloc(qnet.n_params()));
     let mut idx = b.alloc_idx(batch);
-    let (mut s, mut sa, mut r, mut d) = (
-        b.alloc(batch * obs),
-        b.alloc(batch * (obs + act)),
-        b.alloc(batch),
-        b.alloc(batch),
-    );
+    let (mut s, mut sa, mut r, mut d) =
+        (b.alloc(batch * obs), b.alloc(batch * (obs + act)), b.alloc(batch), b.alloc(batch));
     let mut y = b.alloc(batch);
     let mut metrics = b.alloc(4);
     let mut hq: Vec<_> = (0..3).map(|_| b.alloc(batch * hid)).collect();
@@ -126,12 +106,10 @@ fn mini_training<B: Backend>(b: &B, steps: u32) -> Vec<Vec<f32>> {
         b.gather_rows(&replay_r, 1, &idx, batch, &mut r, 1, 0);
         b.gather_rows(&replay_d, 1, &idx, batch, &mut d, 1, 0);
         // y = r + γ(1 − d)·V̄(s) (s as a stand-in for s'), K = 2 (target and online).
-        b.averaged_value_target(&vnet, &[&vt, &v], &s, &r, &d, 0.99, batch, &mut y);
+        b.averaged_value_target(&vnet, &[(&vt, 0), (&v, 0)], &s, &r, &d, 0.99, batch, &mut y);
         // Q forward on (s, a), ½MSE to y, backward through the three layers.
         let (l0, l1, l2) = (qnet.layer(0), qnet.layer(1), qnet.layer(2));
-        let [h0, h1, out] = &mut hq[..] else {
-            unreachable!()
-        };
+        let [h0, h1, out] = &mut hq[..] else { unreachable!() };
         b.linear_forward(l0, &q, &sa, batch, qnet.act(0), h0);
         b.linear_forward(l1, &q, h0, batch, qnet.act(1), h1);
         b.linear_forward(l2, &q, h1, batch, qnet.act(2), out);
@@ -141,13 +119,7 @@ fn mini_training<B: Backend>(b: &B, steps: u32) -> Vec<Vec<f32>> {
         b.linear_backward_params(l1, h0, &d1, batch, &mut qg);
         b.linear_backward_data(l1, &q, &d1, batch, Some(h0), &mut d2);
         b.linear_backward_params(l0, &sa, &d2, batch, &mut qg);
-        b.adam(
-            &mut q,
-            &qg,
-            &mut qm,
-            &mut qv,
-            AdamStep::new(3e-3, 0.9, 0.999, 1e-8, t as u64 + 1),
-        );
+        b.adam(&mut q, &qg, &mut qm, &mut qv, AdamStep::new(3e-3, 0.9, 0.999, 1e-8, t as u64 + 1));
         // V regression onto min(Q, Q) − α·0 = Q(s, a) (detached): forward, MSE, backward, Adam.
         let (v0, v1, v2) = (vnet.layer(0), vnet.layer(1), vnet.layer(2));
         let mut a0 = b.alloc(batch * hid);
@@ -165,13 +137,7 @@ fn mini_training<B: Backend>(b: &B, steps: u32) -> Vec<Vec<f32>> {
         let mut e0 = b.alloc(batch * hid);
         b.linear_backward_data(v1, &v, &e1, batch, Some(&a0), &mut e0);
         b.linear_backward_params(v0, &s, &e0, batch, &mut vg);
-        b.adam(
-            &mut v,
-            &vg,
-            &mut vm,
-            &mut vv,
-            AdamStep::new(3e-3, 0.9, 0.999, 1e-8, t as u64 + 1),
-        );
+        b.adam(&mut v, &vg, &mut vm, &mut vv, AdamStep::new(3e-3, 0.9, 0.999, 1e-8, t as u64 + 1));
         b.polyak(&mut vt, &v, 0.05);
         b.flush();
     }
@@ -200,15 +166,9 @@ fn short_training_chain_matches_cpu() {
     for steps in [1u32, 5] {
         let (x, y) = (mini_training(&g, steps), mini_training(&c, steps));
         assert_eq!(x[0], y[0], "minibatch indices must be bit-identical");
-        for (name, i) in [
-            ("Q params", 1),
-            ("V params", 2),
-            ("V target", 3),
-            ("losses", 4),
-            ("Q grads", 5),
-            ("V grads", 6),
-            ("y", 7),
-        ] {
+        for (name, i) in
+            [("Q params", 1), ("V params", 2), ("V target", 3), ("losses", 4), ("Q grads", 5), ("V grads", 6), ("y", 7)]
+        {
             let (ea, at) = max_abs(&x[i], &y[i]);
             let scale = y[i].iter().fold(0.0f32, |m, v| m.max(v.abs()));
             println!(
@@ -237,12 +197,7 @@ fn simple_kernels_agree_with_fused() {
     assert_eq!(x[0], y[0]);
     // Dense: naive and tiled sum k in the same order (bitwise); only the tree reductions
     // (losses) differ in order, and through them the gradients.
-    for (name, i) in [
-        ("Q params", 1),
-        ("V params", 2),
-        ("V target", 3),
-        ("losses", 4),
-    ] {
+    for (name, i) in [("Q params", 1), ("V params", 2), ("V target", 3), ("losses", 4)] {
         let e = max_rel(&x[i], &y[i], 1e-2);
         println!("simple vs fused after {steps} steps, {name}: max rel diff {e:e}");
         assert!(e < 1e-4, "{name}: {e}");
@@ -260,10 +215,7 @@ fn sequential_reductions_are_bitwise_cpu() {
         let x = rng.vec(n, -3.0, 3.0);
         let t = rng.vec(n, -3.0, 3.0);
         let (mg, mc) = (mean_mse(&g, &x, &t), mean_mse(&c, &x, &t));
-        assert_eq!(
-            mg, mc,
-            "n {n}: mean / half-MSE with sequential reduction must be bitwise the CPU's"
-        );
+        assert_eq!(mg, mc, "n {n}: mean / half-MSE with sequential reduction must be bitwise the CPU's");
     }
 }
 

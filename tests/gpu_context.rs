@@ -14,49 +14,28 @@ fn listing_and_choice() {
         println!("adapter: {a}");
     }
     assert!(list.iter().any(|a| a.name == ctx.info.name));
-    println!(
-        "chosen: {} (software: {})",
-        ctx.summary(),
-        ctx.is_software()
-    );
+    println!("chosen: {} (software: {})", ctx.summary(), ctx.is_software());
     if ctx.info.name.contains("llvmpipe") {
         assert!(ctx.is_software());
     }
     // Choosing by a substring of the name, case-insensitively.
-    let by_name = GpuContext::new(&GpuOptions {
-        adapter: Some(ctx.info.name.to_uppercase()),
-        ..Default::default()
-    })
-    .unwrap();
+    let by_name =
+        GpuContext::new(&GpuOptions { adapter: Some(ctx.info.name.to_uppercase()), ..Default::default() }).unwrap();
     assert_eq!(by_name.info.name, ctx.info.name);
     // The device got the adapter's real limits, not WebGPU's defaults.
     let alimits = by_name.adapter.as_ref().unwrap().limits();
-    assert_eq!(
-        by_name.device.limits().max_storage_buffer_binding_size,
-        alimits.max_storage_buffer_binding_size
-    );
+    assert_eq!(by_name.device.limits().max_storage_buffer_binding_size, alimits.max_storage_buffer_binding_size);
 }
 
 #[test]
 fn unknown_adapter_is_a_clear_error() {
     let Some(_) = test_context() else { return };
-    let e = GpuContext::new(&GpuOptions {
-        adapter: Some("no-such-gpu-xyz".into()),
-        ..Default::default()
-    })
-    .unwrap_err();
+    let e = GpuContext::new(&GpuOptions { adapter: Some("no-such-gpu-xyz".into()), ..Default::default() }).unwrap_err();
     assert!(matches!(e, GpuError::NoMatchingAdapter { .. }), "{e}");
     let msg = e.to_string();
-    assert!(
-        msg.contains("no-such-gpu-xyz") && msg.contains("available"),
-        "{msg}"
-    );
+    assert!(msg.contains("no-such-gpu-xyz") && msg.contains("available"), "{msg}");
     if adapters(None).iter().all(|a| a.software) {
-        let e = GpuContext::new(&GpuOptions {
-            require_hardware: true,
-            ..Default::default()
-        })
-        .unwrap_err();
+        let e = GpuContext::new(&GpuOptions { require_hardware: true, ..Default::default() }).unwrap_err();
         assert!(e.to_string().contains("hardware"), "{e}");
     }
 }
@@ -65,48 +44,20 @@ fn unknown_adapter_is_a_clear_error() {
 fn validation_errors_are_values() {
     let Some(ctx) = test_context() else { return };
     // A bind group whose storage binding is a uniform-only buffer: a validation error, caught.
-    let p = ctx
-        .pipelines
-        .get(
-            ctx,
-            "rng_fill.wgsl",
-            "fill_blocks",
-            &[("WG", SpecValue::U32(64))],
-        )
-        .unwrap();
+    let p = ctx.pipelines.get(ctx, "rng_fill.wgsl", "fill_blocks", &[("WG", SpecValue::U32(64))]).unwrap();
     let u = ctx.uniform_buffer("u", &[0u32; 12]).unwrap();
     let e = p.bind(ctx, "bad", &[&u, &u]).unwrap_err();
     assert!(matches!(e, GpuError::Validation { .. }), "{e}");
     println!("caught: {e}");
     // Specialising a constant that does not exist, and an unknown shader.
-    assert!(
-        ctx.pipelines
-            .get(
-                ctx,
-                "rng_fill.wgsl",
-                "fill_blocks",
-                &[("NOPE", SpecValue::U32(1))]
-            )
-            .is_err()
-    );
+    assert!(ctx.pipelines.get(ctx, "rng_fill.wgsl", "fill_blocks", &[("NOPE", SpecValue::U32(1))]).is_err());
     assert!(ctx.pipelines.get(ctx, "nope.wgsl", "main", &[]).is_err());
     // A missing entry point.
-    let e = ctx
-        .pipelines
-        .get(ctx, "rng_fill.wgsl", "no_such_entry", &[])
-        .unwrap_err();
+    let e = ctx.pipelines.get(ctx, "rng_fill.wgsl", "no_such_entry", &[]).unwrap_err();
     assert!(matches!(e, GpuError::Validation { .. }), "{e}");
     // The context is still usable afterwards.
     ctx.check().unwrap();
-    let out = asac_gpu::gpu::rng_fill::fill_host(
-        ctx,
-        asac_gpu::gpu::rng_fill::FillKind::Blocks,
-        0,
-        0,
-        0,
-        4,
-    )
-    .unwrap();
+    let out = asac_gpu::gpu::rng_fill::fill_host(ctx, asac_gpu::gpu::rng_fill::FillKind::Blocks, 0, 0, 0, 4).unwrap();
     assert_eq!(out[0], 0x6627e8d5);
 }
 
@@ -114,26 +65,12 @@ fn validation_errors_are_values() {
 fn pipelines_are_cached() {
     let Some(ctx) = test_context() else { return };
     let spec = [("WG", SpecValue::U32(32))];
-    let a = ctx
-        .pipelines
-        .get(ctx, "rng_fill.wgsl", "fill_uniform", &spec)
-        .unwrap();
+    let a = ctx.pipelines.get(ctx, "rng_fill.wgsl", "fill_uniform", &spec).unwrap();
     let n = ctx.pipelines.len();
-    let b = ctx
-        .pipelines
-        .get(ctx, "rng_fill.wgsl", "fill_uniform", &spec)
-        .unwrap();
+    let b = ctx.pipelines.get(ctx, "rng_fill.wgsl", "fill_uniform", &spec).unwrap();
     assert!(std::sync::Arc::ptr_eq(&a, &b));
     assert_eq!(ctx.pipelines.len(), n);
-    let c = ctx
-        .pipelines
-        .get(
-            ctx,
-            "rng_fill.wgsl",
-            "fill_uniform",
-            &[("WG", SpecValue::U32(64))],
-        )
-        .unwrap();
+    let c = ctx.pipelines.get(ctx, "rng_fill.wgsl", "fill_uniform", &[("WG", SpecValue::U32(64))]).unwrap();
     assert!(!std::sync::Arc::ptr_eq(&a, &c));
 }
 

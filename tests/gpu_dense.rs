@@ -22,14 +22,7 @@ fn scales(g: &Gemm, a: &[f32], b: &[f32], bias: &[f32], c0: &[f32]) -> Vec<f32> 
     g2.alpha = g.alpha.abs();
     let mut c = abs(c0);
     g2.flags &= !4; // the mask only zeroes outputs
-    g2.reference(
-        Activation::Identity,
-        &abs(a),
-        &abs(b),
-        &abs(bias),
-        &[],
-        &mut c,
-    );
+    g2.reference(Activation::Identity, &abs(a), &abs(b), &abs(bias), &[], &mut c);
     s.copy_from_slice(&c);
     s
 }
@@ -44,11 +37,7 @@ fn check(label: &str, g: Gemm, act: Activation, kernels: &[DenseKernel], p: &mut
     let bias = rand_vec(p, g.bias_off as usize + g.n as usize + 2);
     let c0 = rand_vec(p, ec as usize + 5);
     // A mask input laid out like C at mask_off: about half of it <= 0.
-    let mask = if g.has_mask() {
-        rand_vec(p, g.mask_off as usize + c0.len())
-    } else {
-        vec![]
-    };
+    let mask = if g.has_mask() { rand_vec(p, g.mask_off as usize + c0.len()) } else { vec![] };
     let mut want = c0.clone();
     g.reference(act, &a, &b, &bias, &mask, &mut want);
     let scale = scales(&g, &a, &b, &bias, &c0);
@@ -73,34 +62,11 @@ fn check(label: &str, g: Gemm, act: Activation, kernels: &[DenseKernel], p: &mut
 }
 
 const TILINGS: &[Tiling] = &[
-    Tiling {
-        bm: 64,
-        bn: 64,
-        bk: 16,
-        tm: 4,
-        tn: 4,
-    },
-    Tiling {
-        bm: 32,
-        bn: 32,
-        bk: 8,
-        tm: 2,
-        tn: 4,
-    },
-    Tiling {
-        bm: 16,
-        bn: 16,
-        bk: 16,
-        tm: 1,
-        tn: 1,
-    },
-    Tiling {
-        bm: 128,
-        bn: 64,
-        bk: 8,
-        tm: 8,
-        tn: 4,
-    },
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
+    Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4 },
+    Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
+    Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
+    Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
 ];
 
 fn kernels() -> Vec<DenseKernel> {
@@ -110,16 +76,8 @@ fn kernels() -> Vec<DenseKernel> {
 }
 
 /// (batch, in, out)
-const SHAPES: &[(u32, u32, u32)] = &[
-    (1, 1, 1),
-    (3, 7, 5),
-    (17, 65, 33),
-    (64, 16, 64),
-    (65, 17, 63),
-    (130, 200, 70),
-    (5, 11, 300),
-    (256, 24, 6),
-];
+const SHAPES: &[(u32, u32, u32)] =
+    &[(1, 1, 1), (3, 7, 5), (17, 65, 33), (64, 16, 64), (65, 17, 63), (130, 200, 70), (5, 11, 300), (256, 24, 6)];
 
 #[test]
 fn forward_with_bias_and_relu() {
@@ -128,13 +86,7 @@ fn forward_with_bias_and_relu() {
     for &(batch, inp, out) in SHAPES {
         for act in [Activation::Identity, Activation::Relu] {
             let g = Gemm::forward(batch, inp, out).bias(0);
-            worst = worst.max(check(
-                &format!("forward {batch}x{inp}->{out}"),
-                g,
-                act,
-                &kernels(),
-                &mut p,
-            ));
+            worst = worst.max(check(&format!("forward {batch}x{inp}->{out}"), g, act, &kernels(), &mut p));
         }
     }
     println!("forward: worst error {worst:e} of the dot-product scale");
@@ -154,26 +106,54 @@ fn data_and_weight_gradients() {
             &mut p,
         ));
         let g = Gemm::data_grad(batch, inp, out);
-        worst = worst.max(check(
-            &format!("data_grad {batch}x{inp}->{out}"),
-            g,
-            Activation::Identity,
-            &kernels(),
-            &mut p,
-        ));
+        worst =
+            worst.max(check(&format!("data_grad {batch}x{inp}->{out}"), g, Activation::Identity, &kernels(), &mut p));
         // Mean over the batch folded into alpha, accumulated into an existing gradient.
-        let g = Gemm::weight_grad(batch, inp, out)
-            .alpha(1.0 / batch as f32)
-            .accumulate(1.0);
-        worst = worst.max(check(
-            &format!("weight_grad {batch}x{inp}->{out}"),
-            g,
-            Activation::Identity,
-            &kernels(),
-            &mut p,
-        ));
+        let g = Gemm::weight_grad(batch, inp, out).alpha(1.0 / batch as f32).accumulate(1.0);
+        worst =
+            worst.max(check(&format!("weight_grad {batch}x{inp}->{out}"), g, Activation::Identity, &kernels(), &mut p));
     }
     println!("gradients: worst error {worst:e} of the dot-product scale");
+}
+
+/// The fused bias gradient: a weight gradient with the virtual ones column writes `Σ_rows dy` at
+/// `ones_off + o`, bitwise the same from the naive and every tiled kernel (a·1 = a, k in order),
+/// and leaves dW as without it.
+#[test]
+fn weight_gradient_with_ones_column() {
+    let Some(ctx) = test_context() else {
+        return;
+    };
+    let mut p = Philox::new(13, 0);
+    for &(batch, inp, out) in SHAPES {
+        let (offset, bias_off) = (3u32, 3 + inp * out);
+        let plain = Gemm::weight_grad(batch, inp, out).offsets(0, 0, offset);
+        let fused = plain.ones_column(bias_off);
+        check(&format!("weight_grad+bias {batch}x{inp}->{out}"), fused, Activation::Identity, &kernels(), &mut p);
+        let (ea, eb, _, _) = fused.extents();
+        let dy = rand_vec(&mut p, ea as usize);
+        let x = rand_vec(&mut p, eb as usize);
+        let c0 = vec![0.0f32; (bias_off + out + 2) as usize];
+        let mut first: Option<Vec<f32>> = None;
+        for kernel in kernels() {
+            let got = dense_host(ctx, kernel, Activation::Identity, fused, &dy, &x, &[], &[], &c0).unwrap();
+            let alone = dense_host(ctx, kernel, Activation::Identity, plain, &dy, &x, &[], &[], &c0).unwrap();
+            assert_eq!(got[..bias_off as usize], alone[..bias_off as usize], "{kernel:?}: dW changed");
+            // Column sums in row order, as reduce.wgsl's col_sum and the CPU backend do.
+            for o in 0..out as usize {
+                let mut s = 0.0f32;
+                for r in 0..batch as usize {
+                    s += dy[r * out as usize + o];
+                }
+                assert_eq!(got[bias_off as usize + o], s, "{kernel:?} {batch}x{inp}->{out}: db[{o}]");
+            }
+            assert_eq!(&got[(bias_off + out) as usize..], &c0[(bias_off + out) as usize..]);
+            match &first {
+                None => first = Some(got),
+                Some(f) => assert_eq!(f, &got, "{kernel:?} differs from the naive kernel"),
+            }
+        }
+    }
 }
 
 #[test]
@@ -181,25 +161,11 @@ fn offsets_and_strided_views() {
     let mut p = Philox::new(13, 0);
     // Operands at element offsets inside bigger buffers (flat parameter buffers), bias after W.
     let (batch, inp, out) = (37u32, 29u32, 45u32);
-    let g = Gemm::forward(batch, inp, out)
-        .offsets(5, 11, 3)
-        .bias(11 + out * inp);
-    check(
-        "forward with offsets",
-        g,
-        Activation::Relu,
-        &kernels(),
-        &mut p,
-    );
+    let g = Gemm::forward(batch, inp, out).offsets(5, 11, 3).bias(11 + out * inp);
+    check("forward with offsets", g, Activation::Relu, &kernels(), &mut p);
     // Output written transposed (column-major C), accumulate with beta = 0.5.
     let g = Gemm::plain(19, 23, 31, (31, 1), (31, 1), (1, 19)).accumulate(0.5);
-    check(
-        "transposed output",
-        g,
-        Activation::Identity,
-        &kernels(),
-        &mut p,
-    );
+    check("transposed output", g, Activation::Identity, &kernels(), &mut p);
     // Both operands m/n-contiguous (the tiled kernel's non-k-fastest loads).
     let g = Gemm::plain(33, 21, 40, (1, 33), (1, 21), (21, 1));
     check("mn-contiguous", g, Activation::Identity, &kernels(), &mut p);
@@ -215,35 +181,10 @@ fn naive_and_tiled_agree_closely() {
     let b = rand_vec(&mut p, (out * inp) as usize);
     let bias = rand_vec(&mut p, out as usize);
     let c0 = vec![0.0; (batch * out) as usize];
-    let naive = dense_host(
-        ctx,
-        DenseKernel::Naive,
-        Activation::Relu,
-        g,
-        &a,
-        &b,
-        &bias,
-        &[],
-        &c0,
-    )
-    .unwrap();
-    let tiled = dense_host(
-        ctx,
-        DenseKernel::Tiled(Tiling::default()),
-        Activation::Relu,
-        g,
-        &a,
-        &b,
-        &bias,
-        &[],
-        &c0,
-    )
-    .unwrap();
-    let worst = naive
-        .iter()
-        .zip(&tiled)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let naive = dense_host(ctx, DenseKernel::Naive, Activation::Relu, g, &a, &b, &bias, &[], &c0).unwrap();
+    let tiled =
+        dense_host(ctx, DenseKernel::Tiled(Tiling::default()), Activation::Relu, g, &a, &b, &bias, &[], &c0).unwrap();
+    let worst = naive.iter().zip(&tiled).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 1e-5, "naive vs tiled differ by {worst}");
     println!("naive vs tiled: max |difference| {worst:e}");
 }
@@ -252,39 +193,11 @@ fn naive_and_tiled_agree_closely() {
 fn bad_shapes_are_clear_errors() {
     let Some(ctx) = test_context() else { return };
     let g = Gemm::forward(4, 4, 4);
-    let err = dense_host(
-        ctx,
-        DenseKernel::Naive,
-        Activation::Identity,
-        g,
-        &[0.0; 15],
-        &[0.0; 16],
-        &[],
-        &[],
-        &[0.0; 16],
-    );
-    assert!(
-        err.unwrap_err()
-            .to_string()
-            .contains("needs 16 f32 elements")
-    );
-    let t = Tiling {
-        bm: 64,
-        bn: 64,
-        bk: 16,
-        tm: 3,
-        tn: 4,
-    };
-    let err = dense_host(
-        ctx,
-        DenseKernel::Tiled(t),
-        Activation::Identity,
-        g,
-        &[0.0; 16],
-        &[0.0; 16],
-        &[],
-        &[],
-        &[0.0; 16],
-    );
+    let err =
+        dense_host(ctx, DenseKernel::Naive, Activation::Identity, g, &[0.0; 15], &[0.0; 16], &[], &[], &[0.0; 16]);
+    assert!(err.unwrap_err().to_string().contains("needs 16 f32 elements"));
+    let t = Tiling { bm: 64, bn: 64, bk: 16, tm: 3, tn: 4 };
+    let err =
+        dense_host(ctx, DenseKernel::Tiled(t), Activation::Identity, g, &[0.0; 16], &[0.0; 16], &[], &[], &[0.0; 16]);
     assert!(err.is_err());
 }

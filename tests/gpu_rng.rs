@@ -19,12 +19,7 @@ const CASES: &[(u64, u64, u64, u32)] = &[
     (0, 0, 0, 64),
     (7, 3, 0, 1001),
     (u64::MAX, u64::MAX, u64::MAX - 3, 37),
-    (
-        0x0123_4567_89ab_cdef,
-        rng::streams::MINIBATCH,
-        0xffff_fff0,
-        403,
-    ),
+    (0x0123_4567_89ab_cdef, rng::streams::MINIBATCH, 0xffff_fff0, 403),
     (42, rng::streams::UPDATE_NOISE, 1 << 40, 256),
 ];
 
@@ -33,11 +28,7 @@ fn blocks_are_bit_identical() {
     let Some(ctx) = test_context() else { return };
     for &(seed, stream, counter, n) in CASES {
         let gpu = fill_host(ctx, FillKind::Blocks, seed, stream, counter, n).unwrap();
-        assert_eq!(
-            gpu,
-            words(seed, stream, counter, n as usize),
-            "seed {seed} stream {stream} counter {counter}"
-        );
+        assert_eq!(gpu, words(seed, stream, counter, n as usize), "seed {seed} stream {stream} counter {counter}");
     }
     // Known answers of the block function itself, through the kernel.
     let kat = fill_host(ctx, FillKind::Blocks, 0, 0, 0, 4).unwrap();
@@ -87,10 +78,7 @@ fn normals_agree_to_a_few_ulp() {
                 let ulps = err / ulp(r.max(z.abs()));
                 worst_ulps = worst_ulps.max(ulps);
                 worst_abs = worst_abs.max(err);
-                assert!(
-                    ulps <= 8.0,
-                    "normal {j}: gpu {g} cpu {z} (r {r}): {ulps} ulp of r"
-                );
+                assert!(ulps <= 8.0, "normal {j}: gpu {g} cpu {z} (r {r}): {ulps} ulp of r");
             }
         }
     }

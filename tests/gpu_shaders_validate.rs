@@ -8,12 +8,9 @@ use wgpu::naga;
 fn validate(label: &str, src: &str) {
     let module = naga::front::wgsl::parse_str(src)
         .unwrap_or_else(|e| panic!("{label}: WGSL parse error:\n{}", e.emit_to_string(src)));
-    naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::all(),
-    )
-    .validate(&module)
-    .unwrap_or_else(|e| panic!("{label}: naga validation error:\n{}", e.emit_to_string(src)));
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{label}: naga validation error:\n{}", e.emit_to_string(src)));
 }
 
 #[test]
@@ -25,15 +22,9 @@ fn registry_matches_directory() {
         .filter(|n| n.ends_with(".wgsl"))
         .collect();
     on_disk.sort();
-    let mut listed: Vec<String> = shaders::SHADERS
-        .iter()
-        .map(|(n, _)| n.to_string())
-        .collect();
+    let mut listed: Vec<String> = shaders::SHADERS.iter().map(|(n, _)| n.to_string()).collect();
     listed.sort();
-    assert_eq!(
-        on_disk, listed,
-        "shaders/ and gpu::shaders::SHADERS disagree"
-    );
+    assert_eq!(on_disk, listed, "shaders/ and gpu::shaders::SHADERS disagree");
     for (name, text) in shaders::SHADERS {
         let disk = std::fs::read_to_string(dir.join(name)).unwrap();
         assert_eq!(&disk, text, "{name}: stale include_str! (rebuild)");
@@ -53,17 +44,7 @@ fn specialisations_validate() {
     let u = SpecValue::U32;
     let cases: Vec<(&str, Vec<(&str, SpecValue)>)> = vec![
         ("rng_fill.wgsl", vec![("WG", u(256))]),
-        (
-            "dense.wgsl",
-            vec![
-                ("ACT", u(1)),
-                ("BM", u(32)),
-                ("BN", u(32)),
-                ("BK", u(8)),
-                ("TM", u(2)),
-                ("TN", u(4)),
-            ],
-        ),
+        ("dense.wgsl", vec![("ACT", u(1)), ("BM", u(32)), ("BN", u(32)), ("BK", u(8)), ("TM", u(2)), ("TN", u(4))]),
         (
             "dense.wgsl",
             vec![
@@ -77,17 +58,17 @@ fn specialisations_validate() {
                 ("B_KC", u(0)),
             ],
         ),
-        (
-            "dense.wgsl",
-            vec![
-                ("BM", u(16)),
-                ("BN", u(16)),
-                ("BK", u(16)),
-                ("TM", u(1)),
-                ("TN", u(1)),
-            ],
-        ),
+        ("dense.wgsl", vec![("BM", u(16)), ("BN", u(16)), ("BK", u(16)), ("TM", u(1)), ("TN", u(1))]),
     ];
+    let mut cases = cases;
+    for (pair, dual, sum) in [(1, 0, 0), (1, 0, 1), (0, 1, 0), (1, 1, 0)] {
+        cases.push((
+            "dense.wgsl",
+            vec![("PAIR", u(pair)), ("DUAL", u(dual)), ("SUM", u(sum)), ("A_KC", u(2)), ("B_KC", u(2))],
+        ));
+    }
+    cases.push(("mlp.wgsl", vec![("R", u(32)), ("HMAX", u(320)), ("BK", u(16))]));
+    cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64))]));
     for (name, spec) in cases {
         let src = shaders::compose(name, &spec).unwrap();
         validate(&format!("{name} {spec:?}"), &src);

@@ -16,8 +16,7 @@ struct Scratch(PathBuf);
 
 impl Scratch {
     fn new(test: &str) -> Self {
-        let d =
-            std::env::temp_dir().join(format!("asac-gpu-train_cli-{}-{test}", std::process::id()));
+        let d = std::env::temp_dir().join(format!("asac-gpu-train_cli-{}-{test}", std::process::id()));
         let _ = fs::remove_dir_all(&d);
         fs::create_dir_all(&d).unwrap();
         Scratch(d)
@@ -39,11 +38,7 @@ impl Drop for Scratch {
 
 /// The binary with `args`, run in the scratch dir (MuJoCo may write MUJOCO_LOG.TXT there).
 fn run<S: AsRef<std::ffi::OsStr>>(s: &Scratch, args: &[S]) -> Output {
-    Command::new(BIN)
-        .current_dir(&s.0)
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(BIN).current_dir(&s.0).args(args).output().unwrap()
 }
 
 fn tiny_args(out: &Path) -> Vec<String> {
@@ -93,11 +88,7 @@ fn set(args: &mut Vec<String>, flag: &str, value: &str) {
 fn tiny_run(s: &Scratch, name: &str) -> PathBuf {
     let d = s.join(name);
     let o = run(s, &tiny_args(&d));
-    assert!(
-        o.status.success(),
-        "tiny run failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "tiny run failed:\n{}", String::from_utf8_lossy(&o.stderr));
     d
 }
 
@@ -108,10 +99,7 @@ fn files(d: &Path) -> BTreeMap<String, Vec<u8>> {
         Ok(rd) => rd
             .map(|e| {
                 let e = e.unwrap();
-                (
-                    e.file_name().to_string_lossy().into_owned(),
-                    fs::read(e.path()).unwrap(),
-                )
+                (e.file_name().to_string_lossy().into_owned(), fs::read(e.path()).unwrap())
             })
             .collect(),
     }
@@ -119,18 +107,9 @@ fn files(d: &Path) -> BTreeMap<String, Vec<u8>> {
 
 fn assert_unchanged(before: &BTreeMap<String, Vec<u8>>, d: &Path, what: &str) {
     let after = files(d);
-    assert_eq!(
-        before.keys().collect::<Vec<_>>(),
-        after.keys().collect::<Vec<_>>(),
-        "{what}: files of {}",
-        d.display()
-    );
+    assert_eq!(before.keys().collect::<Vec<_>>(), after.keys().collect::<Vec<_>>(), "{what}: files of {}", d.display());
     for (name, bytes) in before {
-        assert!(
-            after[name] == *bytes,
-            "{what}: {name} in {} changed",
-            d.display()
-        );
+        assert!(after[name] == *bytes, "{what}: {name} in {} changed", d.display());
     }
 }
 
@@ -151,11 +130,7 @@ fn assert_one_line_error(o: &Output, needles: &[&str]) -> String {
     let errors: Vec<&String> = lines.iter().filter(|l| l.starts_with("error:")).collect();
     assert_eq!(errors.len(), 1, "one error line expected: {lines:#?}");
     let e = errors[0];
-    assert_eq!(
-        lines.last(),
-        Some(e),
-        "the error is the last line: {lines:#?}"
-    );
+    assert_eq!(lines.last(), Some(e), "the error is the last line: {lines:#?}");
     for n in needles {
         assert!(e.contains(n), "{e:?} should contain {n:?}");
     }
@@ -164,10 +139,7 @@ fn assert_one_line_error(o: &Output, needles: &[&str]) -> String {
 
 /// The seven task ids, as the binary's library knows them.
 fn known_ids() -> Vec<&'static str> {
-    let ids: Vec<&'static str> = asac_gpu::envs::REGISTRY
-        .iter()
-        .map(|t| t.spec().id)
-        .collect();
+    let ids: Vec<&'static str> = asac_gpu::envs::REGISTRY.iter().map(|t| t.spec().id).collect();
     assert_eq!(ids.len(), 7);
     ids
 }
@@ -191,25 +163,13 @@ fn bad_flag_values_are_refused() {
     let d = s.join("run");
     let cases: &[(&str, &str, &[&str])] = &[
         ("--num-envs", "0", &["--num-envs must be at least 1"]),
-        (
-            "--alpha",
-            "foo",
-            &["--alpha must be a positive number or 'auto'", "'foo'"],
-        ),
-        (
-            "--alpha",
-            "-1",
-            &["--alpha must be a positive number or 'auto'", "'-1'"],
-        ),
+        ("--alpha", "foo", &["--alpha must be a positive number or 'auto'", "'foo'"]),
+        ("--alpha", "-1", &["--alpha must be a positive number or 'auto'", "'-1'"]),
         ("--k", "0", &["k must be at least 1", "got 0"]),
         ("--hidden", "0", &["hidden widths must be positive"]),
         ("--hidden", "32,0", &["hidden widths must be positive"]),
         ("--total-steps", "0", &["--total-steps must be at least 1"]),
-        (
-            "--eval-episodes",
-            "0",
-            &["--eval-episodes must be at least 1"],
-        ),
+        ("--eval-episodes", "0", &["--eval-episodes must be at least 1"]),
         ("--threads", "0", &["--threads must be at least 1"]),
         ("--lr", "-0.1", &["lr must be positive"]),
         ("--gamma", "1.5", &["gamma must be in [0, 1]"]),
@@ -219,10 +179,7 @@ fn bad_flag_values_are_refused() {
         set(&mut args, flag, value);
         let o = run(&s, &args);
         assert_one_line_error(&o, needles);
-        assert!(
-            !d.exists(),
-            "{flag} {value}: nothing is created for a refused run"
-        );
+        assert!(!d.exists(), "{flag} {value}: nothing is created for a refused run");
     }
     // A value clap cannot parse: clap's own error (exit 2), naming the flag on its first line.
     let mut args = tiny_args(&d);
@@ -230,10 +187,7 @@ fn bad_flag_values_are_refused() {
     let o = run(&s, &args);
     assert_eq!(o.status.code(), Some(2));
     let lines = stderr_lines(&o);
-    assert!(
-        lines[0].starts_with("error: invalid value 'four' for '--num-envs"),
-        "{lines:#?}"
-    );
+    assert!(lines[0].starts_with("error: invalid value 'four' for '--num-envs"), "{lines:#?}");
     assert!(!d.exists());
 }
 
@@ -243,14 +197,7 @@ fn a_directory_holding_a_run_is_not_overwritten() {
     let d = tiny_run(&s, "run");
     let before = files(&d);
     let o = run(&s, &tiny_args(&d));
-    assert_one_line_error(
-        &o,
-        &[
-            "already holds a run",
-            &d.display().to_string(),
-            "config.json",
-        ],
-    );
+    assert_one_line_error(&o, &["already holds a run", &d.display().to_string(), "config.json"]);
     assert_unchanged(&before, &d, "train into a finished run");
     // Also a directory holding only logs of another run.
     let logs = s.join("logs-only");
@@ -271,20 +218,7 @@ fn resume_refuses_flags_that_cannot_change() {
     let o = run(&s, &["train", "--resume", &ds, "--k", "3"]);
     let e = assert_one_line_error(&o, &["--resume", "cannot change", "--k"]);
     assert!(!e.contains("--total-steps"), "{e}");
-    let o = run(
-        &s,
-        &[
-            "train",
-            "--resume",
-            &ds,
-            "--hidden",
-            "64,64",
-            "--env",
-            "Hopper-v5",
-            "--total-steps",
-            "800",
-        ],
-    );
+    let o = run(&s, &["train", "--resume", &ds, "--hidden", "64,64", "--env", "Hopper-v5", "--total-steps", "800"]);
     assert_one_line_error(&o, &["cannot change", "--hidden", "--env"]);
     assert_unchanged(&before, &d, "refused --resume");
 }
@@ -293,10 +227,7 @@ fn resume_refuses_flags_that_cannot_change() {
 fn resume_of_something_that_is_not_a_run() {
     let s = Scratch::new("not_a_run");
     let missing = s.join("missing");
-    let o = run(
-        &s,
-        &["train".as_ref(), "--resume".as_ref(), missing.as_os_str()],
-    );
+    let o = run(&s, &["train".as_ref(), "--resume".as_ref(), missing.as_os_str()]);
     assert_one_line_error(&o, &["does not exist", &missing.display().to_string()]);
     assert!(!missing.exists());
 
@@ -304,16 +235,10 @@ fn resume_of_something_that_is_not_a_run() {
     fs::create_dir_all(&empty).unwrap();
     fs::write(empty.join("notes.txt"), "mine\n").unwrap();
     let before = files(&empty);
-    let o = run(
-        &s,
-        &["train".as_ref(), "--resume".as_ref(), empty.as_os_str()],
-    );
+    let o = run(&s, &["train".as_ref(), "--resume".as_ref(), empty.as_os_str()]);
     assert_one_line_error(&o, &["is not a run directory", "config.json"]);
     assert_unchanged(&before, &empty, "--resume of a non-run");
-    let o = run(
-        &s,
-        &["eval".as_ref(), "--checkpoint".as_ref(), empty.as_os_str()],
-    );
+    let o = run(&s, &["eval".as_ref(), "--checkpoint".as_ref(), empty.as_os_str()]);
     assert_one_line_error(&o, &["is not a run directory", "config.json"]);
     assert_unchanged(&before, &empty, "eval of a non-run");
 
@@ -322,10 +247,7 @@ fn resume_of_something_that_is_not_a_run() {
     fs::create_dir_all(&other).unwrap();
     fs::write(other.join("config.json"), "{\"model\": \"resnet\"}\n").unwrap();
     let before = files(&other);
-    let o = run(
-        &s,
-        &["train".as_ref(), "--resume".as_ref(), other.as_os_str()],
-    );
+    let o = run(&s, &["train".as_ref(), "--resume".as_ref(), other.as_os_str()]);
     assert_one_line_error(&o, &["config.json is not an asac-gpu run config"]);
     assert_unchanged(&before, &other, "--resume of a foreign config");
 
@@ -335,10 +257,7 @@ fn resume_of_something_that_is_not_a_run() {
     fs::create_dir_all(&bare).unwrap();
     fs::copy(d.join("config.json"), bare.join("config.json")).unwrap();
     let before = files(&bare);
-    let o = run(
-        &s,
-        &["train".as_ref(), "--resume".as_ref(), bare.as_os_str()],
-    );
+    let o = run(&s, &["train".as_ref(), "--resume".as_ref(), bare.as_os_str()]);
     assert_one_line_error(&o, &["no checkpoint.safetensors"]);
     assert_unchanged(&before, &bare, "--resume without a checkpoint");
 }
@@ -426,11 +345,9 @@ fn mismatched_checkpoint_is_refused() {
 #[test]
 fn non_finite_values_stop_the_run_and_keep_the_checkpoint() {
     let s = Scratch::new("non_finite");
-    for (flag, value, what) in [
-        ("--alpha", "1e20", "losses/"),
-        ("--lr", "1e20", "policy action"),
-        ("--lr", "1e4", "parameter tensor"),
-    ] {
+    for (flag, value, what) in
+        [("--alpha", "1e20", "losses/"), ("--lr", "1e20", "policy action"), ("--lr", "1e4", "parameter tensor")]
+    {
         let d = s.join(&format!("{}{value}", &flag[2..]));
         let mut args = tiny_args(&d);
         set(&mut args, "--warmup-steps", "500");
@@ -449,49 +366,24 @@ fn non_finite_values_stop_the_run_and_keep_the_checkpoint() {
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("no step in {e:?}"));
         assert!((500..=3000).contains(&step), "{e}");
-        assert!(
-            fs::read(&ck).unwrap() == good,
-            "{flag} {value}: the last good checkpoint changed"
-        );
-        assert_eq!(
-            checkpoint::load(&d).unwrap().meta["loop"]["env_steps"].as_u64(),
-            Some(400)
-        );
+        assert!(fs::read(&ck).unwrap() == good, "{flag} {value}: the last good checkpoint changed");
+        assert_eq!(checkpoint::load(&d).unwrap().meta["loop"]["env_steps"].as_u64(), Some(400));
     }
     // In one run: the periodic checkpoint before the divergence is the one kept.
     let d = s.join("one-run");
     let mut args = tiny_args(&d);
-    for (flag, v) in [
-        ("--warmup-steps", "500"),
-        ("--total-steps", "3000"),
-        ("--checkpoint-every", "250"),
-        ("--alpha", "1e20"),
-    ] {
+    for (flag, v) in
+        [("--warmup-steps", "500"), ("--total-steps", "3000"), ("--checkpoint-every", "250"), ("--alpha", "1e20")]
+    {
         set(&mut args, flag, v);
     }
     let o = run(&s, &args);
     let e = assert_one_line_error(&o, &["non-finite", "at env step", "losses/"]);
-    let step: u64 = e
-        .split("at env step ")
-        .nth(1)
-        .unwrap()
-        .split(' ')
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let step: u64 = e.split("at env step ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
     let ck = checkpoint::load(&d).unwrap();
     let at = ck.meta["loop"]["env_steps"].as_u64().unwrap();
-    assert!(
-        at % 250 == 0 && at < step && step - at <= 250,
-        "{e} / checkpoint at {at}"
-    );
-    assert!(
-        ck.tensors
-            .iter()
-            .all(|t| t.data.iter().all(|x| x.is_finite())),
-        "the kept checkpoint is finite"
-    );
+    assert!(at % 250 == 0 && at < step && step - at <= 250, "{e} / checkpoint at {at}");
+    assert!(ck.tensors.iter().all(|t| t.data.iter().all(|x| x.is_finite())), "the kept checkpoint is finite");
 }
 
 #[test]
@@ -502,10 +394,7 @@ fn eval_prints_mean_and_std_of_the_final_checkpoint() {
     let o = run(&s, &["eval", "--checkpoint", &ds]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = String::from_utf8(o.stdout).unwrap();
-    let line = out
-        .lines()
-        .find(|l| l.contains("eval return"))
-        .unwrap_or_else(|| panic!("{out}"));
+    let line = out.lines().find(|l| l.contains("eval return")).unwrap_or_else(|| panic!("{out}"));
     let rest = line.split("eval return ").nth(1).unwrap();
     let (mean, rest) = rest.split_once(" ± ").unwrap_or_else(|| panic!("{line}"));
     let (std, rest) = rest.split_once(' ').unwrap();
@@ -521,10 +410,7 @@ fn eval_prints_mean_and_std_of_the_final_checkpoint() {
         .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
         .collect();
     assert_eq!(logged.len(), 2, "one evaluation logged");
-    assert_eq!(
-        (format!("{mean:.2}"), format!("{std:.2}")),
-        (format!("{:.2}", logged[0]), format!("{:.2}", logged[1]))
-    );
+    assert_eq!((format!("{mean:.2}"), format!("{std:.2}")), (format!("{:.2}", logged[0]), format!("{:.2}", logged[1])));
     let o = run(&s, &["eval", "--checkpoint", &ds, "--episodes", "3"]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("over 3 episodes"));
 }
@@ -535,11 +421,7 @@ fn envs_lists_all_seven_tasks() {
     let o = run(&s, &["envs"]);
     assert!(o.status.success());
     let out = String::from_utf8(o.stdout).unwrap();
-    let listed: Vec<&str> = out
-        .lines()
-        .skip(1)
-        .filter_map(|l| l.split_whitespace().next())
-        .collect();
+    let listed: Vec<&str> = out.lines().skip(1).filter_map(|l| l.split_whitespace().next()).collect();
     let mut want = known_ids();
     let mut got = listed.clone();
     want.sort();
@@ -566,9 +448,7 @@ fn train_help_shows_the_defaults() {
     let help = String::from_utf8(o.stdout).unwrap();
     // The text of option `flag` up to the next option.
     let section = |flag: &str| -> String {
-        let start = help
-            .find(&format!("      {flag} "))
-            .unwrap_or_else(|| panic!("{flag} not in help:\n{help}"));
+        let start = help.find(&format!("      {flag} ")).unwrap_or_else(|| panic!("{flag} not in help:\n{help}"));
         let rest = &help[start + flag.len() + 6..];
         rest[..rest.find("\n      --").unwrap_or(rest.len())].to_string()
     };
@@ -588,10 +468,6 @@ fn train_help_shows_the_defaults() {
         let sec = section(flag);
         assert!(sec.contains(default), "{flag}: {default} not in {sec:?}");
     }
-    assert!(
-        section("--hidden").contains("256"),
-        "{}",
-        section("--hidden")
-    );
+    assert!(section("--hidden").contains("256"), "{}", section("--hidden"));
     assert!(help.contains("--resume"));
 }

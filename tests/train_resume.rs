@@ -21,10 +21,7 @@ struct Scratch(PathBuf);
 
 impl Scratch {
     fn new(test: &str) -> Self {
-        let d = std::env::temp_dir().join(format!(
-            "asac-gpu-train_resume-{}-{test}",
-            std::process::id()
-        ));
+        let d = std::env::temp_dir().join(format!("asac-gpu-train_resume-{}-{test}", std::process::id()));
         let _ = fs::remove_dir_all(&d);
         fs::create_dir_all(&d).unwrap();
         Scratch(d)
@@ -52,12 +49,7 @@ fn bin(s: &Scratch) -> Command {
 }
 
 fn check(o: Output, what: &str) -> Output {
-    assert!(
-        o.status.success(),
-        "{what} failed ({}):\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{what} failed ({}):\n{}", o.status, String::from_utf8_lossy(&o.stderr));
     o
 }
 
@@ -98,10 +90,7 @@ impl Spec {
         .map(|s| s.to_string())
         .collect();
         v.extend(self.extra.iter().map(|s| s.to_string()));
-        v.extend([
-            "--checkpoint-every".into(),
-            self.checkpoint_every.to_string(),
-        ]);
+        v.extend(["--checkpoint-every".into(), self.checkpoint_every.to_string()]);
         v.extend(["--total-steps".into(), total.to_string()]);
         v.extend(["--out".into(), out.display().to_string()]);
         v
@@ -109,10 +98,7 @@ impl Spec {
 
     /// An uninterrupted run to `total`.
     fn run(&self, s: &Scratch, out: &Path, total: u64) {
-        check(
-            bin(s).args(self.args(out, total)).output().unwrap(),
-            "train",
-        );
+        check(bin(s).args(self.args(out, total)).output().unwrap(), "train");
     }
 }
 
@@ -133,21 +119,13 @@ fn checkpoint_step(dir: &Path) -> Option<u64> {
         return None;
     }
     let ck = checkpoint::load(dir).ok()?;
-    let file = ck.meta["replay"]["file"]
-        .as_str()
-        .expect("replay.file")
-        .to_string();
+    let file = ck.meta["replay"]["file"].as_str().expect("replay.file").to_string();
     let step: u64 = file
         .strip_prefix("replay-")
         .and_then(|f| f.strip_suffix(".bin"))
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("unexpected replay file name {file}"));
-    assert_eq!(
-        ck.meta["loop"]["env_steps"].as_u64(),
-        Some(step),
-        "{}",
-        dir.display()
-    );
+    assert_eq!(ck.meta["loop"]["env_steps"].as_u64(), Some(step), "{}", dir.display());
     Some(step)
 }
 
@@ -160,12 +138,7 @@ fn kill_mid_run(s: &Scratch, dir: &Path, args: &[String], lo: u64, hi: u64, fres
             let _ = fs::remove_dir_all(dir);
         }
         let log = fs::File::create(s.join(&format!("killed-{attempt}.stderr"))).unwrap();
-        let mut child = bin(s)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .unwrap();
+        let mut child = bin(s).args(args).stdout(Stdio::null()).stderr(log).spawn().unwrap();
         let deadline = Instant::now() + Duration::from_secs(120);
         let seen = loop {
             if let Some(step) = checkpoint_step(dir).filter(|&st| st > lo) {
@@ -174,11 +147,7 @@ fn kill_mid_run(s: &Scratch, dir: &Path, args: &[String], lo: u64, hi: u64, fres
             if child.try_wait().unwrap().is_some() {
                 break None;
             }
-            assert!(
-                Instant::now() < deadline,
-                "no checkpoint after {lo} appeared in {}",
-                dir.display()
-            );
+            assert!(Instant::now() < deadline, "no checkpoint after {lo} appeared in {}", dir.display());
             std::thread::sleep(Duration::from_millis(1));
         };
         if seen.is_some_and(|st| st < hi) {
@@ -187,25 +156,13 @@ fn kill_mid_run(s: &Scratch, dir: &Path, args: &[String], lo: u64, hi: u64, fres
         let status = child.wait().unwrap();
         if status.signal() == Some(9) {
             let step = checkpoint_step(dir).expect("the killed run's checkpoint");
-            assert!(
-                step > lo && step <= hi,
-                "killed run left a checkpoint at {step}"
-            );
-            eprintln!(
-                "{}: interrupted with a checkpoint at env step {step}",
-                dir.display()
-            );
+            assert!(step > lo && step <= hi, "killed run left a checkpoint at {step}");
+            eprintln!("{}: interrupted with a checkpoint at env step {step}", dir.display());
             return step;
         }
         let err = fs::read_to_string(s.join(&format!("killed-{attempt}.stderr"))).unwrap();
-        assert!(
-            status.success(),
-            "the run to be killed failed ({status}):\n{err}"
-        );
-        assert!(
-            fresh,
-            "the resumed run finished before it could be interrupted"
-        );
+        assert!(status.success(), "the run to be killed failed ({status}):\n{err}");
+        assert!(fresh, "the resumed run finished before it could be interrupted");
         eprintln!("attempt {attempt}: the run finished before it could be interrupted; again");
     }
     panic!("could not interrupt a run mid-way in 5 attempts");
@@ -234,12 +191,7 @@ fn json_diff(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut
         (Value::Object(x), Value::Object(y)) => {
             for k in x.keys().chain(y.keys().filter(|k| !x.contains_key(*k))) {
                 let n = Value::Null;
-                json_diff(
-                    &format!("{path}/{k}"),
-                    x.get(k).unwrap_or(&n),
-                    y.get(k).unwrap_or(&n),
-                    out,
-                );
+                json_diff(&format!("{path}/{k}"), x.get(k).unwrap_or(&n), y.get(k).unwrap_or(&n), out);
             }
         }
         (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
@@ -255,39 +207,21 @@ fn json_diff(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut
 /// `b` holds bitwise the same run as `a`: logs, checkpoint tensors and metadata, replay file.
 fn assert_same_run(a: &Path, b: &Path) {
     for f in ["scalars.csv", "scalars.jsonl"] {
-        let (x, y) = (
-            fs::read_to_string(a.join(f)).unwrap(),
-            fs::read_to_string(b.join(f)).unwrap(),
-        );
-        assert!(
-            x == y,
-            "{f} of {} and {} differ: {}",
-            a.display(),
-            b.display(),
-            first_difference(&x, &y)
-        );
+        let (x, y) = (fs::read_to_string(a.join(f)).unwrap(), fs::read_to_string(b.join(f)).unwrap());
+        assert!(x == y, "{f} of {} and {} differ: {}", a.display(), b.display(), first_difference(&x, &y));
     }
     let (ca, cb) = (checkpoint::load(a).unwrap(), checkpoint::load(b).unwrap());
     assert_eq!(ca.names(), cb.names(), "checkpoint tensor names");
     for (x, y) in ca.tensors.iter().zip(&cb.tensors) {
         assert_eq!(x.shape, y.shape, "shape of {}", x.name);
-        let bits =
-            |t: &checkpoint::Tensor| t.data.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+        let bits = |t: &checkpoint::Tensor| t.data.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
         assert!(bits(x) == bits(y), "checkpoint tensor {} differs", x.name);
     }
     let mut diff = Vec::new();
-    json_diff(
-        "",
-        &comparable_meta(&ca.meta),
-        &comparable_meta(&cb.meta),
-        &mut diff,
-    );
+    json_diff("", &comparable_meta(&ca.meta), &comparable_meta(&cb.meta), &mut diff);
     assert!(diff.is_empty(), "checkpoint metadata differs: {diff:#?}");
     let replay = ca.meta["replay"]["file"].as_str().unwrap();
-    assert!(
-        fs::read(a.join(replay)).unwrap() == fs::read(b.join(replay)).unwrap(),
-        "{replay} differs"
-    );
+    assert!(fs::read(a.join(replay)).unwrap() == fs::read(b.join(replay)).unwrap(), "{replay} differs");
     // The interrupted run's stale replay files are gone.
     for d in [a, b] {
         let replays: Vec<String> = fs::read_dir(d)
@@ -307,10 +241,7 @@ fn resume_matches_uninterrupted(test: &str, spec: Spec, x: u64, kill_extension: 
     let (t, c) = (spec.total, spec.checkpoint_every);
     let a = s.join("a");
     spec.run(&s, &a, t);
-    assert_eq!(
-        checkpoint_step(&a),
-        Some(t.next_multiple_of(num_envs(&spec)))
-    );
+    assert_eq!(checkpoint_step(&a), Some(t.next_multiple_of(num_envs(&spec))));
 
     let b = s.join("b");
     // After half the run, so the replay ring (capacity 1500) has wrapped.
@@ -326,15 +257,9 @@ fn resume_matches_uninterrupted(test: &str, spec: Spec, x: u64, kill_extension: 
     let first = x.next_multiple_of(num_envs(&spec));
     assert_eq!(checkpoint_step(&cdir), Some(first));
     if kill_extension {
-        let args: Vec<String> = [
-            "train",
-            "--resume",
-            &cdir.display().to_string(),
-            "--total-steps",
-            &t.to_string(),
-        ]
-        .map(String::from)
-        .into();
+        let args: Vec<String> = ["train", "--resume", &cdir.display().to_string(), "--total-steps", &t.to_string()]
+            .map(String::from)
+            .into();
         let at = kill_mid_run(&s, &cdir, &args, first, t - 1, false);
         assert!(at > first);
         resume(&s, &cdir, None);
@@ -349,22 +274,14 @@ fn resume_matches_uninterrupted(test: &str, spec: Spec, x: u64, kill_extension: 
 }
 
 fn num_envs(spec: &Spec) -> u64 {
-    spec.extra
-        .iter()
-        .position(|f| *f == "--num-envs")
-        .map_or(1, |i| spec.extra[i + 1].parse().unwrap())
+    spec.extra.iter().position(|f| *f == "--num-envs").map_or(1, |i| spec.extra[i + 1].parse().unwrap())
 }
 
 #[test]
 fn step_schedule_resume_is_bitwise() {
     // x = 1100 is on none of the intervals: the first run's end-of-run losses, evaluation and
     // checkpoint at 1100 must not show in the extended run.
-    let spec = Spec {
-        env: "Hopper-v5",
-        total: 3000,
-        checkpoint_every: 500,
-        extra: &[],
-    };
+    let spec = Spec { env: "Hopper-v5", total: 3000, checkpoint_every: 500, extra: &[] };
     resume_matches_uninterrupted("step", spec, 1100, false);
 }
 
@@ -373,12 +290,7 @@ fn extension_from_an_interval_step_is_bitwise() {
     // x = 1000 is on the eval, log and checkpoint intervals: the first run's end is a regular
     // interval step of the uninterrupted run.
     let s = Scratch::new("interval");
-    let spec = Spec {
-        env: "InvertedPendulum-v5",
-        total: 2000,
-        checkpoint_every: 500,
-        extra: &[],
-    };
+    let spec = Spec { env: "InvertedPendulum-v5", total: 2000, checkpoint_every: 500, extra: &[] };
     let (a, c) = (s.join("a"), s.join("c"));
     spec.run(&s, &a, 2000);
     spec.run(&s, &c, 1000);
@@ -388,12 +300,7 @@ fn extension_from_an_interval_step_is_bitwise() {
 
 #[test]
 fn paper_schedule_resume_is_bitwise() {
-    let spec = Spec {
-        env: "InvertedPendulum-v5",
-        total: 3000,
-        checkpoint_every: 500,
-        extra: &["--schedule", "paper"],
-    };
+    let spec = Spec { env: "InvertedPendulum-v5", total: 3000, checkpoint_every: 500, extra: &["--schedule", "paper"] };
     resume_matches_uninterrupted("paper", spec, 1300, false);
 }
 
@@ -401,11 +308,6 @@ fn paper_schedule_resume_is_bitwise() {
 fn vectorised_resume_is_bitwise() {
     // 4 envs: env steps advance by 4, so x = 1102 ends at 1104; the extension is itself
     // interrupted and finished by a plain --resume.
-    let spec = Spec {
-        env: "Hopper-v5",
-        total: 3000,
-        checkpoint_every: 500,
-        extra: &["--num-envs", "4"],
-    };
+    let spec = Spec { env: "Hopper-v5", total: 3000, checkpoint_every: 500, extra: &["--num-envs", "4"] };
     resume_matches_uninterrupted("vec4", spec, 1102, true);
 }

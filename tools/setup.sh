@@ -127,4 +127,25 @@ if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
     say "lavapipe: apt-get install mesa-vulkan-drivers failed; GPU tests will skip without an adapter"
   fi
 fi
+
+# 5. The Python bridge (with the venv): the pinned build/test packages of the Python reference
+# checks (tests/python: maturin, pytest, JAX on CPU, MJX), then the asac_gpu extension module
+# (tools/pybridge) built with maturin into the venv, only when its Rust sources changed
+# (tools/pybridge/build.sh keeps the fingerprint in .deps/pybridge.stamp). ASAC_SB3=1 also
+# installs Stable-Baselines3 (pulls torch, several GB) for the opt-in SB3 check.
+if [ "$want_venv" = 1 ]; then
+  BRIDGE_PINS="maturin==1.16.0 pytest==9.2.0 jax==0.10.2 jaxlib==0.10.2 mujoco-mjx==3.17.0 scipy==1.17.1 trimesh==5.2.4"
+  [ "${ASAC_SB3:-0}" = 1 ] && BRIDGE_PINS="$BRIDGE_PINS stable-baselines3==2.9.2"
+  pins_ok=1
+  for p in $BRIDGE_PINS; do # name==version installed <=> its dist-info directory exists
+    n=${p%%==*}
+    ls -d "$deps"/venv/lib/python3*/site-packages/"${n//-/_}-${p##*==}.dist-info" >/dev/null 2>&1 || pins_ok=0
+  done
+  if [ "$pins_ok" = 0 ]; then
+    say "installing $BRIDGE_PINS into $deps/venv"
+    "$deps/venv/bin/python" -m pip install -q $BRIDGE_PINS
+  fi
+  tools/pybridge/build.sh
+  say "Python bridge: asac_gpu in $deps/venv (checks: $deps/venv/bin/python -m pytest tests/python -q)"
+fi
 say "done"

@@ -303,6 +303,11 @@ fn mlp_fwd(net: &MlpLayout, p: &[f32], x: &[f32], rows: usize, out: &mut [f32], 
     linear_fwd(net.layer(nl - 1), p, cur, rows, net.act(nl - 1), out);
 }
 
+/// The `np` parameters of a set stored at `off` in `p`.
+fn param_set(p: &CpuBuf, off: usize, np: usize) -> &[f32] {
+    &p.0[off..off + np]
+}
+
 impl CpuBackend {
     fn with_scratch<R>(&self, len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
         let mut s = self.scratch.borrow_mut();
@@ -449,8 +454,31 @@ impl Backend for CpuBackend {
         if no <= THIN {
             thin_backward_data(dy, w, dx, ni, no);
         } else {
-            // dX[rows×in] = dY[rows×out] · W[out×in].
-            gemm(rows, no, ni, dy, no, 1, w, ni, 1, dx, ni, 1);
+            // dX[rows×in] = dY[rows×out] · W[out×in]. Rows of dY that are all zero give exactly
+            // +0.0 rows of dX (the GEMM accumulates from +0), so when at least a quarter of the
+            // rows are zero — the policy gradient reaches each row through only one of the twin
+            // Q networks — only the live rows are multiplied. Same bits either way (for finite W).
+            let is_live = |row: &[f32]| row.iter().any(|&v| v != 0.0);
+            let live = dy.chunks_exact(no).filter(|r| is_live(r)).count();
+            if 4 * live > 3 * rows {
+                gemm(rows, no, ni, dy, no, 1, w, ni, 1, dx, ni, 1);
+            } else {
+                self.with_scratch(live * (no + ni), |scr| {
+                    let (a, c) = scr.split_at_mut(live * no);
+                    let mut ids = Vec::with_capacity(live);
+                    for (r, row) in dy.chunks_exact(no).enumerate() {
+                        if is_live(row) {
+                            a[ids.len() * no..(ids.len() + 1) * no].copy_from_slice(row);
+                            ids.push(r);
+                        }
+                    }
+                    gemm(live, no, ni, a, no, 1, w, ni, 1, c, ni, 1);
+                    dx.fill(0.0);
+                    for (j, &r) in ids.iter().enumerate() {
+                        dx[r * ni..(r + 1) * ni].copy_from_slice(&c[j * ni..(j + 1) * ni]);
+                    }
+                });
+            }
         }
         if let Some(x) = relu_input {
             relu_mask(dx, &x.0[..rows * ni]);
@@ -595,7 +623,7 @@ impl Backend for CpuBackend {
     fn averaged_value_target(
         &self,
         net: &MlpLayout,
-        sets: &[&CpuBuf],
+        sets: &[(&CpuBuf, usize)],
         s2: &CpuBuf,
         r: &CpuBuf,
         d: &CpuBuf,
@@ -605,22 +633,23 @@ impl Backend for CpuBackend {
     ) {
         assert!(!sets.is_empty(), "averaged_value_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a value network has one output");
+        let np = net.n_params();
         let w = rows * net.max_width();
         self.with_scratch(3 * w + rows, |scr| {
             let (hid, rest) = scr.split_at_mut(2 * w);
             let (v, acc) = rest.split_at_mut(w);
             let (v, acc) = (&mut v[..rows], &mut acc[..rows]);
             // ψ̄_1 first, then the snapshots, summed left to right.
-            mlp_fwd(net, sets[0], s2, rows, acc, hid);
+            mlp_fwd(net, param_set(sets[0].0, sets[0].1, np), s2, rows, acc, hid);
             for p in &sets[1..] {
-                mlp_fwd(net, p, s2, rows, v, hid);
+                mlp_fwd(net, param_set(p.0, p.1, np), s2, rows, v, hid);
                 for (a, x) in acc.iter_mut().zip(v.iter()) {
                     *a += x;
                 }
             }
             let kf = sets.len() as f32;
-            for i in 0..rows {
-                let vbar = acc[i] / kf;
+            for (i, &sum) in acc.iter().enumerate() {
+                let vbar = sum / kf;
                 y.0[i] = r.0[i] + (gamma * (1.0 - d.0[i])) * vbar;
             }
         });
@@ -629,7 +658,7 @@ impl Backend for CpuBackend {
     fn averaged_twin_q_target(
         &self,
         net: &MlpLayout,
-        sets: &[(&CpuBuf, &CpuBuf)],
+        sets: &[[(&CpuBuf, usize); 2]],
         s2a2: &CpuBuf,
         logp2: &CpuBuf,
         alpha: &CpuBuf,
@@ -641,15 +670,16 @@ impl Backend for CpuBackend {
     ) {
         assert!(!sets.is_empty(), "averaged_twin_q_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a Q network has one output");
+        let np = net.n_params();
         let w = rows * net.max_width();
         self.with_scratch(3 * w + 2 * rows, |scr| {
             let (hid, rest) = scr.split_at_mut(2 * w);
             let (q1, rest) = rest.split_at_mut(w);
             let (q2, acc) = rest.split_at_mut(rows);
             let (q1, acc) = (&mut q1[..rows], &mut acc[..rows]);
-            for (k, (p1, p2)) in sets.iter().enumerate() {
-                mlp_fwd(net, p1, s2a2, rows, q1, hid);
-                mlp_fwd(net, p2, s2a2, rows, q2, hid);
+            for (k, [p1, p2]) in sets.iter().enumerate() {
+                mlp_fwd(net, param_set(p1.0, p1.1, np), s2a2, rows, q1, hid);
+                mlp_fwd(net, param_set(p2.0, p2.1, np), s2a2, rows, q2, hid);
                 for i in 0..rows {
                     let m = q1[i].min(q2[i]);
                     if k == 0 {
@@ -661,8 +691,8 @@ impl Backend for CpuBackend {
             }
             let kf = sets.len() as f32;
             let al = alpha.0[0];
-            for i in 0..rows {
-                let qbar = acc[i] / kf;
+            for (i, &sum) in acc.iter().enumerate() {
+                let qbar = sum / kf;
                 y.0[i] = r.0[i] + (gamma * (1.0 - d.0[i])) * (qbar - al * logp2.0[i]);
             }
         });

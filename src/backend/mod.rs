@@ -15,6 +15,15 @@
 //! per-dispatch uniform; quantities that change *on the device* between steps (the learned α)
 //! live in 1-element buffers instead.
 //!
+//! Some ops are *composites* that a GPU backend records as fewer dispatches than their parts —
+//! the twin critics as a pair (`*_pair`), a whole MLP forward (`mlp_forward`), a layer's whole
+//! backward (`linear_backward`), Adam over every network with its Polyak target (`adam_many`),
+//! the minibatch draw with all its gathers (`sample_and_gather`), the policy sample with its noise
+//! (`sample_policy_into`), several means (`means`), the value loss (`value_loss_grad`). Each has
+//! a default implementation that is exactly the chain of simple ops it stands for (the CPU
+//! backend uses these), and each backend's fused version must be bitwise that chain
+//! (`testsuite` checks it).
+//!
 //! Conventions shared by every op:
 //! * All matrices are row-major, `rows × cols`, packed (row stride = `cols`) unless an op takes an
 //!   explicit stride. An op reads/writes only the first `rows · cols` elements of its buffers; the
@@ -48,9 +57,9 @@
 //! backend calls those functions and a WGSL shader must reproduce them).
 
 pub mod cpu;
-pub mod wgpu;
 #[doc(hidden)]
 pub mod testsuite;
+pub mod wgpu;
 
 use serde::{Deserialize, Serialize};
 
@@ -312,6 +321,19 @@ pub trait Backend {
     fn download_idx(&self, src: &Self::Idx) -> Vec<u32>;
     /// Submit everything recorded so far (no-op on the CPU). Never waits.
     fn flush(&self);
+    /// Device dispatches recorded since the backend was created (a GPU backend's diagnostic for
+    /// benchmarks: dispatches per gradient step); `None` where the notion does not apply.
+    fn dispatch_count(&self) -> Option<u64> {
+        None
+    }
+    /// Start (or restart) collecting per-kernel device times, where the backend can (the wgpu
+    /// backend with `ASAC_PROFILE=1`: timestamps around every dispatch; slows recording down).
+    fn profile_reset(&self) {}
+    /// The per-kernel device times collected since [`Backend::profile_reset`], as
+    /// `(kernel, dispatches, total µs)`, largest first; `None` when not profiling.
+    fn profile_report(&self) -> Option<Vec<(String, u64, f64)>> {
+        None
+    }
 
     // ----- data movement & elementwise -----------------------------------------------------
 
@@ -360,6 +382,58 @@ pub trait Backend {
     /// `dst[i] = draws::normal(seed, stream, step, elem_offset + i)` for `i < n`.
     fn fill_normal(&self, seed: u64, stream: u64, step: u32, elem_offset: u32, n: usize, dst: &mut Self::Buf);
 
+    /// The minibatch of a gradient step in one op: [`Backend::sample_indices`] into `idx`, then
+    /// for every destination `o` and every `(src, cols, col_off)` of `o.from` the
+    /// [`Backend::gather_rows`] of `src` (`cols` columns) into columns `col_off…` of `o.dst`
+    /// (row stride `o.stride`). Bitwise those calls (the default).
+    #[allow(clippy::too_many_arguments)]
+    fn sample_and_gather(
+        &self,
+        seed: u64,
+        step: u32,
+        bound: u32,
+        rows: usize,
+        idx: &mut Self::Idx,
+        outs: &mut [GatherInto<'_, Self>],
+    ) {
+        self.sample_indices(seed, step, bound, rows, idx);
+        for o in outs.iter_mut() {
+            for &(src, cols, off) in &o.from {
+                self.gather_rows(src, cols, idx, rows, o.dst, o.stride, off);
+            }
+        }
+    }
+
+    /// The policy sample of a gradient step in one op: `eps` = the normals
+    /// [`Backend::fill_normal`]`(seed, stream, step, elem_offset, rows·A)` draws, then
+    /// [`Backend::tanh_gaussian_sample`] into `a` and `logp`, then `a` also copied into columns
+    /// `[sa_off, sa_off + A)` of `sa` (row stride `sa_stride`, the critics' input concat(s, ã)).
+    /// Bitwise those three ops (the default).
+    #[allow(clippy::too_many_arguments)]
+    fn sample_policy_into(
+        &self,
+        rows: usize,
+        act_dim: usize,
+        head: &Self::Buf,
+        noise: NoiseAt,
+        eps: &mut Self::Buf,
+        a: &mut Self::Buf,
+        logp: &mut Self::Buf,
+        (sa, sa_stride, sa_off): (&mut Self::Buf, usize, usize),
+    ) {
+        self.fill_normal(noise.seed, noise.stream, noise.step, noise.elem_offset, rows * act_dim, eps);
+        self.tanh_gaussian_sample(rows, act_dim, head, eps, a, logp);
+        self.copy_cols(rows, act_dim, a, act_dim, 0, sa, sa_stride, sa_off);
+    }
+
+    /// Several [`Backend::mean`]s over the same length: `metrics[slot] = mean(x[..n])` for
+    /// every `(x, slot)`. Bitwise those calls (the default).
+    fn means(&self, n: usize, xs: &[(&Self::Buf, usize)], metrics: &mut Self::Buf) {
+        for &(x, slot) in xs {
+            self.mean(n, x, metrics, slot);
+        }
+    }
+
     // ----- dense layers --------------------------------------------------------------------
 
     /// `y = act(x · Wᵀ + b)`: `x` is `rows × in`, `y` is `rows × out`, `(W, b)` = `layer` of
@@ -380,6 +454,160 @@ pub trait Backend {
     /// Parameter gradient, written into `layer`'s slots of the flat gradient buffer `grads`
     /// (other slots untouched): `dW = dyᵀ · x` (`[out × in]`), `db = Σ_rows dy`.
     fn linear_backward_params(&self, layer: Layer, x: &Self::Buf, dy: &Self::Buf, rows: usize, grads: &mut Self::Buf);
+
+    /// A whole MLP forward keeping every layer's activations (the tape a backward pass needs):
+    /// `outs[l]` = output of layer `l` (`rows × sizes[l+1]`), `outs[0]` computed from `x`.
+    /// Bitwise the chain of [`Backend::linear_forward`] calls the default records.
+    fn mlp_forward(&self, net: &MlpLayout, params: &Self::Buf, x: &Self::Buf, rows: usize, outs: &mut [Self::Buf]) {
+        assert_eq!(outs.len(), net.n_layers(), "mlp_forward: one output per layer");
+        for l in 0..net.n_layers() {
+            let (done, rest) = outs.split_at_mut(l);
+            let input = if l == 0 { x } else { &done[l - 1] };
+            self.linear_forward(net.layer(l), params, input, rows, net.act(l), &mut rest[0]);
+        }
+    }
+    /// [`Backend::mlp_forward`] of two networks of one layout on a shared input (the twin
+    /// critics): `outs[m]` from `params[m]`. Bitwise two `mlp_forward` calls.
+    fn mlp_forward_pair(
+        &self,
+        net: &MlpLayout,
+        params: [&Self::Buf; 2],
+        x: &Self::Buf,
+        rows: usize,
+        outs: [&mut [Self::Buf]; 2],
+    ) {
+        let [o0, o1] = outs;
+        assert!(o0.len() == net.n_layers() && o1.len() == net.n_layers(), "mlp_forward_pair: one output per layer");
+        for l in 0..net.n_layers() {
+            let (d0, r0) = o0.split_at_mut(l);
+            let (d1, r1) = o1.split_at_mut(l);
+            let input = if l == 0 { [x, x] } else { [&d0[l - 1], &d1[l - 1]] };
+            self.linear_forward_pair(net.layer(l), params, input, rows, net.act(l), [&mut r0[0], &mut r1[0]]);
+        }
+    }
+
+    /// A hidden layer's whole backward: [`Backend::linear_backward_params`] into `grads`, then
+    /// [`Backend::linear_backward_data`] with the ReLU mask of the layer's input `x` into `dx`
+    /// (the layer input was a ReLU output). Both read `dy`; a GPU backend records them as one
+    /// dispatch. Bitwise those two calls (the default).
+    #[allow(clippy::too_many_arguments)]
+    fn linear_backward(
+        &self,
+        layer: Layer,
+        params: &Self::Buf,
+        x: &Self::Buf,
+        dy: &Self::Buf,
+        rows: usize,
+        grads: &mut Self::Buf,
+        dx: &mut Self::Buf,
+    ) {
+        self.linear_backward_params(layer, x, dy, rows, grads);
+        self.linear_backward_data(layer, params, dy, rows, Some(x), dx);
+    }
+    /// [`Backend::linear_backward`] for both members of a pair. Bitwise
+    /// [`Backend::linear_backward_params_pair`] then [`Backend::linear_backward_data_pair`].
+    #[allow(clippy::too_many_arguments)]
+    fn linear_backward_pair(
+        &self,
+        layer: Layer,
+        params: [&Self::Buf; 2],
+        x: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        grads: [&mut Self::Buf; 2],
+        dx: [&mut Self::Buf; 2],
+    ) {
+        self.linear_backward_params_pair(layer, x, dy, rows, grads);
+        self.linear_backward_data_pair(layer, params, dy, rows, Some(x), dx);
+    }
+
+    // ----- paired dense layers (the twin critics as one ensemble) ---------------------------
+    //
+    // Two networks of the same shape evaluated together: member `m` uses `params[m]`, `x[m]`,
+    // … exactly as the single op would, so the results are bitwise those of two single calls
+    // (the default implementations are those two calls; a GPU backend records one dispatch).
+
+    /// [`Backend::linear_forward`] for both members: `y[m] = act(x[m] · W_mᵀ + b_m)`.
+    fn linear_forward_pair(
+        &self,
+        layer: Layer,
+        params: [&Self::Buf; 2],
+        x: [&Self::Buf; 2],
+        rows: usize,
+        act: Act,
+        y: [&mut Self::Buf; 2],
+    ) {
+        let [y0, y1] = y;
+        self.linear_forward(layer, params[0], x[0], rows, act, y0);
+        self.linear_forward(layer, params[1], x[1], rows, act, y1);
+    }
+    /// [`Backend::linear_backward_data`] for both members.
+    fn linear_backward_data_pair(
+        &self,
+        layer: Layer,
+        params: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        relu_input: Option<[&Self::Buf; 2]>,
+        dx: [&mut Self::Buf; 2],
+    ) {
+        let [dx0, dx1] = dx;
+        self.linear_backward_data(layer, params[0], dy[0], rows, relu_input.map(|r| r[0]), dx0);
+        self.linear_backward_data(layer, params[1], dy[1], rows, relu_input.map(|r| r[1]), dx1);
+    }
+    /// [`Backend::linear_backward_params`] for both members.
+    fn linear_backward_params_pair(
+        &self,
+        layer: Layer,
+        x: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        grads: [&mut Self::Buf; 2],
+    ) {
+        let [g0, g1] = grads;
+        self.linear_backward_params(layer, x[0], dy[0], rows, g0);
+        self.linear_backward_params(layer, x[1], dy[1], rows, g1);
+    }
+    /// The summed input gradient of both members, restricted to columns
+    /// `col_off .. col_off + cols`: `out[r·cols + j] = dx₀[r, col_off + j] + dx₁[r, col_off + j]`
+    /// with `dx_m = dy[m] · W_m` (no ReLU mask: the layer's input is the network input). This is
+    /// how the policy gradient reaches ã through both critics. Bitwise the two
+    /// [`Backend::linear_backward_data`] calls, [`Backend::add_assign`] (`dx₀ += dx₁`) and
+    /// [`Backend::copy_cols`] that the default records.
+    #[allow(clippy::too_many_arguments)]
+    fn linear_backward_data_pair_sum(
+        &self,
+        layer: Layer,
+        params: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        col_off: usize,
+        cols: usize,
+        out: &mut Self::Buf,
+    ) {
+        assert!(col_off + cols <= layer.in_dim, "linear_backward_data_pair_sum: columns out of range");
+        let n = rows * layer.in_dim;
+        let (mut dx0, mut dx1) = (self.alloc(n), self.alloc(n));
+        self.linear_backward_data(layer, params[0], dy[0], rows, None, &mut dx0);
+        self.linear_backward_data(layer, params[1], dy[1], rows, None, &mut dx1);
+        self.add_assign(n, &mut dx0, &dx1);
+        self.copy_cols(rows, cols, &dx0, layer.in_dim, col_off, out, cols, 0);
+    }
+    /// [`Backend::half_mse_grad`] for two predictions of one target: `J_m` into
+    /// `metrics[slots[m]]`, `grad[m] = (pred[m] − target) / n`.
+    fn half_mse_grad_pair(
+        &self,
+        n: usize,
+        pred: [&Self::Buf; 2],
+        target: &Self::Buf,
+        grad: [&mut Self::Buf; 2],
+        metrics: &mut Self::Buf,
+        slots: [usize; 2],
+    ) {
+        let [g0, g1] = grad;
+        self.half_mse_grad(n, pred[0], target, g0, metrics, slots[0]);
+        self.half_mse_grad(n, pred[1], target, g1, metrics, slots[1]);
+    }
 
     // ----- the policy head -----------------------------------------------------------------
 
@@ -419,7 +647,15 @@ pub trait Backend {
     // ----- losses --------------------------------------------------------------------------
 
     /// The soft value target of J_V: `out = min(q1, q2) − α·logp`, `α = alpha[0]`.
-    fn soft_value_target(&self, n: usize, q1: &Self::Buf, q2: &Self::Buf, logp: &Self::Buf, alpha: &Self::Buf, out: &mut Self::Buf);
+    fn soft_value_target(
+        &self,
+        n: usize,
+        q1: &Self::Buf,
+        q2: &Self::Buf,
+        logp: &Self::Buf,
+        alpha: &Self::Buf,
+        out: &mut Self::Buf,
+    );
     /// `J = ½·mean((pred − target)²)` into `metrics[slot]`; `grad = (pred − target) / n`.
     #[allow(clippy::too_many_arguments)]
     fn half_mse_grad(
@@ -431,6 +667,23 @@ pub trait Backend {
         metrics: &mut Self::Buf,
         slot: usize,
     );
+    /// The value loss of SAC-v1 in one op: [`Backend::soft_value_target`] of `(q1, q2, logp,
+    /// alpha)` into `target`, then [`Backend::half_mse_grad`] of `pred` against it (`J_V` into
+    /// `metrics[slot]`, its gradient into `grad`). Bitwise those two calls (the default).
+    #[allow(clippy::too_many_arguments)]
+    fn value_loss_grad(
+        &self,
+        n: usize,
+        pred: &Self::Buf,
+        (q1, q2, logp, alpha): (&Self::Buf, &Self::Buf, &Self::Buf, &Self::Buf),
+        target: &mut Self::Buf,
+        grad: &mut Self::Buf,
+        metrics: &mut Self::Buf,
+        slot: usize,
+    ) {
+        self.soft_value_target(n, q1, q2, logp, alpha, target);
+        self.half_mse_grad(n, pred, target, grad, metrics, slot);
+    }
     /// Policy loss `J_π = mean(α·logp − min(q1, q2))` into `metrics[slot]`, and its gradients:
     /// `g_q1 = −[q1 ≤ q2]/n`, `g_q2 = −[q1 > q2]/n` (a tie goes to q1), `g_logp = α/n`.
     #[allow(clippy::too_many_arguments)]
@@ -463,14 +716,16 @@ pub trait Backend {
 
     /// The averaged SAC-v1 target over K value-network parameter sets:
     /// `y = r + (γ·(1 − d)) · v̄`, `v̄ = (V_1(s') + V_2(s') + … + V_K(s')) / K`, summed left to
-    /// right in the order of `sets`, each `V_k` the MLP `net` with parameters `sets[k]`.
+    /// right in the order of `sets`, each `V_k` the MLP `net` with the parameters at
+    /// `sets[k] = (buffer, offset)` (the flat layout of `net` starting at element `offset`, so K
+    /// sets may share one contiguous buffer, as the snapshot ring keeps them).
     /// `s2` is `rows × in`, `r`, `d`, `y` are `rows`. With K = 1 the result must be bitwise the
     /// value computed from [`Backend::linear_forward`] chains and that formula.
     #[allow(clippy::too_many_arguments)]
     fn averaged_value_target(
         &self,
         net: &MlpLayout,
-        sets: &[&Self::Buf],
+        sets: &[(&Self::Buf, usize)],
         s2: &Self::Buf,
         r: &Self::Buf,
         d: &Self::Buf,
@@ -480,13 +735,14 @@ pub trait Backend {
     );
     /// The averaged SAC-v2 target over K twin-Q parameter sets:
     /// `y = r + (γ·(1 − d)) · (q̄ − α·logp2)`, `q̄ = (m_1 + … + m_K) / K`,
-    /// `m_k = min(Q(sets[k].0; s2a2), Q(sets[k].1; s2a2))`, summed in the order of `sets`.
+    /// `m_k = min(Q(sets[k][0]; s2a2), Q(sets[k][1]; s2a2))`, summed in the order of `sets`
+    /// (each member a `(buffer, offset)` as in [`Backend::averaged_value_target`]).
     /// `s2a2` is `rows × (obs + act)` (= concat(s', a'), a' ~ π(·|s')), `logp2` its log-prob.
     #[allow(clippy::too_many_arguments)]
     fn averaged_twin_q_target(
         &self,
         net: &MlpLayout,
-        sets: &[(&Self::Buf, &Self::Buf)],
+        sets: &[[(&Self::Buf, usize); 2]],
         s2a2: &Self::Buf,
         logp2: &Self::Buf,
         alpha: &Self::Buf,
@@ -503,6 +759,45 @@ pub trait Backend {
     fn adam(&self, p: &mut Self::Buf, g: &Self::Buf, m: &mut Self::Buf, v: &mut Self::Buf, h: AdamStep);
     /// Polyak averaging over a whole buffer: `target ← τ·online + (1 − τ)·target`.
     fn polyak(&self, target: &mut Self::Buf, online: &Self::Buf, tau: f32);
+    /// [`Backend::adam`] on several flat buffers with the same scalars (every network of a
+    /// step), each followed by its Polyak update `target ← τ·p + (1 − τ)·target` of the freshly
+    /// updated parameters when given. Bitwise those [`Backend::adam`] / [`Backend::polyak`]
+    /// calls in order (the default); a GPU backend records one dispatch.
+    fn adam_many(&self, sets: &mut [AdamSet<'_, Self>], h: AdamStep) {
+        for s in sets.iter_mut() {
+            self.adam(s.p, s.g, s.m, s.v, h);
+            if let Some((t, tau)) = s.polyak.as_mut() {
+                self.polyak(t, s.p, *tau);
+            }
+        }
+    }
+}
+
+/// The buffers of one [`Backend::adam_many`] member: parameters, gradient, Adam moments, and an
+/// optional Polyak target `(target, τ)` that follows the updated parameters.
+pub struct AdamSet<'a, B: Backend + ?Sized> {
+    pub p: &'a mut B::Buf,
+    pub g: &'a B::Buf,
+    pub m: &'a mut B::Buf,
+    pub v: &'a mut B::Buf,
+    pub polyak: Option<(&'a mut B::Buf, f32)>,
+}
+
+/// One destination of [`Backend::sample_and_gather`]: `dst` (row stride `stride`) receives, for
+/// each `(src, cols, col_off)`, the gathered rows of `src` in columns `col_off .. col_off + cols`.
+pub struct GatherInto<'a, B: Backend + ?Sized> {
+    pub dst: &'a mut B::Buf,
+    pub stride: usize,
+    pub from: Vec<(&'a B::Buf, usize, usize)>,
+}
+
+/// Where a draw of normals comes from: `draws::normal(seed, stream, step, elem_offset + i)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NoiseAt {
+    pub seed: u64,
+    pub stream: u64,
+    pub step: u32,
+    pub elem_offset: u32,
 }
 
 /// A buffer holding `data`.

@@ -28,7 +28,9 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target,
-            adam_golden, adam_matches_reference, polyak);
+            paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, layer_backward_fused,
+            adam_golden, adam_matches_reference, polyak, adam_many,
+            sample_and_gather, sample_policy_into, means, value_loss_grad);
     };
     (@each $make:expr; $($name:ident),* $(,)?) => {
         $(
@@ -309,11 +311,22 @@ pub fn linear_forward<B: Backend>(b: &B) {
 /// `L(z) = Σ c ⊙ (act_in(z)·Wᵀ + b)`.
 pub fn linear_backward_data<B: Backend>(b: &B) {
     let mut rng = TestRng::new(4);
-    for (rows, net) in layer_cases(&mut rng) {
+    let mut cases: Vec<(usize, MlpLayout, bool)> =
+        layer_cases(&mut rng).into_iter().map(|(r, n)| (r, n, false)).collect();
+    cases.push((24, MlpLayout::new(vec![3, 17, 40]), true));
+    cases.push((12, MlpLayout::new(vec![2, 9, 5]), true));
+    for (rows, net, zero_rows) in cases {
         let layer = net.layer(1);
         let p = rng.vec(net.n_params(), -1.0, 1.0);
         let z = rng.vec(rows * layer.in_dim, -2.0, 2.0);
-        let c = rng.vec(rows * layer.out_dim, -1.0, 1.0);
+        let mut c = rng.vec(rows * layer.out_dim, -1.0, 1.0);
+        if zero_rows {
+            // Upstream rows that are exactly zero (as when min(Q₁, Q₂) routes a row's gradient
+            // to the other network): their input gradient must be exactly zero.
+            for r in (0..rows).filter(|r| r % 3 != 0) {
+                c[r * layer.out_dim..(r + 1) * layer.out_dim].fill(0.0);
+            }
+        }
         let p64 = to64(&p);
         let c64 = to64(&c);
         for relu in [false, true] {
@@ -328,7 +341,13 @@ pub fn linear_backward_data<B: Backend>(b: &B) {
                 },
                 &to64(&z),
             );
-            assert_grad(&format!("linear_backward_data {net:?} relu {relu}"), &b.download(&dx), &want);
+            let got = b.download(&dx);
+            assert_grad(&format!("linear_backward_data {net:?} relu {relu} zero rows {zero_rows}"), &got, &want);
+            if zero_rows {
+                for r in (0..rows).filter(|r| r % 3 != 0) {
+                    assert!(got[r * layer.in_dim..(r + 1) * layer.in_dim].iter().all(|&v| v == 0.0), "row {r}");
+                }
+            }
         }
     }
 }
@@ -434,9 +453,15 @@ pub fn soft_value_target<B: Backend>(b: &B) {
     let (q1, q2, lp) = (rng.vec(n, -5.0, 5.0), rng.vec(n, -5.0, 5.0), rng.vec(n, -8.0, 3.0));
     let alpha = 0.37f32;
     let mut out = b.alloc(n);
-    b.soft_value_target(n, &buffer_from(b, &q1), &buffer_from(b, &q2), &buffer_from(b, &lp), &buffer_from(b, &[alpha]), &mut out);
-    let want: Vec<f64> =
-        (0..n).map(|i| (q1[i] as f64).min(q2[i] as f64) - alpha as f64 * lp[i] as f64).collect();
+    b.soft_value_target(
+        n,
+        &buffer_from(b, &q1),
+        &buffer_from(b, &q2),
+        &buffer_from(b, &lp),
+        &buffer_from(b, &[alpha]),
+        &mut out,
+    );
+    let want: Vec<f64> = (0..n).map(|i| (q1[i] as f64).min(q2[i] as f64) - alpha as f64 * lp[i] as f64).collect();
     assert_close("soft_value_target", &b.download(&out), &want, 1e-6, 1e-6);
 }
 
@@ -462,9 +487,8 @@ pub fn policy_loss_grad<B: Backend>(b: &B) {
         let (q1, q2, lp) = (rng.vec(n, -5.0, 5.0), rng.vec(n, -5.0, 5.0), rng.vec(n, -8.0, 3.0));
         let alpha = 0.2f32;
         let a64 = alpha as f64;
-        let f = |q1: &[f64], q2: &[f64], lp: &[f64]| {
-            (0..n).map(|i| a64 * lp[i] - q1[i].min(q2[i])).sum::<f64>() / n as f64
-        };
+        let f =
+            |q1: &[f64], q2: &[f64], lp: &[f64]| (0..n).map(|i| a64 * lp[i] - q1[i].min(q2[i])).sum::<f64>() / n as f64;
         let (q1d, q2d, lpd) = (to64(&q1), to64(&q2), to64(&lp));
         let (mut g1, mut g2, mut gl, mut met) = (b.alloc(n), b.alloc(n), b.alloc(n), b.alloc(2));
         b.policy_loss_grad(
@@ -519,7 +543,9 @@ pub fn backend_mlp<B: Backend>(b: &B, net: &MlpLayout, p: &B::Buf, x: &B::Buf, r
 /// K = 1 bitwise against `r + (γ(1−d))·V(s')` from `linear_forward`.
 pub fn averaged_value_target<B: Backend>(b: &B) {
     let mut rng = TestRng::new(12);
-    for &(k, rows, obs, hid) in &[(1usize, 5usize, 3usize, 16usize), (2, 8, 11, 24), (5, 33, 4, 12), (10, 4, 11, 32)] {
+    for &(k, rows, obs, hid) in
+        &[(1usize, 5usize, 3usize, 16usize), (2, 8, 11, 24), (5, 33, 4, 12), (10, 4, 11, 32), (3, 70, 9, 64)]
+    {
         let net = MlpLayout::with_hidden(obs, &[hid, hid], 1);
         let sets: Vec<Vec<f32>> = (0..k).map(|i| net.init_params(100 + i as u64, draws::NET_V)).collect();
         let s2 = rng.vec(rows * obs, -2.0, 2.0);
@@ -527,11 +553,25 @@ pub fn averaged_value_target<B: Backend>(b: &B) {
         let d: Vec<f32> = (0..rows).map(|i| (i % 3 == 0) as u32 as f32).collect();
         let gamma = 0.99f32;
         let bufs: Vec<B::Buf> = sets.iter().map(|p| buffer_from(b, p)).collect();
-        let refs: Vec<&B::Buf> = bufs.iter().collect();
+        let refs: Vec<(&B::Buf, usize)> = bufs.iter().map(|p| (p, 0)).collect();
         let (s2b, rb, db) = (buffer_from(b, &s2), buffer_from(b, &r), buffer_from(b, &d));
         let mut y = b.alloc(rows);
         b.averaged_value_target(&net, &refs, &s2b, &rb, &db, gamma, rows, &mut y);
         let got = b.download(&y);
+        // The same sets laid out as the snapshot ring keeps them: set 0 alone, sets 1.. inside
+        // one contiguous buffer (after a gap, in a rotated slot order) — bitwise the same.
+        let np = net.n_params();
+        let slot_of = |i: usize| (i + 1) % k.max(2); // set i ≥ 1 lives in slot slot_of(i)
+        let mut stack = vec![-7.0f32; 3 + k.max(2) * np];
+        for (i, p) in sets.iter().enumerate().skip(1) {
+            stack[3 + slot_of(i) * np..3 + (slot_of(i) + 1) * np].copy_from_slice(p);
+        }
+        let stack_b = buffer_from(b, &stack);
+        let mut stacked: Vec<(&B::Buf, usize)> = vec![(&bufs[0], 0)];
+        stacked.extend((1..k).map(|i| (&stack_b, 3 + slot_of(i) * np)));
+        let mut y2 = b.alloc(rows);
+        b.averaged_value_target(&net, &stacked, &s2b, &rb, &db, gamma, rows, &mut y2);
+        assert_eq!(b.download(&y2), got, "averaged_value_target K={k}: sets at offsets in one buffer");
 
         // Explicit loop over the K sets in f64.
         let mut want = vec![0.0f64; rows];
@@ -558,7 +598,7 @@ pub fn averaged_value_target<B: Backend>(b: &B) {
 /// The averaged twin-Q (SAC-v2) target against an explicit loop over the K twin sets (f64).
 pub fn averaged_twin_q_target<B: Backend>(b: &B) {
     let mut rng = TestRng::new(13);
-    for &(k, rows, inp, hid) in &[(1usize, 6usize, 5usize, 16usize), (3, 9, 14, 20), (7, 17, 4, 9)] {
+    for &(k, rows, inp, hid) in &[(1usize, 6usize, 5usize, 16usize), (3, 9, 14, 20), (7, 17, 4, 9), (2, 40, 14, 64)] {
         let net = MlpLayout::with_hidden(inp, &[hid, hid], 1);
         let sets: Vec<(Vec<f32>, Vec<f32>)> = (0..k)
             .map(|i| (net.init_params(200 + i as u64, draws::NET_Q1), net.init_params(200 + i as u64, draws::NET_Q2)))
@@ -569,20 +609,26 @@ pub fn averaged_twin_q_target<B: Backend>(b: &B) {
         let d: Vec<f32> = (0..rows).map(|i| (i % 4 == 1) as u32 as f32).collect();
         let (gamma, alpha) = (0.9f32, 0.3f32);
         let bufs: Vec<(B::Buf, B::Buf)> = sets.iter().map(|(a, c)| (buffer_from(b, a), buffer_from(b, c))).collect();
-        let refs: Vec<(&B::Buf, &B::Buf)> = bufs.iter().map(|(a, c)| (a, c)).collect();
+        let refs: Vec<[(&B::Buf, usize); 2]> = bufs.iter().map(|(a, c)| [(a, 0), (c, 0)]).collect();
+        let (xb, lpb, ab, rb, db) =
+            (buffer_from(b, &x), buffer_from(b, &lp), buffer_from(b, &[alpha]), buffer_from(b, &r), buffer_from(b, &d));
         let mut y = b.alloc(rows);
-        b.averaged_twin_q_target(
-            &net,
-            &refs,
-            &buffer_from(b, &x),
-            &buffer_from(b, &lp),
-            &buffer_from(b, &[alpha]),
-            &buffer_from(b, &r),
-            &buffer_from(b, &d),
-            gamma,
-            rows,
-            &mut y,
-        );
+        b.averaged_twin_q_target(&net, &refs, &xb, &lpb, &ab, &rb, &db, gamma, rows, &mut y);
+        // As the ring keeps them: set 0 in its own two buffers, sets 1.. in two stacks (one per
+        // twin member), newest slot first — bitwise the same.
+        let np = net.n_params();
+        let mut stacks = [vec![0.5f32; k * np], vec![0.25f32; k * np]];
+        for (i, (p1, p2)) in sets.iter().enumerate().skip(1) {
+            let slot = k - i;
+            stacks[0][slot * np..(slot + 1) * np].copy_from_slice(p1);
+            stacks[1][slot * np..(slot + 1) * np].copy_from_slice(p2);
+        }
+        let (s0, s1) = (buffer_from(b, &stacks[0]), buffer_from(b, &stacks[1]));
+        let mut stacked: Vec<[(&B::Buf, usize); 2]> = vec![refs[0]];
+        stacked.extend((1..k).map(|i| [(&s0, (k - i) * np), (&s1, (k - i) * np)]));
+        let mut y2 = b.alloc(rows);
+        b.averaged_twin_q_target(&net, &stacked, &xb, &lpb, &ab, &rb, &db, gamma, rows, &mut y2);
+        assert_eq!(b.download(&y2), b.download(&y), "averaged_twin_q_target K={k}: sets at offsets");
         let mut qsum = vec![0.0f64; rows];
         for (p1, p2) in &sets {
             let q1 = ref_mlp(&net, &to64(p1), &to64(&x), rows);
@@ -593,11 +639,169 @@ pub fn averaged_twin_q_target<B: Backend>(b: &B) {
         }
         let want: Vec<f64> = (0..rows)
             .map(|i| {
-                r[i] as f64
-                    + gamma as f64 * (1.0 - d[i] as f64) * (qsum[i] / k as f64 - alpha as f64 * lp[i] as f64)
+                r[i] as f64 + gamma as f64 * (1.0 - d[i] as f64) * (qsum[i] / k as f64 - alpha as f64 * lp[i] as f64)
             })
             .collect();
         assert_close(&format!("averaged_twin_q_target K={k}"), &b.download(&y), &want, 1e-5, 1e-5);
+    }
+}
+
+/// The paired (ensemble-of-two) dense ops are bitwise two single ops, for every layout a critic
+/// needs (shared and separate inputs, masked and unmasked data gradients, the summed column
+/// window of the input gradient), on shapes that are and are not multiples of GPU tiles.
+pub fn paired_dense_ops<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(21);
+    for &(rows, inp, hid) in &[(5usize, 7usize, 16usize), (70, 14, 64), (33, 9, 40)] {
+        let net = MlpLayout::with_hidden(inp, &[hid, hid], 1);
+        let p: Vec<B::Buf> = (0..2).map(|m| buffer_from(b, &net.init_params(50 + m, draws::NET_Q1))).collect();
+        let x = buffer_from(b, &rng.vec(rows * inp, -1.5, 1.5));
+        let x2 = buffer_from(b, &rng.vec(rows * inp, -1.5, 1.5));
+        for l in 0..net.n_layers() {
+            let layer = net.layer(l);
+            let (ni, no) = (layer.in_dim, layer.out_dim);
+            let xin: [B::Buf; 2] = [0, 1].map(|_| buffer_from(b, &rng.vec(rows * ni, -1.0, 1.0)));
+            let xs = if l == 0 { [&x, &x2] } else { [&xin[0], &xin[1]] };
+            for shared in [true, false] {
+                let xm = if shared { [xs[0], xs[0]] } else { xs };
+                let (mut y0, mut y1) = (b.alloc(rows * no), b.alloc(rows * no));
+                b.linear_forward_pair(layer, [&p[0], &p[1]], xm, rows, net.act(l), [&mut y0, &mut y1]);
+                for (m, y) in [(0, &y0), (1, &y1)] {
+                    let mut want = b.alloc(rows * no);
+                    b.linear_forward(layer, &p[m], xm[m], rows, net.act(l), &mut want);
+                    assert_eq!(b.download(y), b.download(&want), "forward pair member {m} layer {l} rows {rows}");
+                }
+            }
+            let dy: [B::Buf; 2] = [0, 1].map(|_| buffer_from(b, &rng.vec(rows * no, -1.0, 1.0)));
+            for masked in [false, true] {
+                let (mut d0, mut d1) = (b.alloc(rows * ni), b.alloc(rows * ni));
+                let relu = masked.then_some([xs[0], xs[1]]);
+                b.linear_backward_data_pair(layer, [&p[0], &p[1]], [&dy[0], &dy[1]], rows, relu, [&mut d0, &mut d1]);
+                for (m, d) in [(0, &d0), (1, &d1)] {
+                    let mut want = b.alloc(rows * ni);
+                    b.linear_backward_data(layer, &p[m], &dy[m], rows, relu.map(|r| r[m]), &mut want);
+                    assert_eq!(b.download(d), b.download(&want), "data pair member {m} layer {l} masked {masked}");
+                }
+            }
+            let np = net.n_params();
+            let (mut g0, mut g1) = (buffer_from(b, &vec![9.0; np]), buffer_from(b, &vec![9.0; np]));
+            b.linear_backward_params_pair(layer, [xs[0], xs[1]], [&dy[0], &dy[1]], rows, [&mut g0, &mut g1]);
+            for (m, g) in [(0, &g0), (1, &g1)] {
+                let mut want = buffer_from(b, &vec![9.0; np]);
+                b.linear_backward_params(layer, xs[m], &dy[m], rows, &mut want);
+                assert_eq!(b.download(g), b.download(&want), "params pair member {m} layer {l}");
+            }
+            if l == 0 {
+                // Σ of both input gradients over a column window (the action columns).
+                for (off, cols) in [(0, ni), (ni - 3, 3), (2, 1)] {
+                    let mut out = buffer_from(b, &vec![5.0; rows * cols + 2]);
+                    b.linear_backward_data_pair_sum(layer, [&p[0], &p[1]], [&dy[0], &dy[1]], rows, off, cols, &mut out);
+                    let (mut w0, mut w1) = (b.alloc(rows * ni), b.alloc(rows * ni));
+                    b.linear_backward_data(layer, &p[0], &dy[0], rows, None, &mut w0);
+                    b.linear_backward_data(layer, &p[1], &dy[1], rows, None, &mut w1);
+                    let (w0, w1) = (b.download(&w0), b.download(&w1));
+                    let mut want: Vec<f32> = (0..rows * cols)
+                        .map(|e| w0[(e / cols) * ni + off + e % cols] + w1[(e / cols) * ni + off + e % cols])
+                        .collect();
+                    want.extend([5.0, 5.0]);
+                    assert_eq!(b.download(&out), want, "pair sum rows {rows} cols {off}..{}", off + cols);
+                }
+            }
+        }
+    }
+}
+
+/// [`Backend::mlp_forward`] / [`Backend::mlp_forward_pair`] are bitwise the chain of
+/// [`Backend::linear_forward`] calls, for value, critic and policy shapes (thin and wide heads,
+/// one to four layers, partial row tiles).
+pub fn mlp_forward_tapes<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(23);
+    for (rows, sizes) in [
+        (5usize, vec![3usize, 16, 16, 1]),
+        (70, vec![14, 64, 40, 1]),
+        (33, vec![9, 24, 30, 12]),
+        (20, vec![7, 40, 45]),
+        (9, vec![5, 16, 8, 16, 6]),
+        (17, vec![4, 6]),
+    ] {
+        let net = MlpLayout::new(sizes.clone());
+        let x = buffer_from(b, &rng.vec(rows * net.in_dim(), -1.5, 1.5));
+        let p: Vec<B::Buf> = (0..2).map(|m| buffer_from(b, &net.init_params(60 + m, draws::NET_PI))).collect();
+        let alloc =
+            || -> Vec<B::Buf> { net.layers().map(|l| buffer_from(b, &vec![3.0; rows * l.out_dim + 1])).collect() };
+        let chain = |params: &B::Buf| -> Vec<Vec<f32>> {
+            let mut outs = alloc();
+            for l in 0..net.n_layers() {
+                let (done, rest) = outs.split_at_mut(l);
+                let input = if l == 0 { &x } else { &done[l - 1] };
+                b.linear_forward(net.layer(l), params, input, rows, net.act(l), &mut rest[0]);
+            }
+            outs.iter().map(|o| b.download(o)).collect()
+        };
+        let want: Vec<Vec<Vec<f32>>> = p.iter().map(chain).collect();
+        let mut one = alloc();
+        b.mlp_forward(&net, &p[0], &x, rows, &mut one);
+        let got: Vec<Vec<f32>> = one.iter().map(|o| b.download(o)).collect();
+        assert_eq!(got, want[0], "mlp_forward {sizes:?} rows {rows}");
+        let (mut o0, mut o1) = (alloc(), alloc());
+        b.mlp_forward_pair(&net, [&p[0], &p[1]], &x, rows, [&mut o0, &mut o1]);
+        for (m, o) in [(0, &o0), (1, &o1)] {
+            let got: Vec<Vec<f32>> = o.iter().map(|o| b.download(o)).collect();
+            assert_eq!(got, want[m], "mlp_forward_pair member {m} {sizes:?} rows {rows}");
+        }
+    }
+}
+
+/// [`Backend::linear_backward`] / [`Backend::linear_backward_pair`] are bitwise the parameter
+/// gradient followed by the masked data gradient (hidden layers of several shapes, the thin
+/// value head, a batch that is not a multiple of any tile).
+pub fn layer_backward_fused<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(28);
+    for &(rows, ni, no) in &[(5usize, 16usize, 16usize), (70, 64, 40), (37, 48, 1), (256, 32, 64), (19, 3, 17)] {
+        let layer = Layer { in_dim: ni, out_dim: no, offset: 7 };
+        let np = 7 + layer.n_params() + 2;
+        let p: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(np, -0.5, 0.5))).collect();
+        let x: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * ni, -1.0, 1.0))).collect();
+        let dy: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * no, -1.0, 1.0))).collect();
+        let fresh = |n: usize| -> [B::Buf; 2] { [0, 1].map(|_| buffer_from(b, &vec![6.0; n])) };
+        // Reference: the two single ops per member.
+        let (mut gw, mut dw) = (fresh(np), fresh(rows * ni));
+        for m in 0..2 {
+            b.linear_backward_params(layer, &x[m], &dy[m], rows, &mut gw[m]);
+            b.linear_backward_data(layer, &p[m], &dy[m], rows, Some(&x[m]), &mut dw[m]);
+        }
+        let (mut g1, mut d1) = (fresh(np), fresh(rows * ni));
+        b.linear_backward(layer, &p[0], &x[0], &dy[0], rows, &mut g1[0], &mut d1[0]);
+        assert_eq!(b.download(&g1[0]), b.download(&gw[0]), "linear_backward grads {rows}x{ni}->{no}");
+        assert_eq!(b.download(&d1[0]), b.download(&dw[0]), "linear_backward dx {rows}x{ni}->{no}");
+        let (mut g2, mut d2) = (fresh(np), fresh(rows * ni));
+        let [ga, gb] = &mut g2;
+        let [da, db] = &mut d2;
+        b.linear_backward_pair(layer, [&p[0], &p[1]], [&x[0], &x[1]], [&dy[0], &dy[1]], rows, [ga, gb], [da, db]);
+        for m in 0..2 {
+            assert_eq!(
+                b.download(&g2[m]),
+                b.download(&gw[m]),
+                "linear_backward_pair grads member {m} {rows}x{ni}->{no}"
+            );
+            assert_eq!(b.download(&d2[m]), b.download(&dw[m]), "linear_backward_pair dx member {m} {rows}x{ni}->{no}");
+        }
+    }
+}
+
+/// [`Backend::half_mse_grad_pair`] is bitwise two [`Backend::half_mse_grad`] calls.
+pub fn half_mse_grad_pair<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(22);
+    for n in [1usize, 17, 256, 1000] {
+        let (p0, p1, t) = (rng.vec(n, -3.0, 3.0), rng.vec(n, -3.0, 3.0), rng.vec(n, -3.0, 3.0));
+        let (p0, p1, t) = (buffer_from(b, &p0), buffer_from(b, &p1), buffer_from(b, &t));
+        let (mut g0, mut g1, mut met) = (b.alloc(n), b.alloc(n), b.alloc(4));
+        b.half_mse_grad_pair(n, [&p0, &p1], &t, [&mut g0, &mut g1], &mut met, [3, 1]);
+        let (mut h0, mut h1, mut met2) = (b.alloc(n), b.alloc(n), b.alloc(4));
+        b.half_mse_grad(n, &p0, &t, &mut h0, &mut met2, 3);
+        b.half_mse_grad(n, &p1, &t, &mut h1, &mut met2, 1);
+        assert_eq!(b.download(&met), b.download(&met2), "n {n}: losses");
+        assert_eq!(b.download(&g0), b.download(&h0), "n {n}: grad 0");
+        assert_eq!(b.download(&g1), b.download(&h1), "n {n}: grad 1");
     }
 }
 
@@ -672,4 +876,151 @@ pub fn polyak<B: Backend>(b: &B) {
     let mut tb = buffer_from(b, &t0);
     b.polyak(&mut tb, &buffer_from(b, &o), 1.0);
     assert_eq!(b.download(&tb), o, "τ = 1 copies");
+}
+
+/// [`Backend::adam_many`] is bitwise [`Backend::adam`] per member followed by its
+/// [`Backend::polyak`] (members of different sizes, some with targets, more members than a GPU
+/// dispatch takes, a one-element member like log α).
+pub fn adam_many<B: Backend>(b: &B) {
+    use super::AdamSet;
+    let mut rng = TestRng::new(24);
+    let sizes = [1000usize, 1, 300, 257, 5, 64];
+    let polyaks = [Some(0.005f32), None, Some(0.3), None, None, Some(1.0)];
+    let make = |rng: &mut TestRng| -> Vec<[B::Buf; 5]> {
+        sizes
+            .iter()
+            .map(|&n| {
+                [
+                    buffer_from(b, &rng.vec(n, -1.0, 1.0)),
+                    buffer_from(b, &rng.vec(n, -2.0, 2.0)),
+                    buffer_from(b, &rng.vec(n, -0.1, 0.1)),
+                    buffer_from(b, &rng.vec(n, 0.0, 0.1)),
+                    buffer_from(b, &rng.vec(n, -1.0, 1.0)),
+                ]
+            })
+            .collect()
+    };
+    let mut r2 = TestRng::new(24);
+    let (mut a, mut c) = (make(&mut rng), make(&mut r2));
+    for t in 1..=3u64 {
+        let h = AdamStep::new(3e-3, 0.9, 0.999, 1e-8, t);
+        let mut sets: Vec<AdamSet<'_, B>> = a
+            .iter_mut()
+            .zip(polyaks)
+            .map(|([p, g, m, v, tg], pol)| AdamSet { p, g: &*g, m, v, polyak: pol.map(|tau| (tg, tau)) })
+            .collect();
+        b.adam_many(&mut sets, h);
+        drop(sets);
+        for ([p, g, m, v, tg], pol) in c.iter_mut().zip(polyaks) {
+            b.adam(p, g, m, v, h);
+            if let Some(tau) = pol {
+                b.polyak(tg, p, tau);
+            }
+        }
+    }
+    for (i, (x, y)) in a.iter().zip(&c).enumerate() {
+        for k in [0usize, 2, 3, 4] {
+            assert_eq!(b.download(&x[k]), b.download(&y[k]), "adam_many member {i} buffer {k}");
+        }
+    }
+}
+
+/// [`Backend::sample_and_gather`] is bitwise [`Backend::sample_indices`] + the
+/// [`Backend::gather_rows`] calls (several parts into one destination, one source into several).
+pub fn sample_and_gather<B: Backend>(b: &B) {
+    use super::GatherInto;
+    let mut rng = TestRng::new(25);
+    for &(rows, cap, o, na) in &[(1usize, 3usize, 2usize, 1usize), (37, 500, 11, 3), (256, 1000, 17, 6)] {
+        let obs = buffer_from(b, &rng.vec(cap * o, -1.0, 1.0));
+        let act = buffer_from(b, &rng.vec(cap * na, -1.0, 1.0));
+        let rew = buffer_from(b, &rng.vec(cap, -1.0, 1.0));
+        let bound = (cap - 1) as u32;
+        let run = |fused: bool| -> Vec<Vec<f32>> {
+            let (mut s, mut sa, mut r, mut s2) = (
+                b.alloc(rows * o),
+                buffer_from(b, &vec![4.0; rows * (o + na) + 1]),
+                b.alloc(rows),
+                b.alloc(rows * (o + na)),
+            );
+            let mut idx = b.alloc_idx(rows);
+            if fused {
+                let mut outs = vec![
+                    GatherInto { dst: &mut s, stride: o, from: vec![(&obs, o, 0)] },
+                    GatherInto { dst: &mut sa, stride: o + na, from: vec![(&obs, o, 0), (&act, na, o)] },
+                    GatherInto { dst: &mut r, stride: 1, from: vec![(&rew, 1, 0)] },
+                    GatherInto { dst: &mut s2, stride: o + na, from: vec![(&obs, o, 0)] },
+                ];
+                b.sample_and_gather(7, 3, bound, rows, &mut idx, &mut outs);
+            } else {
+                b.sample_indices(7, 3, bound, rows, &mut idx);
+                b.gather_rows(&obs, o, &idx, rows, &mut s, o, 0);
+                b.gather_rows(&obs, o, &idx, rows, &mut sa, o + na, 0);
+                b.gather_rows(&act, na, &idx, rows, &mut sa, o + na, o);
+                b.gather_rows(&rew, 1, &idx, rows, &mut r, 1, 0);
+                b.gather_rows(&obs, o, &idx, rows, &mut s2, o + na, 0);
+            }
+            let mut out: Vec<Vec<f32>> = [&s, &sa, &r, &s2].iter().map(|x| b.download(x)).collect();
+            out.push(b.download_idx(&idx).iter().map(|&i| i as f32).collect());
+            out
+        };
+        assert_eq!(run(true), run(false), "sample_and_gather rows {rows}");
+    }
+}
+
+/// [`Backend::sample_policy_into`] is bitwise [`Backend::fill_normal`] +
+/// [`Backend::tanh_gaussian_sample`] + [`Backend::copy_cols`].
+pub fn sample_policy_into<B: Backend>(b: &B) {
+    use super::NoiseAt;
+    let mut rng = TestRng::new(26);
+    for &(rows, na, off) in &[(1usize, 1usize, 0u32), (37, 3, 111), (256, 17, 5)] {
+        let head = buffer_from(b, &policy_head(&mut rng, rows, na, true));
+        let noise = NoiseAt { seed: 9, stream: streams::UPDATE_NOISE, step: 4, elem_offset: off };
+        let o = 5;
+        let run = |fused: bool| -> Vec<Vec<f32>> {
+            let (mut eps, mut a, mut lp) = (b.alloc(rows * na), b.alloc(rows * na), b.alloc(rows));
+            let mut sa = buffer_from(b, &vec![2.0; rows * (o + na)]);
+            if fused {
+                b.sample_policy_into(rows, na, &head, noise, &mut eps, &mut a, &mut lp, (&mut sa, o + na, o));
+            } else {
+                b.fill_normal(9, streams::UPDATE_NOISE, 4, off, rows * na, &mut eps);
+                b.tanh_gaussian_sample(rows, na, &head, &eps, &mut a, &mut lp);
+                b.copy_cols(rows, na, &a, na, 0, &mut sa, o + na, o);
+            }
+            [&eps, &a, &lp, &sa].iter().map(|x| b.download(x)).collect()
+        };
+        assert_eq!(run(true), run(false), "sample_policy_into rows {rows} A {na}");
+    }
+}
+
+/// [`Backend::means`] is bitwise the [`Backend::mean`] calls.
+pub fn means<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(27);
+    for n in [1usize, 255, 1000] {
+        let xs: Vec<B::Buf> = (0..5).map(|_| buffer_from(b, &rng.vec(n, -2.0, 3.0))).collect();
+        let list: Vec<(&B::Buf, usize)> = xs.iter().enumerate().map(|(i, x)| (x, (2 * i + 1) % 7)).collect();
+        let (mut m1, mut m2) = (b.alloc(7), b.alloc(7));
+        b.means(n, &list, &mut m1);
+        for &(x, slot) in &list {
+            b.mean(n, x, &mut m2, slot);
+        }
+        assert_eq!(b.download(&m1), b.download(&m2), "means n {n}");
+    }
+}
+
+/// [`Backend::value_loss_grad`] is bitwise [`Backend::soft_value_target`] +
+/// [`Backend::half_mse_grad`].
+pub fn value_loss_grad<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(29);
+    for n in [1usize, 37, 256, 700] {
+        let v: Vec<B::Buf> = (0..4).map(|_| buffer_from(b, &rng.vec(n, -3.0, 3.0))).collect();
+        let alpha = buffer_from(b, &[0.3]);
+        let (mut t1, mut g1, mut m1) = (b.alloc(n), b.alloc(n), b.alloc(3));
+        b.value_loss_grad(n, &v[0], (&v[1], &v[2], &v[3], &alpha), &mut t1, &mut g1, &mut m1, 2);
+        let (mut t2, mut g2, mut m2) = (b.alloc(n), b.alloc(n), b.alloc(3));
+        b.soft_value_target(n, &v[1], &v[2], &v[3], &alpha, &mut t2);
+        b.half_mse_grad(n, &v[0], &t2, &mut g2, &mut m2, 2);
+        for (x, y, what) in [(&t1, &t2, "target"), (&g1, &g2, "grad"), (&m1, &m2, "loss")] {
+            assert_eq!(b.download(x), b.download(y), "value_loss_grad n {n}: {what}");
+        }
+    }
 }

@@ -48,7 +48,10 @@ impl Assets {
     pub fn verified(&self, name: &str, sha256: &str) -> Result<PathBuf> {
         let path = self.dir.join(name);
         let bytes = std::fs::read(&path).with_context(|| {
-            format!("asset '{}' is missing: run tools/setup.sh (or point --assets at gymnasium 1.4.0's assets)", path.display())
+            format!(
+                "asset '{}' is missing: run tools/setup.sh (or point --assets at gymnasium 1.4.0's assets)",
+                path.display()
+            )
         })?;
         let got = hex(&Sha256::digest(&bytes));
         if got != sha256 {

@@ -228,9 +228,7 @@ impl Env {
     /// Restore the full integration state (`mj_setState`, `mjSTATE_INTEGRATION`): with
     /// [`Env::step_from`], the re-synced parity mode of the spec §8.
     pub fn set_integration_state(&mut self, state: &[f64]) -> Result<()> {
-        self.data
-            .set_state(state, MjtState::mjSTATE_INTEGRATION as u32)
-            .map_err(|e| anyhow::anyhow!("set_state: {e}"))
+        self.data.set_state(state, MjtState::mjSTATE_INTEGRATION as u32).map_err(|e| anyhow::anyhow!("set_state: {e}"))
     }
 
     /// The full integration state (`mj_getState`, `mjSTATE_INTEGRATION`).
@@ -299,8 +297,8 @@ impl Env {
 /// Load a task's model from the assets dir (sha256-checked).
 pub fn load_model(task: &dyn Task, assets: &assets::Assets) -> Result<Arc<MjModel>> {
     let path = assets.verified(task.spec().xml, task.spec().xml_sha256)?;
-    let model = MjModel::from_xml(&path)
-        .map_err(|e| anyhow::anyhow!("MuJoCo could not load {}: {e}", path.display()))?;
+    let model =
+        MjModel::from_xml(&path).map_err(|e| anyhow::anyhow!("MuJoCo could not load {}: {e}", path.display()))?;
     Ok(Arc::new(model))
 }
 

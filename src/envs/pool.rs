@@ -76,10 +76,11 @@ pub struct Finished {
 }
 
 /// Per-env outputs of one step, owned by the worker that runs the env (disjoint slices).
-struct Lane<'a> {
+/// `T` is the action element type (`f32` for [`EnvPool::step`], `f64` for [`EnvPool::step_f64`]).
+struct Lane<'a, T> {
     index: usize,
     env: &'a mut Env,
-    act: &'a [f32],
+    act: &'a [T],
     obs: &'a mut [f32],
     obs64: &'a mut [f64],
     final_obs: &'a mut [f32],
@@ -134,15 +135,12 @@ impl EnvPool {
             bail!("--threads must be at least 1");
         }
         let model = load_model(task, assets)?;
-        let workers = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("asac-env-{i}"))
-            .build()?;
+        let workers =
+            rayon::ThreadPoolBuilder::new().num_threads(threads).thread_name(|i| format!("asac-env-{i}")).build()?;
         let n = cfg.num_envs;
         let (o, a) = (task.spec().obs_dim, task.spec().act_dim);
-        let envs = (0..n)
-            .map(|i| Env::new(task, model.clone(), Philox::new(cfg.seed, cfg.stream_base + i as u64)))
-            .collect();
+        let envs =
+            (0..n).map(|i| Env::new(task, model.clone(), Philox::new(cfg.seed, cfg.stream_base + i as u64))).collect();
         let mut pool = Self {
             task,
             model,
@@ -191,6 +189,19 @@ impl EnvPool {
     /// Step every env once with `actions` (N×A, row-major, f32) and auto-reset the ended ones
     /// (see the module's contract table). Bad input is an error and changes nothing.
     pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        self.step_with(actions)
+    }
+
+    /// [`EnvPool::step`] with f64 actions, passed to MuJoCo unrounded (float64 parity with
+    /// Gymnasium for float64 actions; used by the Python bridge). Same contract and errors.
+    pub fn step_f64(&mut self, actions: &[f64]) -> Result<()> {
+        self.step_with(actions)
+    }
+
+    fn step_with<T>(&mut self, actions: &[T]) -> Result<()>
+    where
+        T: Copy + Into<f64> + Sync + std::fmt::Display,
+    {
         let (n, a, o) = (self.envs.len(), self.act_dim, self.obs_dim);
         if actions.len() != n * a {
             bail!(
@@ -200,11 +211,11 @@ impl EnvPool {
                 self.task.spec().id
             );
         }
-        if let Some(k) = actions.iter().position(|x| !x.is_finite()) {
+        if let Some(k) = actions.iter().position(|x| !Into::<f64>::into(*x).is_finite()) {
             bail!("action of env {} (dim {}) is not finite ({}); actions must be finite", k / a, k % a, actions[k]);
         }
         // Split every slab into per-env lanes, then the lanes into T contiguous ranges.
-        let mut lanes: Vec<Lane> = Vec::with_capacity(n);
+        let mut lanes: Vec<Lane<T>> = Vec::with_capacity(n);
         {
             let mut envs = self.envs.iter_mut();
             let mut act = actions.chunks(a);
@@ -451,9 +462,9 @@ impl RawPhysics {
     }
 }
 
-fn step_lane(l: &mut Lane, act64: &mut [f64]) {
+fn step_lane<T: Copy + Into<f64>>(l: &mut Lane<T>, act64: &mut [f64]) {
     for (d, s) in act64.iter_mut().zip(l.act) {
-        *d = *s as f64;
+        *d = Into::<f64>::into(*s);
     }
     let info = l.env.step(act64, l.obs64);
     let out = info.outcome;
@@ -468,12 +479,7 @@ fn step_lane(l: &mut Lane, act64: &mut [f64]) {
         for (d, s) in l.final_obs.iter_mut().zip(l.obs64.iter()) {
             *d = *s as f32;
         }
-        *l.finished = Some(Finished {
-            env: l.index,
-            ret: *l.ep_ret,
-            len: *l.ep_len,
-            terminated: *l.terminated,
-        });
+        *l.finished = Some(Finished { env: l.index, ret: *l.ep_ret, len: *l.ep_len, terminated: *l.terminated });
         *l.ep_ret = 0.0;
         *l.ep_len = 0;
         l.env.reset(l.obs64);

@@ -112,21 +112,13 @@ impl std::fmt::Display for AdapterSummary {
 pub fn info_is_software(info: &wgpu::AdapterInfo) -> bool {
     let name = info.name.to_lowercase();
     info.device_type == wgpu::DeviceType::Cpu
-        || [
-            "llvmpipe",
-            "lavapipe",
-            "swiftshader",
-            "softpipe",
-            "microsoft basic render",
-        ]
-        .iter()
-        .any(|s| name.contains(s))
+        || ["llvmpipe", "lavapipe", "swiftshader", "softpipe", "microsoft basic render"]
+            .iter()
+            .any(|s| name.contains(s))
 }
 
 fn default_backends(opts: &GpuOptions) -> wgpu::Backends {
-    opts.backends
-        .or_else(wgpu::Backends::from_env)
-        .unwrap_or(wgpu::Backends::PRIMARY)
+    opts.backends.or_else(wgpu::Backends::from_env).unwrap_or(wgpu::Backends::PRIMARY)
 }
 
 fn new_instance(backends: wgpu::Backends) -> wgpu::Instance {
@@ -157,17 +149,11 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
 
 /// Every adapter of the given backends (`None`: as [`GpuOptions::backends`]), best first.
 pub fn adapters(backends: Option<wgpu::Backends>) -> Vec<AdapterSummary> {
-    let opts = GpuOptions {
-        backends,
-        ..Default::default()
-    };
+    let opts = GpuOptions { backends, ..Default::default() };
     let backends = default_backends(&opts);
     let instance = new_instance(backends);
     let mut list: Vec<wgpu::AdapterInfo> =
-        pollster::block_on(instance.enumerate_adapters(backends))
-            .iter()
-            .map(|a| a.get_info())
-            .collect();
+        pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| a.get_info()).collect();
     list.sort_by_key(|i| std::cmp::Reverse(rank(i)));
     list.iter().map(AdapterSummary::from_info).collect()
 }
@@ -194,9 +180,7 @@ pub struct GpuContext {
 
 impl std::fmt::Debug for GpuContext {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("GpuContext")
-            .field("adapter", &AdapterSummary::from_info(&self.info))
-            .finish()
+        f.debug_struct("GpuContext").field("adapter", &AdapterSummary::from_info(&self.info)).finish()
     }
 }
 
@@ -207,55 +191,43 @@ impl GpuContext {
         let instance = new_instance(backends);
         let mut found = pollster::block_on(instance.enumerate_adapters(backends));
         if found.is_empty() {
-            return Err(GpuError::NoAdapter {
-                backends: format!("{backends:?}"),
-            });
+            return Err(GpuError::NoAdapter { backends: format!("{backends:?}") });
         }
         found.sort_by_key(|a| std::cmp::Reverse(rank(&a.get_info())));
         let describe = |list: &[wgpu::Adapter]| {
-            list.iter()
-                .map(|a| AdapterSummary::from_info(&a.get_info()).to_string())
-                .collect::<Vec<_>>()
-                .join("; ")
+            list.iter().map(|a| AdapterSummary::from_info(&a.get_info()).to_string()).collect::<Vec<_>>().join("; ")
         };
         let available = describe(&found);
         if let Some(want) = &opts.adapter {
             let w = want.to_lowercase();
             found.retain(|a| a.get_info().name.to_lowercase().contains(&w));
             if found.is_empty() {
-                return Err(GpuError::NoMatchingAdapter {
-                    wanted: want.clone(),
-                    available,
-                });
+                return Err(GpuError::NoMatchingAdapter { wanted: want.clone(), available });
             }
         }
         if opts.require_hardware {
             found.retain(|a| !info_is_software(&a.get_info()));
             if found.is_empty() {
-                return Err(GpuError::NoMatchingAdapter {
-                    wanted: "a hardware adapter".into(),
-                    available,
-                });
+                return Err(GpuError::NoMatchingAdapter { wanted: "a hardware adapter".into(), available });
             }
         }
         let adapter = found.swap_remove(0);
         let info = adapter.get_info();
         let limits = adapter.limits();
+        // `ASAC_PROFILE=1`: timestamp queries inside passes, for the wgpu backend's per-dispatch
+        // GPU timing (benchmarks only; nothing else asks for optional features).
+        let ts = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
+        let profile = std::env::var("ASAC_PROFILE").is_ok_and(|v| v == "1") && adapter.features().contains(ts);
         let desc = wgpu::DeviceDescriptor {
             label: Some("asac-gpu"),
-            required_features: wgpu::Features::empty(),
+            required_features: if profile { ts } else { wgpu::Features::empty() },
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) =
-            pollster::block_on(adapter.request_device(&desc)).map_err(|source| {
-                GpuError::RequestDevice {
-                    adapter: info.name.clone(),
-                    source,
-                }
-            })?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|source| GpuError::RequestDevice { adapter: info.name.clone(), source })?;
         let mut ctx = Self::from_device(device, queue, info);
         ctx.instance = Some(instance);
         ctx.adapter = Some(adapter);
@@ -279,16 +251,7 @@ impl GpuContext {
             g.lost.get_or_insert((format!("{reason:?}"), message));
         });
         let limits = device.limits();
-        Self {
-            instance: None,
-            adapter: None,
-            pipelines: PipelineCache::new(),
-            device,
-            queue,
-            info,
-            limits,
-            sink,
-        }
+        Self { instance: None, adapter: None, pipelines: PipelineCache::new(), device, queue, info, limits, sink }
     }
 
     pub fn summary(&self) -> AdapterSummary {
@@ -305,17 +268,11 @@ impl GpuContext {
     pub fn check(&self) -> Result<()> {
         let mut g = self.sink.lock().unwrap_or_else(|p| p.into_inner());
         if let Some((reason, message)) = &g.lost {
-            return Err(GpuError::DeviceLost {
-                reason: reason.clone(),
-                message: message.clone(),
-            });
+            return Err(GpuError::DeviceLost { reason: reason.clone(), message: message.clone() });
         }
         if !g.uncaptured.is_empty() {
             let message = std::mem::take(&mut g.uncaptured).join("\n");
-            return Err(GpuError::Validation {
-                what: "earlier GPU work (uncaptured)".into(),
-                message,
-            });
+            return Err(GpuError::Validation { what: "earlier GPU work (uncaptured)".into(), message });
         }
         Ok(())
     }
@@ -341,22 +298,13 @@ impl GpuContext {
         let what = what.to_string();
         match e {
             wgpu::Error::OutOfMemory { .. } => GpuError::OutOfMemory { what },
-            wgpu::Error::Validation { description, .. } => GpuError::Validation {
-                what,
-                message: description,
-            },
-            wgpu::Error::Internal { description, .. } => GpuError::Internal {
-                what,
-                message: description,
-            },
+            wgpu::Error::Validation { description, .. } => GpuError::Validation { what, message: description },
+            wgpu::Error::Internal { description, .. } => GpuError::Internal { what, message: description },
         }
     }
 
     /// Submit command buffers and block until they have executed.
-    pub fn submit_and_wait(
-        &self,
-        cmds: impl IntoIterator<Item = wgpu::CommandBuffer>,
-    ) -> Result<()> {
+    pub fn submit_and_wait(&self, cmds: impl IntoIterator<Item = wgpu::CommandBuffer>) -> Result<()> {
         let idx = self.scoped("queue submit", || self.queue.submit(cmds))?;
         self.wait(Some(idx))
     }
@@ -364,10 +312,7 @@ impl GpuContext {
     /// Block until the given submission (or all work) has executed.
     pub fn wait(&self, idx: Option<wgpu::SubmissionIndex>) -> Result<()> {
         self.device
-            .poll(wgpu::PollType::Wait {
-                submission_index: idx,
-                timeout: None,
-            })
+            .poll(wgpu::PollType::Wait { submission_index: idx, timeout: None })
             .map_err(|e| GpuError::Poll(e.to_string()))?;
         self.check()
     }
@@ -385,20 +330,14 @@ impl GpuContext {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size,
-                usage: wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_SRC
-                    | wgpu::BufferUsages::COPY_DST,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
         })
     }
 
     /// A storage buffer holding `data`.
-    pub fn storage_buffer_init<T: bytemuck::Pod>(
-        &self,
-        label: &str,
-        data: &[T],
-    ) -> Result<wgpu::Buffer> {
+    pub fn storage_buffer_init<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Result<wgpu::Buffer> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         let buf = self.storage_buffer(label, bytes.len() as u64)?;
         if !bytes.is_empty() {
@@ -442,11 +381,7 @@ impl GpuContext {
                 mapped_at_creation: false,
             })
         })?;
-        let mut enc = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("readback"),
-            });
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buf, offset, &staging, 0, size);
         self.submit_and_wait([enc.finish()])?;
         let (tx, rx) = std::sync::mpsc::channel();
@@ -457,10 +392,7 @@ impl GpuContext {
         rx.recv()
             .map_err(|_| GpuError::Map("the map callback never ran".into()))?
             .map_err(|e| GpuError::Map(e.to_string()))?;
-        let data = staging
-            .get_mapped_range(..)
-            .map_err(|e| GpuError::Map(e.to_string()))?
-            .to_vec();
+        let data = staging.get_mapped_range(..).map_err(|e| GpuError::Map(e.to_string()))?.to_vec();
         staging.unmap();
         Ok(data)
     }
@@ -468,9 +400,7 @@ impl GpuContext {
     /// Read a whole buffer as `T`s.
     pub fn read<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer) -> Result<Vec<T>> {
         let size = buf.size() / std::mem::size_of::<T>() as u64 * std::mem::size_of::<T>() as u64;
-        Ok(bytemuck::pod_collect_to_vec(
-            &self.read_bytes(buf, 0, size)?,
-        ))
+        Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(buf, 0, size)?))
     }
 }
 

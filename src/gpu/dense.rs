@@ -38,13 +38,7 @@ pub struct Tiling {
 
 impl Default for Tiling {
     fn default() -> Self {
-        Self {
-            bm: 64,
-            bn: 64,
-            bk: 16,
-            tm: 4,
-            tn: 4,
-        }
+        Self { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }
     }
 }
 
@@ -69,9 +63,7 @@ impl Tiling {
         if ok {
             Ok(())
         } else {
-            Err(GpuError::Invalid(format!(
-                "dense tiling {t:?} is invalid or exceeds the device limits"
-            )))
+            Err(GpuError::Invalid(format!("dense tiling {t:?} is invalid or exceeds the device limits")))
         }
     }
 }
@@ -111,7 +103,13 @@ pub struct Gemm {
     pub beta: f32,
     /// First element of the ReLU mask input (flag bit 2).
     pub mask_off: u32,
-    pub _pad: [u32; 3],
+    /// Flag bit 3 ("ones column", the fused bias gradient): the last column `n − 1` of B is a
+    /// virtual column of ones (B's buffer is read only for `n < self.n − 1`), and output column
+    /// `n − 1` is stored at `c[ones_off + m]` instead of its strided place. With the weight
+    /// gradient this yields `db = Σ_rows dy` beside `dW`, summed in row order exactly as a
+    /// separate column sum (`a·1 = a`).
+    pub ones_off: u32,
+    pub _pad: [u32; 2],
 }
 
 impl Gemm {
@@ -151,7 +149,8 @@ impl Gemm {
             alpha: 1.0,
             beta: 0.0,
             mask_off: 0,
-            _pad: [0; 3],
+            ones_off: 0,
+            _pad: [0; 2],
         }
     }
 
@@ -190,6 +189,19 @@ impl Gemm {
         self
     }
 
+    /// Append the bias gradient to a weight gradient: `n` grows by one virtual column of ones
+    /// whose outputs `Σ_k A(m, k)` go to `c[off + m]` (see [`Gemm::ones_off`]).
+    pub fn ones_column(mut self, off: u32) -> Self {
+        self.flags |= 8;
+        self.n += 1;
+        self.ones_off = off;
+        self
+    }
+
+    pub fn has_ones(&self) -> bool {
+        self.flags & 8 != 0
+    }
+
     pub fn has_mask(&self) -> bool {
         self.flags & 4 != 0
     }
@@ -201,46 +213,42 @@ impl Gemm {
     /// One past the largest element index each operand touches: (A, B, C, bias).
     pub fn extents(&self) -> (u64, u64, u64, u64) {
         let last = |off: u32, r: u32, sr: u32, c: u32, sc: u32| {
-            if r == 0 || c == 0 {
-                0
-            } else {
-                off as u64 + (r as u64 - 1) * sr as u64 + (c as u64 - 1) * sc as u64 + 1
-            }
+            if r == 0 || c == 0 { 0 } else { off as u64 + (r as u64 - 1) * sr as u64 + (c as u64 - 1) * sc as u64 + 1 }
         };
+        // With the ones column, B and the strided C cover n − 1 columns; column n − 1 lands at
+        // c[ones_off + m].
+        let nr = if self.has_ones() { self.n.saturating_sub(1) } else { self.n };
+        let c_strided = last(self.c_off, self.m, self.c_sm, nr, self.c_sn);
+        let c_ones = if self.has_ones() && self.m > 0 { self.ones_off as u64 + self.m as u64 } else { 0 };
         (
             last(self.a_off, self.m, self.a_sm, self.k, self.a_sk),
-            last(self.b_off, self.n, self.b_sn, self.k, self.b_sk),
-            last(self.c_off, self.m, self.c_sm, self.n, self.c_sn),
-            if self.has_bias() {
-                self.bias_off as u64 + self.n as u64
-            } else {
-                0
-            },
+            last(self.b_off, nr, self.b_sn, self.k, self.b_sk),
+            c_strided.max(c_ones),
+            if self.has_bias() { self.bias_off as u64 + self.n as u64 } else { 0 },
         )
     }
 
     /// The CPU reference in f64 (tests): `C` given its prior contents (`mask` is read only
     /// with the mask flag).
-    pub fn reference(
-        &self,
-        act: Activation,
-        a: &[f32],
-        b: &[f32],
-        bias: &[f32],
-        mask: &[f32],
-        c: &mut [f32],
-    ) {
+    pub fn reference(&self, act: Activation, a: &[f32], b: &[f32], bias: &[f32], mask: &[f32], c: &mut [f32]) {
         for mm in 0..self.m as usize {
             for nn in 0..self.n as usize {
                 let mut s = 0.0f64;
+                let ones = self.has_ones() && nn + 1 == self.n as usize;
                 for kk in 0..self.k as usize {
-                    let av =
-                        a[self.a_off as usize + mm * self.a_sm as usize + kk * self.a_sk as usize];
-                    let bv =
-                        b[self.b_off as usize + nn * self.b_sn as usize + kk * self.b_sk as usize];
+                    let av = a[self.a_off as usize + mm * self.a_sm as usize + kk * self.a_sk as usize];
+                    let bv = if ones {
+                        1.0
+                    } else {
+                        b[self.b_off as usize + nn * self.b_sn as usize + kk * self.b_sk as usize]
+                    };
                     s += av as f64 * bv as f64;
                 }
-                let ci = self.c_off as usize + mm * self.c_sm as usize + nn * self.c_sn as usize;
+                let ci = if ones {
+                    self.ones_off as usize + mm
+                } else {
+                    self.c_off as usize + mm * self.c_sm as usize + nn * self.c_sn as usize
+                };
                 let mut v = self.alpha as f64 * s;
                 if self.has_bias() {
                     v += bias[self.bias_off as usize + nn] as f64;
@@ -272,20 +280,11 @@ pub struct DensePlan {
 }
 
 impl DensePlan {
-    pub fn new(
-        limits: &wgpu::Limits,
-        kernel: DenseKernel,
-        act: Activation,
-        gemm: &Gemm,
-    ) -> Result<Self> {
+    pub fn new(limits: &wgpu::Limits, kernel: DenseKernel, act: Activation, gemm: &Gemm) -> Result<Self> {
         let (entry, spec, groups) = match kernel {
             DenseKernel::Naive => (
                 "dense_naive",
-                vec![
-                    ("ACT", act.code().into()),
-                    ("NX", NAIVE_WG.0.into()),
-                    ("NY", NAIVE_WG.1.into()),
-                ],
+                vec![("ACT", act.code().into()), ("NX", NAIVE_WG.0.into()), ("NY", NAIVE_WG.1.into())],
                 (gemm.n.div_ceil(NAIVE_WG.0), gemm.m.div_ceil(NAIVE_WG.1), 1),
             ),
             DenseKernel::Tiled(t) => {
@@ -300,24 +299,14 @@ impl DensePlan {
                     ("A_KC", u32::from(gemm.a_sk == 1 || gemm.a_sm != 1).into()),
                     ("B_KC", u32::from(gemm.b_sk == 1 || gemm.b_sn != 1).into()),
                 ];
-                (
-                    "dense_tiled",
-                    spec,
-                    (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1),
-                )
+                ("dense_tiled", spec, (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1))
             }
         };
         let maxd = limits.max_compute_workgroups_per_dimension;
         if groups.0 > maxd || groups.1 > maxd {
-            return Err(GpuError::Invalid(format!(
-                "dense grid {groups:?} exceeds {maxd} workgroups per dimension"
-            )));
+            return Err(GpuError::Invalid(format!("dense grid {groups:?} exceeds {maxd} workgroups per dimension")));
         }
-        Ok(Self {
-            entry,
-            spec,
-            groups,
-        })
+        Ok(Self { entry, spec, groups })
     }
 }
 
@@ -332,13 +321,7 @@ pub fn check_extents(gemm: &Gemm, a: u64, b: u64, c: u64, bias: u64, mask: u64) 
     } else {
         0
     };
-    for (what, need, have) in [
-        ("A", ea, a),
-        ("B", eb, b),
-        ("C", ec, c),
-        ("bias", ebias, bias),
-        ("mask", emask, mask),
-    ] {
+    for (what, need, have) in [("A", ea, a), ("B", eb, b), ("C", ec, c), ("bias", ebias, bias), ("mask", emask, mask)] {
         if need > have {
             return Err(GpuError::Invalid(format!(
                 "dense {what}: needs {need} f32 elements, buffer holds {have} ({gemm:?})"
@@ -373,38 +356,15 @@ impl DenseOp {
         mask: Option<&wgpu::Buffer>,
     ) -> Result<Self> {
         let len = |b: Option<&wgpu::Buffer>| b.map_or(0, |b| b.size() / 4);
-        check_extents(
-            &gemm,
-            len(Some(a)),
-            len(Some(b)),
-            len(Some(c)),
-            len(bias),
-            len(mask),
-        )?;
+        check_extents(&gemm, len(Some(a)), len(Some(b)), len(Some(c)), len(bias), len(mask))?;
         let plan = DensePlan::new(&ctx.limits, kernel, act, &gemm)?;
-        let pipeline = ctx
-            .pipelines
-            .get(ctx, "dense.wgsl", plan.entry, &plan.spec)?;
+        let pipeline = ctx.pipelines.get(ctx, "dense.wgsl", plan.entry, &plan.spec)?;
         let params = ctx.uniform_buffer("dense params", &gemm)?;
         // Unused optional operands are bound to A (read-only, never read).
-        let bias = if gemm.has_bias() {
-            bias.expect("checked above")
-        } else {
-            a
-        };
-        let mask = if gemm.has_mask() {
-            mask.expect("checked above")
-        } else {
-            a
-        };
+        let bias = if gemm.has_bias() { bias.expect("checked above") } else { a };
+        let mask = if gemm.has_mask() { mask.expect("checked above") } else { a };
         let bind = pipeline.bind(ctx, "dense", &[&params, a, b, bias, c, mask])?;
-        Ok(Self {
-            pipeline,
-            bind,
-            params,
-            gemm,
-            groups: plan.groups,
-        })
+        Ok(Self { pipeline, bind, params, gemm, groups: plan.groups })
     }
 
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
@@ -437,27 +397,11 @@ pub fn dense_host(
     let maskb = ctx.storage_buffer_init("dense mask", mask)?;
     let cb = ctx.storage_buffer_init("dense C", c0)?;
     let opt = |v: &[f32], b| if v.is_empty() { None } else { Some(b) };
-    let op = DenseOp::new(
-        ctx,
-        kernel,
-        act,
-        gemm,
-        &ab,
-        &bb,
-        opt(bias, &biasb),
-        &cb,
-        opt(mask, &maskb),
-    )?;
-    let mut enc = ctx
-        .device
-        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("dense"),
-        });
+    let op = DenseOp::new(ctx, kernel, act, gemm, &ab, &bb, opt(bias, &biasb), &cb, opt(mask, &maskb))?;
+    let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("dense") });
     {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("dense"),
-            timestamp_writes: None,
-        });
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("dense"), timestamp_writes: None });
         op.encode(&mut pass);
     }
     ctx.submit_and_wait([enc.finish()])?;

@@ -53,19 +53,11 @@ pub struct Pipeline {
 
 impl Pipeline {
     /// A bind group for group 0 with `buffers[i]` (whole) at binding `i`.
-    pub fn bind(
-        &self,
-        ctx: &GpuContext,
-        label: &str,
-        buffers: &[&wgpu::Buffer],
-    ) -> Result<wgpu::BindGroup> {
+    pub fn bind(&self, ctx: &GpuContext, label: &str, buffers: &[&wgpu::Buffer]) -> Result<wgpu::BindGroup> {
         let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
             .iter()
             .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
-            })
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
             .collect();
         ctx.scoped(&format!("creating bind group '{label}'"), || {
             ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -95,43 +87,26 @@ impl PipelineCache {
 
     /// Number of pipelines built so far.
     pub fn len(&self) -> usize {
-        self.pipelines
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .len()
+        self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).len()
     }
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
-    fn module(
-        &self,
-        ctx: &GpuContext,
-        shader: &'static str,
-        spec: &[(&str, SpecValue)],
-    ) -> Result<wgpu::ShaderModule> {
+    fn module(&self, ctx: &GpuContext, shader: &'static str, spec: &[(&str, SpecValue)]) -> Result<wgpu::ShaderModule> {
         let key = (shader, SpecKey::new(spec));
-        if let Some(m) = self
-            .modules
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .get(&key)
-        {
+        if let Some(m) = self.modules.lock().unwrap_or_else(|p| p.into_inner()).get(&key) {
             return Ok(m.clone());
         }
         let source = shaders::compose(shader, spec)?;
         let module = ctx.scoped(&format!("compiling shader {shader} {spec:?}"), || {
-            ctx.device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(shader),
-                    source: wgpu::ShaderSource::Wgsl(source.into()),
-                })
+            ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(shader),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            })
         })?;
-        self.modules
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(key, module.clone());
+        self.modules.lock().unwrap_or_else(|p| p.into_inner()).insert(key, module.clone());
         Ok(module)
     }
 
@@ -190,19 +165,15 @@ impl PipelineCache {
             })
             .collect();
         let l = ctx.scoped(&format!("creating bind group layout {sig:?}"), || {
-            let bgl = ctx
-                .device
-                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                    label: Some("explicit"),
-                    entries: &entries,
-                });
-            let pl = ctx
-                .device
-                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some("explicit"),
-                    bind_group_layouts: &[Some(&bgl)],
-                    immediate_size: 0,
-                });
+            let bgl = ctx.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("explicit"),
+                entries: &entries,
+            });
+            let pl = ctx.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("explicit"),
+                bind_group_layouts: &[Some(&bgl)],
+                immediate_size: 0,
+            });
             (bgl, pl)
         })?;
         lock(&self.layouts).insert(sig, l.clone());
@@ -226,29 +197,21 @@ impl PipelineCache {
             None => None,
         };
         let module = self.module(ctx, shader, spec)?;
-        let pipeline = ctx.scoped(
-            &format!("building pipeline {shader}:{entry} {spec:?}"),
-            || {
-                ctx.device
-                    .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                        label: Some(entry),
-                        layout: explicit.as_ref().map(|(_, pl)| pl),
-                        module: &module,
-                        entry_point: Some(entry),
-                        compilation_options: wgpu::PipelineCompilationOptions::default(),
-                        cache: None,
-                    })
-            },
-        )?;
+        let pipeline = ctx.scoped(&format!("building pipeline {shader}:{entry} {spec:?}"), || {
+            ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: explicit.as_ref().map(|(_, pl)| pl),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                cache: None,
+            })
+        })?;
         let layout = match explicit {
             Some((bgl, _)) => bgl,
             None => pipeline.get_bind_group_layout(0),
         };
-        let p = Arc::new(Pipeline {
-            pipeline,
-            layout,
-            signature: sig,
-        });
+        let p = Arc::new(Pipeline { pipeline, layout, signature: sig });
         lock(&self.pipelines).insert(key, p.clone());
         Ok(p)
     }

@@ -95,33 +95,18 @@ impl RngFillOp {
             elem_offset: 0,
             _pad: 0,
         };
-        let pipeline = ctx.pipelines.get(
-            ctx,
-            "rng_fill.wgsl",
-            kind.entry(),
-            &[("WG", SpecValue::U32(WG))],
-        )?;
+        let pipeline = ctx.pipelines.get(ctx, "rng_fill.wgsl", kind.entry(), &[("WG", SpecValue::U32(WG))])?;
         let params = ctx.uniform_buffer("rng_fill params", &values)?;
         let bind = pipeline.bind(ctx, "rng_fill", &[&params, out])?;
         let threads = n.div_ceil(4);
-        let groups = crate::gpu::grid_1d(
-            threads.div_ceil(WG),
-            ctx.limits.max_compute_workgroups_per_dimension,
-        );
-        Ok(Self {
-            pipeline,
-            bind,
-            params,
-            values,
-            groups,
-        })
+        let groups = crate::gpu::grid_1d(threads.div_ceil(WG), ctx.limits.max_compute_workgroups_per_dimension);
+        Ok(Self { pipeline, bind, params, values, groups })
     }
 
     /// Move the fill to another block counter (takes effect for work submitted afterwards).
     pub fn set_counter(&mut self, ctx: &GpuContext, counter: u64) {
         self.values.counter = split(counter);
-        ctx.queue
-            .write_buffer(&self.params, 0, bytemuck::bytes_of(&self.values));
+        ctx.queue.write_buffer(&self.params, 0, bytemuck::bytes_of(&self.values));
     }
 
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
@@ -132,26 +117,13 @@ impl RngFillOp {
 }
 
 /// Run one fill and read it back (for tests and tools; blocks).
-pub fn fill_host(
-    ctx: &GpuContext,
-    kind: FillKind,
-    seed: u64,
-    stream: u64,
-    counter: u64,
-    n: u32,
-) -> Result<Vec<u32>> {
+pub fn fill_host(ctx: &GpuContext, kind: FillKind, seed: u64, stream: u64, counter: u64, n: u32) -> Result<Vec<u32>> {
     let out = ctx.storage_buffer("rng_fill out", n as u64 * 4)?;
     let op = RngFillOp::new(ctx, kind, seed, stream, counter, n, &out, 0)?;
-    let mut enc = ctx
-        .device
-        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("rng_fill"),
-        });
+    let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("rng_fill") });
     {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("rng_fill"),
-            timestamp_writes: None,
-        });
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("rng_fill"), timestamp_writes: None });
         op.encode(&mut pass);
     }
     ctx.submit_and_wait([enc.finish()])?;

@@ -15,6 +15,10 @@
 //!   const-expressions in the first, and one mechanism for all of them is simpler. The price is one
 //!   shader module per specialisation, which [`crate::gpu::pipelines::PipelineCache`] caches.
 //!   Every file is valid WGSL with its defaults, which the naga test checks.
+//! * **Conditional blocks.** Lines between `// #if NAME` and `// #endif` (with an optional
+//!   `// #else`) are kept only when the `// @spec` constant `NAME` (u32, i32 or bool) is nonzero
+//!   after specialisation; blocks nest. Used where a variant needs extra bindings (an entry point's
+//!   layout must not name bindings the simple variant lacks).
 
 use std::collections::BTreeSet;
 use std::fmt;
@@ -22,13 +26,13 @@ use std::fmt;
 /// Every file of `shaders/`, by file name. `tests/gpu_shaders_validate.rs` checks that this list
 /// and the directory agree.
 pub const SHADERS: &[(&str, &str)] = &[
+    ("adam.wgsl", include_str!("../../shaders/adam.wgsl")),
     ("copy.wgsl", include_str!("../../shaders/copy.wgsl")),
     ("dense.wgsl", include_str!("../../shaders/dense.wgsl")),
-    (
-        "elementwise.wgsl",
-        include_str!("../../shaders/elementwise.wgsl"),
-    ),
+    ("elementwise.wgsl", include_str!("../../shaders/elementwise.wgsl")),
+    ("gather.wgsl", include_str!("../../shaders/gather.wgsl")),
     ("math.wgsl", include_str!("../../shaders/math.wgsl")),
+    ("mlp.wgsl", include_str!("../../shaders/mlp.wgsl")),
     ("policy.wgsl", include_str!("../../shaders/policy.wgsl")),
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
     ("rng.wgsl", include_str!("../../shaders/rng.wgsl")),
@@ -57,9 +61,7 @@ impl SpecValue {
             (SpecValue::F32(v), "f32") if v.is_finite() => format!("{v:?}f"),
             (SpecValue::Bool(v), "bool") => format!("{v}"),
             (v, t) => {
-                return Err(ShaderError::Spec(format!(
-                    "value {v:?} does not fit type `{t}`"
-                )));
+                return Err(ShaderError::Spec(format!("value {v:?} does not fit type `{t}`")));
             }
         };
         Ok(lit)
@@ -107,10 +109,7 @@ pub enum ShaderError {
 impl fmt::Display for ShaderError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            ShaderError::UnknownShader(n) => write!(
-                f,
-                "unknown shader file `{n}` (not in gpu::shaders::SHADERS)"
-            ),
+            ShaderError::UnknownShader(n) => write!(f, "unknown shader file `{n}` (not in gpu::shaders::SHADERS)"),
             ShaderError::Spec(m) => write!(f, "shader specialisation: {m}"),
         }
     }
@@ -119,12 +118,7 @@ impl fmt::Display for ShaderError {
 impl std::error::Error for ShaderError {}
 
 fn include_target(line: &str) -> Option<&str> {
-    let rest = line
-        .trim()
-        .strip_prefix("//")?
-        .trim_start()
-        .strip_prefix("#include")?
-        .trim();
+    let rest = line.trim().strip_prefix("//")?.trim_start().strip_prefix("#include")?.trim();
     rest.strip_prefix('"')?.strip_suffix('"')
 }
 
@@ -161,20 +155,86 @@ fn spec_decl(line: &str) -> Option<(&str, &str)> {
 
 /// The specialisation constants of a composed shader: `(name, type, default line)`.
 pub fn spec_constants(composed: &str) -> Vec<(String, String)> {
-    composed
-        .lines()
-        .filter_map(spec_decl)
-        .map(|(n, t)| (n.to_string(), t.to_string()))
-        .collect()
+    composed.lines().filter_map(spec_decl).map(|(n, t)| (n.to_string(), t.to_string())).collect()
 }
 
-/// The full WGSL text of `name` with its includes expanded and the given specialisation constants
-/// rewritten.
+/// `NAME` of a `// #if NAME` line, `Some("")` for `// #else`, `None` otherwise; `// #endif` is
+/// [`is_endif`].
+fn directive(line: &str) -> Option<(&'static str, &str)> {
+    let rest = line.trim().strip_prefix("//")?.trim_start();
+    if let Some(n) = rest.strip_prefix("#if ") {
+        Some(("if", n.trim()))
+    } else if rest.trim_end() == "#else" {
+        Some(("else", ""))
+    } else if rest.trim_end() == "#endif" {
+        Some(("endif", ""))
+    } else {
+        None
+    }
+}
+
+/// The value of the `// @spec` constant `name` in `text` (after specialisation) as an integer.
+fn spec_value(text: &str, name: &str) -> Result<i64, ShaderError> {
+    for line in text.lines() {
+        if let Some((n, _)) = spec_decl(line)
+            && n == name
+        {
+            let (code, _) = line.split_once("//").unwrap_or((line, ""));
+            let lit = code.split_once('=').map(|(_, v)| v.trim().trim_end_matches(';').trim()).unwrap_or("");
+            let lit = lit.trim_end_matches(['u', 'i']);
+            return match lit {
+                "true" => Ok(1),
+                "false" => Ok(0),
+                v => v.parse::<i64>().map_err(|_| ShaderError::Spec(format!("`#if {name}`: `{v}` is not an integer"))),
+            };
+        }
+    }
+    Err(ShaderError::Spec(format!("`#if {name}`: no `// @spec` constant of that name")))
+}
+
+/// Apply the `// #if` blocks of a composed text.
+fn conditionals(text: &str) -> Result<String, ShaderError> {
+    if !text.lines().any(|l| directive(l).is_some()) {
+        return Ok(text.to_string());
+    }
+    let mut out = String::with_capacity(text.len());
+    // (this block's condition, whether the enclosing blocks are all active)
+    let mut stack: Vec<(bool, bool)> = vec![];
+    let active = |stack: &[(bool, bool)]| stack.last().is_none_or(|&(c, outer)| c && outer);
+    for line in text.lines() {
+        match directive(line) {
+            Some(("if", name)) => {
+                let outer = active(&stack);
+                stack.push((spec_value(text, name)? != 0, outer));
+            }
+            Some(("else", _)) => {
+                let top = stack.last_mut().ok_or_else(|| ShaderError::Spec("`#else` without `#if`".into()))?;
+                top.0 = !top.0;
+            }
+            Some(_) => {
+                stack.pop().ok_or_else(|| ShaderError::Spec("`#endif` without `#if`".into()))?;
+            }
+            None => {
+                if active(&stack) {
+                    out.push_str(line);
+                    out.push('\n');
+                }
+            }
+        }
+    }
+    if !stack.is_empty() {
+        return Err(ShaderError::Spec("`#if` without `#endif`".into()));
+    }
+    Ok(out)
+}
+
+/// The full WGSL text of `name` with its includes expanded, the given specialisation constants
+/// rewritten and the `// #if` blocks applied.
 pub fn compose(name: &str, spec: &[(&str, SpecValue)]) -> Result<String, ShaderError> {
     let mut text = String::new();
     expand(name, &mut BTreeSet::new(), &mut text)?;
     if spec.is_empty() {
-        return Ok(text);
+        return conditionals(&text);
     }
     let mut used = vec![false; spec.len()];
     let mut out = String::with_capacity(text.len() + 64);
@@ -184,18 +244,14 @@ pub fn compose(name: &str, spec: &[(&str, SpecValue)]) -> Result<String, ShaderE
             && let Some(i) = spec.iter().position(|(n, _)| *n == cname)
         {
             if used[i] {
-                return Err(ShaderError::Spec(format!(
-                    "`{cname}` declared twice in {name}"
-                )));
+                return Err(ShaderError::Spec(format!("`{cname}` declared twice in {name}")));
             }
             used[i] = true;
             let lit = spec[i].1.literal(ty).map_err(|e| match e {
                 ShaderError::Spec(m) => ShaderError::Spec(format!("`{cname}` in {name}: {m}")),
                 e => e,
             })?;
-            out.push_str(&format!(
-                "const {cname}: {ty} = {lit}; // @spec (specialised)\n"
-            ));
+            out.push_str(&format!("const {cname}: {ty} = {lit}; // @spec (specialised)\n"));
             replaced = true;
         }
         if !replaced {
@@ -207,14 +263,10 @@ pub fn compose(name: &str, spec: &[(&str, SpecValue)]) -> Result<String, ShaderE
         return Err(ShaderError::Spec(format!(
             "`{}` is not a `// @spec` constant of {name} (it has: {})",
             spec[i].0,
-            spec_constants(&text)
-                .iter()
-                .map(|(n, _)| n.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            spec_constants(&text).iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ")
         )));
     }
-    Ok(out)
+    conditionals(&out)
 }
 
 #[cfg(test)]
@@ -233,5 +285,21 @@ mod tests {
         assert!(compose("missing.wgsl", &[]).is_err());
         let consts = spec_constants(&compose("dense.wgsl", &[]).unwrap());
         assert!(consts.iter().any(|(n, t)| n == "BM" && t == "u32"));
+    }
+
+    #[test]
+    fn conditional_blocks() {
+        let src = "const A: u32 = 1u; // @spec\nconst B: bool = false; // @spec\n// #if A\nkeep1\n// #if B\ndrop1\n// #else\nkeep2\n// #endif\n// #else\ndrop2\n// #endif\nend\n";
+        let out = conditionals(src).unwrap();
+        assert_eq!(out, "const A: u32 = 1u; // @spec\nconst B: bool = false; // @spec\nkeep1\nkeep2\nend\n");
+        let out = conditionals(&src.replace("A: u32 = 1u", "A: u32 = 0u")).unwrap();
+        assert!(out.contains("drop2") && !out.contains("keep1") && !out.contains("keep2") && !out.contains("drop1"));
+        assert!(conditionals("// #if A\nx\n").is_err());
+        assert!(conditionals("const A: u32 = 1u; // @spec\n// #if A\nx\n").is_err());
+        assert!(conditionals("// #endif\n").is_err());
+        // The dense kernel's paired variant adds the second member's bindings.
+        let single = compose("dense.wgsl", &[]).unwrap();
+        let pair = compose("dense.wgsl", &[("PAIR", SpecValue::U32(1))]).unwrap();
+        assert!(!single.contains("@binding(6)") && pair.contains("@binding(6)"));
     }
 }

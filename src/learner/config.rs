@@ -145,7 +145,8 @@ mod tests {
 
     #[test]
     fn serde_round_trip_defaults_and_unknown_fields() {
-        let c = LearnerConfig { k: 5, variant: Variant::V2, snapshot_source: SnapshotSource::Online, ..Default::default() };
+        let c =
+            LearnerConfig { k: 5, variant: Variant::V2, snapshot_source: SnapshotSource::Online, ..Default::default() };
         let s = serde_json::to_string(&c).unwrap();
         assert!(s.contains("\"variant\":\"v2\"") && s.contains("\"snapshot_source\":\"online\""), "{s}");
         assert_eq!(serde_json::from_str::<LearnerConfig>(&s).unwrap(), c);

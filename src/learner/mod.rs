@@ -38,7 +38,7 @@ pub use snapshots::SnapshotRing;
 
 use crate::backend::{Backend, MlpLayout, buffer_from, draws};
 use crate::rng::streams;
-use nets::{Net, Tape};
+use nets::{Net, ScalarParam, Tape};
 use sac::Work;
 
 /// A named tensor: `(name, row-major data, shape)`.
@@ -126,7 +126,7 @@ pub struct Learner<B: Backend> {
     pub(crate) q_targets: Option<(B::Buf, B::Buf)>,
     pub(crate) ring: SnapshotRing<B>,
     /// Learned temperature: log α with its gradient and Adam moments (1 element each).
-    pub(crate) log_alpha: Net<B>,
+    pub(crate) log_alpha: ScalarParam<B>,
     /// α itself (1 element), read by the losses on the device.
     pub(crate) alpha: B::Buf,
     pub(crate) target_entropy: f32,
@@ -167,14 +167,7 @@ impl<B: Backend> Learner<B> {
             }
         };
         let ring = SnapshotRing::new(&b, cfg.k - 1, &set_lens);
-        let mut log_alpha = Net {
-            layout: MlpLayout::new(vec![1, 1]), // unused shape; a 1-element parameter "network"
-            params: b.alloc(1),
-            grads: b.alloc(1),
-            m: b.alloc(1),
-            v: b.alloc(1),
-        };
-        b.upload(&mut log_alpha.params, 0, &[(cfg.alpha.ln()) as f32]);
+        let log_alpha = ScalarParam::new(&b, cfg.alpha.ln() as f32);
         let alpha = buffer_from(&b, &[cfg.alpha as f32]);
         let target_entropy = cfg.target_entropy.unwrap_or(-(act_dim as f64)) as f32;
         let work = Work::new(&b, &cfg, obs_dim, act_dim, &pi.layout, &q_l, &v_l);
@@ -237,7 +230,7 @@ impl<B: Backend> Learner<B> {
     /// `tanh(μ)`; otherwise the noise is drawn from stream `ACT_NOISE` at counter step
     /// `act_calls` (see [`crate::backend::draws`]), and `act_calls` advances by one.
     pub fn act(&mut self, obs: &[f32], deterministic: bool) -> Vec<f32> {
-        assert!(obs.len() % self.obs_dim == 0, "act: obs length is not a multiple of obs_dim");
+        assert!(obs.len().is_multiple_of(self.obs_dim), "act: obs length is not a multiple of obs_dim");
         let rows = obs.len() / self.obs_dim;
         if rows == 0 {
             return vec![];
@@ -291,32 +284,41 @@ impl<B: Backend> Learner<B> {
 
     // ----- state ---------------------------------------------------------------------------
 
-    /// Every buffer that is part of the state, by name, with its layout (for export/import).
-    fn state_buffers(&self) -> Vec<(String, &B::Buf, Option<&MlpLayout>)> {
-        let mut out: Vec<(String, &B::Buf, Option<&MlpLayout>)> = vec![];
-        let nets = [("pi", &self.pi), ("q1", &self.q1), ("q2", &self.q2)].into_iter().chain(self.v.as_ref().map(|v| ("v", v)));
+    /// Every buffer that is part of the state, by name, with the element range it occupies
+    /// (`(offset, len)`: snapshots share one buffer per member) and its layout (export/import).
+    #[allow(clippy::type_complexity)]
+    fn state_buffers(&self) -> Vec<(String, &B::Buf, (usize, usize), Option<&MlpLayout>)> {
+        let mut out: Vec<(String, &B::Buf, (usize, usize), Option<&MlpLayout>)> = vec![];
+        let whole = |buf: &B::Buf| (0, self.b.buf_len(buf));
+        let nets =
+            [("pi", &self.pi), ("q1", &self.q1), ("q2", &self.q2)].into_iter().chain(self.v.as_ref().map(|v| ("v", v)));
         for (name, n) in nets {
-            out.push((name.to_string(), &n.params, Some(&n.layout)));
-            out.push((format!("{name}#exp_avg"), &n.m, Some(&n.layout)));
-            out.push((format!("{name}#exp_avg_sq"), &n.v, Some(&n.layout)));
+            out.push((name.to_string(), &n.params, whole(&n.params), Some(&n.layout)));
+            out.push((format!("{name}#exp_avg"), &n.m, whole(&n.m), Some(&n.layout)));
+            out.push((format!("{name}#exp_avg_sq"), &n.v, whole(&n.v), Some(&n.layout)));
         }
         if let (Some(vt), Some(v)) = (&self.v_target, &self.v) {
-            out.push(("v_target".into(), vt, Some(&v.layout)));
+            out.push(("v_target".into(), vt, whole(vt), Some(&v.layout)));
         }
         if let Some((t1, t2)) = &self.q_targets {
-            out.push(("q1_target".into(), t1, Some(&self.q1.layout)));
-            out.push(("q2_target".into(), t2, Some(&self.q1.layout)));
+            out.push(("q1_target".into(), t1, whole(t1), Some(&self.q1.layout)));
+            out.push(("q2_target".into(), t2, whole(t2), Some(&self.q1.layout)));
         }
-        let member_layout = if self.v.is_some() { &self.v.as_ref().unwrap().layout } else { &self.q1.layout };
+        let member_layout = self.v.as_ref().map_or(&self.q1.layout, |v| &v.layout);
         for i in 0..self.ring.len() {
-            for (m, buf) in self.ring.slot(i).iter().enumerate() {
-                out.push((format!("snapshot.{i}.{m}"), buf, Some(member_layout)));
+            for m in 0..self.ring.members() {
+                let (buf, off) = self.ring.at(i, m);
+                out.push((format!("snapshot.{i}.{m}"), buf, (off, self.ring.member_len(m)), Some(member_layout)));
             }
         }
-        out.push(("log_alpha".into(), &self.log_alpha.params, None));
-        out.push(("log_alpha#exp_avg".into(), &self.log_alpha.m, None));
-        out.push(("log_alpha#exp_avg_sq".into(), &self.log_alpha.v, None));
-        out.push(("alpha".into(), &self.alpha, None));
+        for (name, buf) in [
+            ("log_alpha", &self.log_alpha.params),
+            ("log_alpha#exp_avg", &self.log_alpha.m),
+            ("log_alpha#exp_avg_sq", &self.log_alpha.v),
+            ("alpha", &self.alpha),
+        ] {
+            out.push((name.into(), buf, whole(buf), None));
+        }
         out
     }
 
@@ -328,8 +330,8 @@ impl<B: Backend> Learner<B> {
     /// `log_alpha`, `log_alpha.exp_avg`, `log_alpha.exp_avg_sq` and `alpha`, each `[1]`.
     pub fn state_tensors(&self) -> Vec<Tensor> {
         let mut out = vec![];
-        for (name, buf, layout) in self.state_buffers() {
-            let data = self.b.download(buf);
+        for (name, buf, (off, len), layout) in self.state_buffers() {
+            let data = self.b.download(buf)[off..off + len].to_vec();
             let (base, suffix) = split_name(&name);
             match layout {
                 Some(layout) => {
@@ -363,7 +365,17 @@ impl<B: Backend> Learner<B> {
 
     /// Restore a state exported by [`Learner::state_tensors`] / [`Learner::state_scalars`] into
     /// a learner built with the same config and dimensions.
+    /// On error the learner is left unchanged.
     pub fn load_state(&mut self, tensors: &[Tensor], scalars: &LearnerScalars) -> Result<()> {
+        let (head, len) = self.ring.cursor();
+        let r = self.load_state_inner(tensors, scalars);
+        if r.is_err() {
+            self.ring.set_cursor(head, len);
+        }
+        r
+    }
+
+    fn load_state_inner(&mut self, tensors: &[Tensor], scalars: &LearnerScalars) -> Result<()> {
         ensure!(scalars.config == self.cfg, "checkpoint config differs from this learner's config");
         ensure!(
             scalars.obs_dim == self.obs_dim && scalars.act_dim == self.act_dim,
@@ -373,16 +385,19 @@ impl<B: Backend> Learner<B> {
             self.obs_dim,
             self.act_dim
         );
-        ensure!(scalars.snapshot_len <= self.ring.capacity(), "snapshot_len exceeds the ring capacity");
+        let cap = self.ring.capacity();
+        ensure!(
+            scalars.snapshot_len <= cap && (scalars.snapshot_head < cap || cap == 0 && scalars.snapshot_head == 0),
+            "snapshot cursor ({}, {}) out of range for a ring of {cap}",
+            scalars.snapshot_head,
+            scalars.snapshot_len
+        );
         ensure!(scalars.step < u32::MAX as u64, "step counter out of range");
         self.ring.set_cursor(scalars.snapshot_head, scalars.snapshot_len);
         let by_name: HashMap<&str, &Tensor> = tensors.iter().map(|t| (t.0.as_str(), t)).collect();
         // Assemble each flat buffer on the host, then upload it.
-        let plan: Vec<(String, usize, Option<MlpLayout>)> = self
-            .state_buffers()
-            .into_iter()
-            .map(|(name, buf, layout)| (name, self.b.buf_len(buf), layout.cloned()))
-            .collect();
+        let plan: Vec<(String, usize, Option<MlpLayout>)> =
+            self.state_buffers().into_iter().map(|(name, _, (_, len), layout)| (name, len, layout.cloned())).collect();
         let mut flats = Vec::with_capacity(plan.len());
         for (name, len, layout) in &plan {
             let (base, suffix) = split_name(name);
@@ -398,7 +413,8 @@ impl<B: Backend> Learner<B> {
             match layout {
                 Some(layout) => {
                     for (l, layer) in layout.layers().enumerate() {
-                        let (w, rest) = flat[layer.offset..layer.offset + layer.n_params()].split_at_mut(layer.bias_offset() - layer.offset);
+                        let (w, rest) = flat[layer.offset..layer.offset + layer.n_params()]
+                            .split_at_mut(layer.bias_offset() - layer.offset);
                         fetch(format!("{base}.{l}.weight{suffix}"), vec![layer.out_dim, layer.in_dim], w)?;
                         fetch(format!("{base}.{l}.bias{suffix}"), vec![layer.out_dim], rest)?;
                     }
@@ -412,33 +428,33 @@ impl<B: Backend> Learner<B> {
         // Upload in the same order as `state_buffers` lists them.
         let mut it = flats.into_iter();
         let b = &self.b;
-        let mut up = |dst: &mut B::Buf| b.upload(dst, 0, &it.next().unwrap());
+        let mut next = || it.next().unwrap();
         for n in [&mut self.pi, &mut self.q1, &mut self.q2] {
-            up(&mut n.params);
-            up(&mut n.m);
-            up(&mut n.v);
+            b.upload(&mut n.params, 0, &next());
+            b.upload(&mut n.m, 0, &next());
+            b.upload(&mut n.v, 0, &next());
         }
         if let Some(v) = &mut self.v {
-            up(&mut v.params);
-            up(&mut v.m);
-            up(&mut v.v);
+            b.upload(&mut v.params, 0, &next());
+            b.upload(&mut v.m, 0, &next());
+            b.upload(&mut v.v, 0, &next());
         }
         if let Some(vt) = &mut self.v_target {
-            up(vt);
+            b.upload(vt, 0, &next());
         }
         if let Some((t1, t2)) = &mut self.q_targets {
-            up(t1);
-            up(t2);
+            b.upload(t1, 0, &next());
+            b.upload(t2, 0, &next());
         }
         for i in 0..self.ring.len() {
-            for buf in self.ring.slot_mut(i) {
-                up(buf);
+            for m in 0..self.ring.members() {
+                self.ring.upload_member(b, i, m, &next());
             }
         }
-        up(&mut self.log_alpha.params);
-        up(&mut self.log_alpha.m);
-        up(&mut self.log_alpha.v);
-        up(&mut self.alpha);
+        b.upload(&mut self.log_alpha.params, 0, &next());
+        b.upload(&mut self.log_alpha.m, 0, &next());
+        b.upload(&mut self.log_alpha.v, 0, &next());
+        b.upload(&mut self.alpha, 0, &next());
         self.seed = scalars.seed;
         self.step = scalars.step;
         self.act_calls = scalars.act_calls;
@@ -451,5 +467,30 @@ fn split_name(name: &str) -> (&str, String) {
     match name.split_once('#') {
         Some((base, suffix)) => (base, format!(".{suffix}")),
         None => (name, String::new()),
+    }
+}
+
+impl<B: Backend> Learner<B> {
+    /// The gradients the last gradient step computed (what its Adam step consumed), for
+    /// reference checks (the Python bridge, `tools/pybridge`): `{net}.{l}.weight.grad`
+    /// `[out, in]` and `{net}.{l}.bias.grad` `[out]` for `pi`, `q1`, `q2` (and `v`, SAC-v1) in the
+    /// naming of [`Learner::state_tensors`], and `log_alpha.grad` `[1]` (learned α only).
+    /// Zeros before the first step. One download per network.
+    pub fn grad_tensors(&self) -> Vec<Tensor> {
+        let mut out = vec![];
+        let nets =
+            [("pi", &self.pi), ("q1", &self.q1), ("q2", &self.q2)].into_iter().chain(self.v.as_ref().map(|v| ("v", v)));
+        for (name, n) in nets {
+            let g = self.b.download(&n.grads);
+            for (l, layer) in n.layout.layers().enumerate() {
+                let (w, b) = (layer.offset..layer.bias_offset(), layer.bias_offset()..layer.offset + layer.n_params());
+                out.push((format!("{name}.{l}.weight.grad"), g[w].to_vec(), vec![layer.out_dim, layer.in_dim]));
+                out.push((format!("{name}.{l}.bias.grad"), g[b].to_vec(), vec![layer.out_dim]));
+            }
+        }
+        if self.cfg.alpha_mode == AlphaMode::Auto {
+            out.push(("log_alpha.grad".into(), self.b.download(&self.log_alpha.grads)[..1].to_vec(), vec![1]));
+        }
+        out
     }
 }

@@ -2,7 +2,7 @@
 //! the layout of [`crate::backend`]) and the forward/backward chain of an MLP over backend ops
 //! ([`Tape`]).
 
-use crate::backend::{AdamStep, Backend, MlpLayout};
+use crate::backend::{AdamSet, AdamStep, Backend, MlpLayout};
 
 /// One trained network: flat parameters plus their gradient and Adam moments (same layout).
 pub struct Net<B: Backend> {
@@ -28,6 +28,11 @@ impl<B: Backend> Net<B> {
     /// One Adam step on the whole flat buffer.
     pub fn adam(&mut self, b: &B, h: AdamStep) {
         b.adam(&mut self.params, &self.grads, &mut self.m, &mut self.v, h);
+    }
+
+    /// This network as a member of [`Backend::adam_many`], with an optional Polyak target.
+    pub fn adam_set<'a>(&'a mut self, polyak: Option<(&'a mut B::Buf, f32)>) -> AdamSet<'a, B> {
+        AdamSet { p: &mut self.params, g: &self.grads, m: &mut self.m, v: &mut self.v, polyak }
     }
 }
 
@@ -56,18 +61,15 @@ impl<B: Backend> Tape<B> {
         self.outs.last().unwrap()
     }
 
-    /// `outs = MLP(x)`.
+    /// `outs = MLP(x)` (one fused op; bitwise the chain of layer forwards).
     pub fn forward(&mut self, b: &B, layout: &MlpLayout, params: &B::Buf, x: &B::Buf) {
-        for l in 0..layout.n_layers() {
-            let (done, rest) = self.outs.split_at_mut(l);
-            let input = if l == 0 { x } else { &done[l - 1] };
-            b.linear_forward(layout.layer(l), params, input, self.rows, layout.act(l), &mut rest[0]);
-        }
+        b.mlp_forward(layout, params, x, self.rows, &mut self.outs);
     }
 
     /// Backward from `dy` (gradient w.r.t. the network output) through the last forward pass:
     /// writes the parameter gradient into `grads` if given and the input gradient into `dx` if
     /// given. `x` must be the forward's input.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &mut self,
         b: &B,
@@ -86,14 +88,113 @@ impl<B: Backend> Tape<B> {
             let (lower, upper) = self.deltas.split_at_mut(l);
             let delta: &B::Buf = if l + 1 == nl { dy } else { &upper[0] };
             let input = if l == 0 { x } else { &self.outs[l - 1] };
-            if let Some(g) = grads.as_deref_mut() {
-                b.linear_backward_params(layer, input, delta, rows, g);
+            match (grads.as_deref_mut(), l > 0) {
+                // Both gradients of a hidden layer in one op; the data gradient fuses
+                // (δ_l · W_l) ⊙ relu'(out_{l-1}).
+                (Some(g), true) => b.linear_backward(layer, params, input, delta, rows, g, &mut lower[l - 1]),
+                (g, _) => {
+                    if let Some(g) = g {
+                        b.linear_backward_params(layer, input, delta, rows, g);
+                    }
+                    if l > 0 {
+                        b.linear_backward_data(layer, params, delta, rows, Some(&self.outs[l - 1]), &mut lower[l - 1]);
+                    } else if let Some(dx) = dx.as_deref_mut() {
+                        b.linear_backward_data(layer, params, delta, rows, None, dx);
+                    }
+                }
             }
-            if l > 0 {
-                // Fused: (δ_l · W_l) ⊙ relu'(out_{l-1}).
-                b.linear_backward_data(layer, params, delta, rows, Some(&self.outs[l - 1]), &mut lower[l - 1]);
-            } else if let Some(dx) = dx.as_deref_mut() {
-                b.linear_backward_data(layer, params, delta, rows, None, dx);
+        }
+    }
+}
+
+/// A single trained scalar (log α): value, gradient and Adam moments, one element each.
+pub struct ScalarParam<B: Backend> {
+    pub params: B::Buf,
+    pub grads: B::Buf,
+    pub m: B::Buf,
+    pub v: B::Buf,
+}
+
+impl<B: Backend> ScalarParam<B> {
+    pub fn new(b: &B, value: f32) -> Self {
+        let mut params = b.alloc(1);
+        b.upload(&mut params, 0, &[value]);
+        Self { params, grads: b.alloc(1), m: b.alloc(1), v: b.alloc(1) }
+    }
+
+    pub fn adam(&mut self, b: &B, h: AdamStep) {
+        b.adam(&mut self.params, &self.grads, &mut self.m, &mut self.v, h);
+    }
+
+    /// This scalar as a member of [`Backend::adam_many`].
+    pub fn adam_set(&mut self) -> AdamSet<'_, B> {
+        AdamSet { p: &mut self.params, g: &self.grads, m: &mut self.m, v: &mut self.v, polyak: None }
+    }
+}
+
+/// The twin critics' forward through the paired ops (one ensemble op per layer): tape `t[m]`
+/// gets the activations of the network with `params[m]` on the shared input `x`. Bitwise two
+/// [`Tape::forward`] calls.
+pub fn forward_pair<B: Backend>(b: &B, layout: &MlpLayout, params: [&B::Buf; 2], x: &B::Buf, t: [&mut Tape<B>; 2]) {
+    let [t0, t1] = t;
+    assert_eq!(t0.rows, t1.rows, "paired tapes of different batch sizes");
+    b.mlp_forward_pair(layout, params, x, t0.rows, [&mut t0.outs, &mut t1.outs]);
+}
+
+/// The twin critics' backward through the paired ops, from `dy[m]` through the last
+/// [`forward_pair`] on `x`: parameter gradients into `grads[m]` if given and, if `dx_sum =
+/// (col_off, cols, out)` is given, the SUM of both networks' input gradients restricted to those
+/// columns into `out` (`rows × cols`; how the policy gradient reaches ã through min(Q₁, Q₂)).
+/// Bitwise two [`Tape::backward`] calls followed by the sum and the column copy.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_pair<B: Backend>(
+    b: &B,
+    layout: &MlpLayout,
+    params: [&B::Buf; 2],
+    x: &B::Buf,
+    dy: [&B::Buf; 2],
+    t: [&mut Tape<B>; 2],
+    mut grads: Option<[&mut B::Buf; 2]>,
+    dx_sum: Option<(usize, usize, &mut B::Buf)>,
+) {
+    let [t0, t1] = t;
+    let nl = layout.n_layers();
+    let rows = t0.rows;
+    let mut dx_sum = dx_sum;
+    for l in (0..nl).rev() {
+        let layer = layout.layer(l);
+        let (lo0, up0) = t0.deltas.split_at_mut(l);
+        let (lo1, up1) = t1.deltas.split_at_mut(l);
+        let delta: [&B::Buf; 2] = if l + 1 == nl { dy } else { [&up0[0], &up1[0]] };
+        let input: [&B::Buf; 2] = if l == 0 { [x, x] } else { [&t0.outs[l - 1], &t1.outs[l - 1]] };
+        match (grads.as_mut(), l > 0) {
+            (Some([g0, g1]), true) => {
+                b.linear_backward_pair(
+                    layer,
+                    params,
+                    input,
+                    delta,
+                    rows,
+                    [&mut **g0, &mut **g1],
+                    [&mut lo0[l - 1], &mut lo1[l - 1]],
+                );
+            }
+            (g, _) => {
+                if let Some([g0, g1]) = g {
+                    b.linear_backward_params_pair(layer, input, delta, rows, [&mut **g0, &mut **g1]);
+                }
+                if l > 0 {
+                    b.linear_backward_data_pair(
+                        layer,
+                        params,
+                        delta,
+                        rows,
+                        Some(input),
+                        [&mut lo0[l - 1], &mut lo1[l - 1]],
+                    );
+                } else if let Some((off, cols, out)) = dx_sum.as_mut() {
+                    b.linear_backward_data_pair_sum(layer, params, delta, rows, *off, *cols, out);
+                }
             }
         }
     }

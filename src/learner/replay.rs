@@ -10,7 +10,11 @@
 
 use anyhow::{Result, ensure};
 
+use super::Tensor;
 use crate::backend::Backend;
+
+/// `(head, len, pushed)`: the next row written, the rows held, the transitions ever pushed.
+pub type ReplayCursor = (usize, usize, u64);
 
 pub struct Replay<B: Backend> {
     pub(crate) obs: B::Buf,
@@ -103,7 +107,7 @@ impl<B: Backend> Replay<B> {
     /// The held rows as named tensors (`replay.obs` `[len, obs_dim]`, `replay.act`,
     /// `replay.rew` `[len]`, `replay.next_obs`, `replay.terminated`), in physical row order,
     /// plus the cursor `(head, len, pushed)`. For checkpoints.
-    pub fn state_tensors(&self, b: &B) -> (Vec<(String, Vec<f32>, Vec<usize>)>, (usize, usize, u64)) {
+    pub fn state_tensors(&self, b: &B) -> (Vec<Tensor>, ReplayCursor) {
         let l = self.len;
         let take = |buf: &B::Buf, w: usize| {
             let mut v = b.download(buf);
@@ -121,12 +125,7 @@ impl<B: Backend> Replay<B> {
     }
 
     /// Inverse of [`Replay::state_tensors`] (same capacity and dims).
-    pub fn load_state(
-        &mut self,
-        b: &B,
-        tensors: &[(String, Vec<f32>, Vec<usize>)],
-        cursor: (usize, usize, u64),
-    ) -> Result<()> {
+    pub fn load_state(&mut self, b: &B, tensors: &[Tensor], cursor: ReplayCursor) -> Result<()> {
         let (head, len, pushed) = cursor;
         ensure!(len <= self.capacity && head < self.capacity, "replay cursor out of range");
         let find = |name: &str, w: usize| -> Result<&Vec<f32>> {

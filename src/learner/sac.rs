@@ -9,7 +9,7 @@
 //! size, hyperparameters).
 //!
 //! SAC-v1, minibatch `(s, a, r, s', d)`, `ã ~ π(·|s)` reparameterised with noise slot 0:
-//! * `y = r + γ(1−d)·(1/K)·Σₖ V_ψ̄ₖ(s')`                          ([`averaged_target`])
+//! * `y = r + γ(1−d)·(1/K)·Σₖ V_ψ̄ₖ(s')`                          (`averaged_target`, below)
 //! * `J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)²`
 //! * `J_V(ψ) = ½·mean(V_ψ(s) − [minᵢ Q_θᵢ(s, ã) − α log π(ã|s)])²`
 //! * `J_π(φ) = mean(α log π(ã|s) − minᵢ Q_θᵢ(s, ã))`
@@ -20,10 +20,10 @@
 //! `y = r + γ(1−d)·[(1/K)·Σₖ minᵢ Q̄ₖ,ᵢ(s', a') − α log π(a'|s')]`, `θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ`.
 
 use super::config::{AlphaMode, LearnerConfig, SnapshotSource, Variant};
-use super::nets::Tape;
+use super::nets::{Tape, backward_pair, forward_pair};
 use super::replay::Replay;
 use super::{Learner, slot};
-use crate::backend::{AdamStep, Backend, MlpLayout};
+use crate::backend::{AdamStep, Backend, GatherInto, MlpLayout, NoiseAt};
 use crate::rng::streams;
 
 /// Preallocated per-step buffers (batch-sized), so a step allocates nothing.
@@ -60,8 +60,6 @@ pub struct Work<B: Backend> {
     pub(crate) g_qp1: B::Buf,
     pub(crate) g_qp2: B::Buf,
     pub(crate) g_logp: B::Buf,
-    pub(crate) dx1: B::Buf,
-    pub(crate) dx2: B::Buf,
     pub(crate) g_a: B::Buf,
     pub(crate) d_head: B::Buf,
 }
@@ -109,8 +107,6 @@ impl<B: Backend> Work<B> {
             g_qp1: b.alloc(n),
             g_qp2: b.alloc(n),
             g_logp: b.alloc(n),
-            dx1: b.alloc(n * (obs + act)),
-            dx2: b.alloc(n * (obs + act)),
             g_a: b.alloc(n * act),
             d_head: b.alloc(n * 2 * act),
         }
@@ -138,17 +134,18 @@ impl<B: Backend> Learner<B> {
     fn gather_batch(&mut self, replay: &Replay<B>, t: u32) {
         let (b, w) = (&self.b, &mut self.work);
         let (n, o, na) = (self.cfg.batch_size, self.obs_dim, self.act_dim);
-        b.sample_indices(self.seed, t, replay.len() as u32, n, &mut w.idx);
-        b.gather_rows(&replay.obs, o, &w.idx, n, &mut w.s, o, 0);
-        b.gather_rows(&replay.obs, o, &w.idx, n, &mut w.sa, o + na, 0);
-        b.gather_rows(&replay.act, na, &w.idx, n, &mut w.sa, o + na, o);
-        b.gather_rows(&replay.obs, o, &w.idx, n, &mut w.spa, o + na, 0);
-        b.gather_rows(&replay.rew, 1, &w.idx, n, &mut w.r, 1, 0);
-        b.gather_rows(&replay.next_obs, o, &w.idx, n, &mut w.s2, o, 0);
-        b.gather_rows(&replay.term, 1, &w.idx, n, &mut w.d, 1, 0);
+        let mut outs = vec![
+            GatherInto { dst: &mut w.s, stride: o, from: vec![(&replay.obs, o, 0)] },
+            GatherInto { dst: &mut w.sa, stride: o + na, from: vec![(&replay.obs, o, 0), (&replay.act, na, o)] },
+            GatherInto { dst: &mut w.spa, stride: o + na, from: vec![(&replay.obs, o, 0)] },
+            GatherInto { dst: &mut w.r, stride: 1, from: vec![(&replay.rew, 1, 0)] },
+            GatherInto { dst: &mut w.s2, stride: o, from: vec![(&replay.next_obs, o, 0)] },
+            GatherInto { dst: &mut w.d, stride: 1, from: vec![(&replay.term, 1, 0)] },
+        ];
         if self.cfg.variant == Variant::V2 {
-            b.gather_rows(&replay.next_obs, o, &w.idx, n, &mut w.s2a2, o + na, 0);
+            outs.push(GatherInto { dst: &mut w.s2a2, stride: o + na, from: vec![(&replay.next_obs, o, 0)] });
         }
+        b.sample_and_gather(self.seed, t, replay.len() as u32, n, &mut w.idx, &mut outs);
     }
 
     /// Everything of step `self.step` up to (not including) the parameter updates: the
@@ -165,9 +162,10 @@ impl<B: Backend> Learner<B> {
         if self.cfg.variant == Variant::V2 {
             // a' ~ π(·|s'), noise slot 1; s2a2 = concat(s', a').
             w.pi_s2.forward(b, &self.pi.layout, &self.pi.params, &w.s2);
-            b.fill_normal(self.seed, streams::UPDATE_NOISE, t, (n * na) as u32, n * na, &mut w.eps2);
-            b.tanh_gaussian_sample(n, na, w.pi_s2.out(), &w.eps2, &mut w.a2, &mut w.logp2);
-            b.copy_cols(n, na, &w.a2, na, 0, &mut w.s2a2, o + na, o);
+            let noise =
+                NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: (n * na) as u32 };
+            let into = (&mut w.s2a2, o + na, o);
+            b.sample_policy_into(n, na, w.pi_s2.out(), noise, &mut w.eps2, &mut w.a2, &mut w.logp2, into);
         }
         averaged_target(
             b,
@@ -181,29 +179,40 @@ impl<B: Backend> Learner<B> {
             gamma,
         );
 
-        // --- Critics: J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)². ---
-        for (net, tape, dq, loss_slot) in [
-            (&mut self.q1, &mut w.q1_sa, &mut w.dq1, slot::Q1_LOSS),
-            (&mut self.q2, &mut w.q2_sa, &mut w.dq2, slot::Q2_LOSS),
-        ] {
-            tape.forward(b, &net.layout, &net.params, &w.sa);
-            b.half_mse_grad(n, tape.out(), &w.y, dq, &mut self.metrics, loss_slot);
-            tape.backward(b, &net.layout, &net.params, &w.sa, dq, Some(&mut net.grads), None);
-        }
+        // --- Critics: J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)², the twins as one paired ensemble. ---
+        let (q1, q2) = (&mut self.q1, &mut self.q2);
+        forward_pair(b, &q1.layout, [&q1.params, &q2.params], &w.sa, [&mut w.q1_sa, &mut w.q2_sa]);
+        b.half_mse_grad_pair(
+            n,
+            [w.q1_sa.out(), w.q2_sa.out()],
+            &w.y,
+            [&mut w.dq1, &mut w.dq2],
+            &mut self.metrics,
+            [slot::Q1_LOSS, slot::Q2_LOSS],
+        );
+        backward_pair(
+            b,
+            &q1.layout,
+            [&q1.params, &q2.params],
+            &w.sa,
+            [&w.dq1, &w.dq2],
+            [&mut w.q1_sa, &mut w.q2_sa],
+            Some([&mut q1.grads, &mut q2.grads]),
+            None,
+        );
+        let qp = [&self.q1.params, &self.q2.params];
 
         // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã). ---
         w.pi_s.forward(b, &self.pi.layout, &self.pi.params, &w.s);
-        b.fill_normal(self.seed, streams::UPDATE_NOISE, t, 0, n * na, &mut w.eps);
-        b.tanh_gaussian_sample(n, na, w.pi_s.out(), &w.eps, &mut w.a_pi, &mut w.logp);
-        b.copy_cols(n, na, &w.a_pi, na, 0, &mut w.spa, o + na, o);
-        w.q1_spa.forward(b, &self.q1.layout, &self.q1.params, &w.spa);
-        w.q2_spa.forward(b, &self.q2.layout, &self.q2.params, &w.spa);
+        let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
+        b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, (&mut w.spa, o + na, o));
+        forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 
         // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])². ---
         if let Some(v) = &mut self.v {
-            b.soft_value_target(n, w.q1_spa.out(), w.q2_spa.out(), &w.logp, &self.alpha, &mut w.vt);
             w.v_s.forward(b, &v.layout, &v.params, &w.s);
-            b.half_mse_grad(n, w.v_s.out(), &w.vt, &mut w.dv, &mut self.metrics, slot::V_LOSS);
+            let soft = (w.q1_spa.out(), w.q2_spa.out(), &w.logp, &self.alpha);
+            b.value_loss_grad(n, w.v_s.out(), soft, &mut w.vt, &mut w.dv, &mut self.metrics, slot::V_LOSS);
             w.v_s.backward(b, &v.layout, &v.params, &w.s, &w.dv, Some(&mut v.grads), None);
         }
 
@@ -220,10 +229,17 @@ impl<B: Backend> Learner<B> {
             &mut self.metrics,
             slot::PI_LOSS,
         );
-        w.q1_spa.backward(b, &self.q1.layout, &self.q1.params, &w.spa, &w.g_qp1, None, Some(&mut w.dx1));
-        w.q2_spa.backward(b, &self.q2.layout, &self.q2.params, &w.spa, &w.g_qp2, None, Some(&mut w.dx2));
-        b.add_assign(n * (o + na), &mut w.dx1, &w.dx2);
-        b.copy_cols(n, na, &w.dx1, o + na, o, &mut w.g_a, na, 0);
+        // g_a = ∂/∂ã through both critics: the action columns of the summed input gradient.
+        backward_pair(
+            b,
+            &self.q1.layout,
+            qp,
+            &w.spa,
+            [&w.g_qp1, &w.g_qp2],
+            [&mut w.q1_spa, &mut w.q2_spa],
+            None,
+            Some((o, na, &mut w.g_a)),
+        );
         b.tanh_gaussian_backward(n, na, w.pi_s.out(), &w.eps, &w.a_pi, &w.g_a, &w.g_logp, &mut w.d_head);
         w.pi_s.backward(b, &self.pi.layout, &self.pi.params, &w.s, &w.d_head, Some(&mut self.pi.grads), None);
 
@@ -240,9 +256,8 @@ impl<B: Backend> Learner<B> {
             );
         }
 
-        b.mean(n, w.q1_sa.out(), &mut self.metrics, slot::Q_MEAN);
-        b.mean(n, &w.y, &mut self.metrics, slot::TARGET_MEAN);
-        b.mean(n, &w.logp, &mut self.metrics, slot::LOGP_MEAN);
+        let means = [(w.q1_sa.out(), slot::Q_MEAN), (&w.y, slot::TARGET_MEAN), (&w.logp, slot::LOGP_MEAN)];
+        b.means(n, &means, &mut self.metrics);
     }
 
     /// Adam on every network (and log α), the Polyak update, the snapshot push; `step += 1`.
@@ -250,29 +265,29 @@ impl<B: Backend> Learner<B> {
         let b = &self.b;
         let c = &self.cfg;
         let h = AdamStep::new(c.lr, c.adam_beta1, c.adam_beta2, c.adam_eps, self.step + 1);
-        self.q1.adam(b, h);
-        self.q2.adam(b, h);
-        self.pi.adam(b, h);
+        let tau = c.tau as f32;
+        // Adam on every network in one op, each target following its online network right
+        // after the update: ψ̄ ← τψ + (1 − τ)ψ̄ (SAC-v1) or θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ (SAC-v2).
+        let (t1, t2) = match &mut self.q_targets {
+            Some((t1, t2)) => (Some((t1, tau)), Some((t2, tau))),
+            None => (None, None),
+        };
+        let mut sets = vec![self.q1.adam_set(t1), self.q2.adam_set(t2), self.pi.adam_set(None)];
         if let Some(v) = &mut self.v {
-            v.adam(b, h);
+            let vt = self.v_target.as_mut().expect("SAC-v1 has a value target");
+            sets.push(v.adam_set(Some((vt, tau))));
         }
-        if c.alpha_mode == AlphaMode::Auto {
-            self.log_alpha.adam(b, h);
+        let auto = c.alpha_mode == AlphaMode::Auto;
+        if auto {
+            sets.push(self.log_alpha.adam_set());
+        }
+        b.adam_many(&mut sets, h);
+        drop(sets);
+        if auto {
             b.exp(1, &self.log_alpha.params, &mut self.alpha);
         }
-        let tau = c.tau as f32;
-        match (&mut self.v_target, &mut self.q_targets) {
-            // ψ̄ ← τψ + (1 − τ)ψ̄
-            (Some(vt), _) => b.polyak(vt, &self.v.as_ref().unwrap().params, tau),
-            // θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ
-            (None, Some((t1, t2))) => {
-                b.polyak(t1, &self.q1.params, tau);
-                b.polyak(t2, &self.q2.params, tau);
-            }
-            (None, None) => unreachable!("a learner has targets"),
-        }
         self.step += 1;
-        if self.step % c.snapshot_interval == 0 {
+        if self.step.is_multiple_of(c.snapshot_interval) {
             let set: Vec<&B::Buf> = match (c.variant, c.snapshot_source) {
                 (Variant::V1, SnapshotSource::Target) => vec![self.v_target.as_ref().unwrap()],
                 (Variant::V1, SnapshotSource::Online) => vec![&self.v.as_ref().unwrap().params],
@@ -305,14 +320,14 @@ fn averaged_target<B: Backend>(
     let n = cfg.batch_size;
     match cfg.variant {
         Variant::V1 => {
-            let mut sets: Vec<&B::Buf> = vec![v_target.unwrap()];
-            sets.extend(ring.newest_first().map(|s| &s[0]));
+            let mut sets: Vec<(&B::Buf, usize)> = vec![(v_target.unwrap(), 0)];
+            sets.extend(ring.newest_first().map(|slot| ring.at(slot, 0)));
             b.averaged_value_target(target_layout, &sets, &w.s2, &w.r, &w.d, gamma, n, &mut w.y);
         }
         Variant::V2 => {
             let (t1, t2) = q_targets.unwrap();
-            let mut sets: Vec<(&B::Buf, &B::Buf)> = vec![(t1, t2)];
-            sets.extend(ring.newest_first().map(|s| (&s[0], &s[1])));
+            let mut sets: Vec<[(&B::Buf, usize); 2]> = vec![[(t1, 0), (t2, 0)]];
+            sets.extend(ring.newest_first().map(|slot| [ring.at(slot, 0), ring.at(slot, 1)]));
             b.averaged_twin_q_target(target_layout, &sets, &w.s2a2, &w.logp2, alpha, &w.r, &w.d, gamma, n, &mut w.y);
         }
     }

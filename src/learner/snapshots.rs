@@ -8,12 +8,19 @@
 //! so the target is exactly standard SAC's.
 //!
 //! A *set* is a list of flat parameter buffers: one (V̄) for SAC-v1, two (Q̄₁, Q̄₂) for SAC-v2.
-//! All slots are allocated up front (device-resident, no allocation during training).
+//! Storage is contiguous per member: member `m` of every slot lives in ONE device buffer
+//! ([`SnapshotRing::member`]), slot `i` at elements `[i·len_m, (i+1)·len_m)`, so a backend can
+//! evaluate all K sets of the averaged target in one pass over one buffer (the sets are handed
+//! to it as `(buffer, offset)` pairs). Everything is allocated up front (device-resident, no
+//! allocation during training).
 
 use crate::backend::Backend;
 
 pub struct SnapshotRing<B: Backend> {
-    slots: Vec<Vec<B::Buf>>,
+    /// One buffer per member, `capacity × lens[m]` elements.
+    stacks: Vec<B::Buf>,
+    lens: Vec<usize>,
+    capacity: usize,
     /// The slot the next push writes.
     head: usize,
     /// Filled slots (≤ capacity).
@@ -21,15 +28,15 @@ pub struct SnapshotRing<B: Backend> {
 }
 
 impl<B: Backend> SnapshotRing<B> {
-    /// A ring of `capacity` (= K − 1) slots, each holding buffers of the lengths `set_lens`.
+    /// A ring of `capacity` (= K − 1) slots, each holding members of the lengths `set_lens`.
     pub fn new(b: &B, capacity: usize, set_lens: &[usize]) -> Self {
-        let slots = (0..capacity).map(|_| set_lens.iter().map(|&n| b.alloc(n)).collect()).collect();
-        Self { slots, head: 0, len: 0 }
+        let stacks = set_lens.iter().map(|&n| b.alloc(capacity * n)).collect();
+        Self { stacks, lens: set_lens.to_vec(), capacity, head: 0, len: 0 }
     }
 
     /// K − 1.
     pub fn capacity(&self) -> usize {
-        self.slots.len()
+        self.capacity
     }
 
     /// Snapshots held now.
@@ -41,40 +48,75 @@ impl<B: Backend> SnapshotRing<B> {
         self.len == 0
     }
 
+    /// Members per set.
+    pub fn members(&self) -> usize {
+        self.lens.len()
+    }
+
     /// Copy `set` into the next slot (overwriting the oldest snapshot once full). No-op when the
     /// capacity is 0 (K = 1).
     pub fn push(&mut self, b: &B, set: &[&B::Buf]) {
-        if self.slots.is_empty() {
+        if self.capacity == 0 {
             return;
         }
-        let slot = &mut self.slots[self.head];
-        assert_eq!(slot.len(), set.len(), "snapshot set size");
-        for (dst, src) in slot.iter_mut().zip(set) {
-            b.copy(src, dst);
+        assert_eq!(self.lens.len(), set.len(), "snapshot set size");
+        for (m, src) in set.iter().enumerate() {
+            let n = self.lens[m];
+            assert!(b.buf_len(src) >= n, "snapshot member {m} shorter than the slot");
+            b.copy_cols(1, n, src, n, 0, &mut self.stacks[m], n, self.head * n);
         }
-        self.head = (self.head + 1) % self.slots.len();
-        self.len = (self.len + 1).min(self.slots.len());
+        self.head = (self.head + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// The held snapshots, most recent first.
-    pub fn newest_first(&self) -> impl Iterator<Item = &[B::Buf]> + '_ {
-        let cap = self.slots.len();
-        (0..self.len).map(move |i| &self.slots[(self.head + cap - 1 - i) % cap][..])
+    /// The physical slots of the held snapshots, most recent first.
+    pub fn newest_first(&self) -> impl Iterator<Item = usize> + '_ {
+        let cap = self.capacity;
+        (0..self.len).map(move |i| (self.head + cap - 1 - i) % cap)
     }
 
-    /// Physical slot `i` (checkpointing) and the `(head, len)` cursor.
-    pub fn slot(&self, i: usize) -> &[B::Buf] {
-        &self.slots[i]
+    /// Member `m` of physical slot `slot` as `(buffer, element offset)`, the form the averaged
+    /// targets take.
+    pub fn at(&self, slot: usize, m: usize) -> (&B::Buf, usize) {
+        assert!(slot < self.capacity, "snapshot slot {slot} out of range");
+        (&self.stacks[m], slot * self.lens[m])
     }
-    pub fn slot_mut(&mut self, i: usize) -> &mut [B::Buf] {
-        &mut self.slots[i]
+
+    /// The whole buffer of member `m` (all slots).
+    pub fn member(&self, m: usize) -> &B::Buf {
+        &self.stacks[m]
     }
+
+    /// Read physical slot `slot` back, one vector per member (checkpointing, tests).
+    pub fn download_slot(&self, b: &B, slot: usize) -> Vec<Vec<f32>> {
+        assert!(slot < self.capacity, "snapshot slot {slot} out of range");
+        (0..self.lens.len())
+            .map(|m| {
+                let n = self.lens[m];
+                b.download(&self.stacks[m])[slot * n..(slot + 1) * n].to_vec()
+            })
+            .collect()
+    }
+
+    /// Overwrite member `m` of physical slot `slot` (checkpoint load).
+    pub fn upload_member(&mut self, b: &B, slot: usize, m: usize, data: &[f32]) {
+        assert!(slot < self.capacity, "snapshot slot {slot} out of range");
+        assert_eq!(data.len(), self.lens[m], "snapshot member {m} length");
+        b.upload(&mut self.stacks[m], slot * self.lens[m], data);
+    }
+
+    /// Element count of member `m`.
+    pub fn member_len(&self, m: usize) -> usize {
+        self.lens[m]
+    }
+
+    /// The `(head, len)` cursor.
     pub fn cursor(&self) -> (usize, usize) {
         (self.head, self.len)
     }
-    /// Restore the cursor (checkpoint load); the slots' contents are restored via `slot_mut`.
+    /// Restore the cursor (checkpoint load); the slots' contents via [`SnapshotRing::upload_member`].
     pub fn set_cursor(&mut self, head: usize, len: usize) {
-        let cap = self.slots.len();
+        let cap = self.capacity;
         assert!(len <= cap && (cap == 0 || head < cap) && (cap > 0 || head == 0), "snapshot cursor out of range");
         self.head = head;
         self.len = len;

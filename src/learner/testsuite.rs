@@ -76,7 +76,7 @@ fn small_cfg(variant: Variant, k: usize) -> LearnerConfig {
 pub fn snapshot_ring_semantics<B: Backend>(make: impl Fn() -> B) {
     let b = make();
     let vals = |ring: &SnapshotRing<B>| -> Vec<Vec<f32>> {
-        ring.newest_first().map(|s| s.iter().map(|x| b.download(x)[0]).collect()).collect()
+        ring.newest_first().map(|s| ring.download_slot(&b, s).iter().map(|x| x[0]).collect()).collect()
     };
     let mut ring = SnapshotRing::new(&b, 3, &[2, 1]);
     assert_eq!((ring.capacity(), ring.len()), (3, 0));
@@ -93,7 +93,12 @@ pub fn snapshot_ring_semantics<B: Backend>(make: impl Fn() -> B) {
     let one = buffer_from(&b, &[0.0]);
     ring.push(&b, &[&src, &one]);
     b.upload(&mut src, 0, &[6.0, 6.0]);
-    assert_eq!(b.download(&ring.newest_first().next().unwrap()[0]), vec![5.0, 5.0]);
+    assert_eq!(ring.download_slot(&b, ring.newest_first().next().unwrap())[0], vec![5.0, 5.0]);
+    // Members are contiguous per member: slot i of member m at i·len_m of one buffer.
+    let newest = ring.newest_first().next().unwrap();
+    let (buf, off) = ring.at(newest, 0);
+    assert_eq!(off, 2 * newest);
+    assert_eq!(b.download(buf)[off..off + 2], [5.0, 5.0]);
     // K = 1: no slots, a push does nothing.
     let mut empty = SnapshotRing::new(&b, 0, &[2]);
     empty.push(&b, &[&src]);
@@ -128,8 +133,7 @@ pub fn learner_snapshot_schedule<B: Backend>(make: impl Fn() -> B) {
                     (Variant::V2, SnapshotSource::Online) => vec![b.download(&l.q1.params), b.download(&l.q2.params)],
                 });
             }
-            let held: Vec<Vec<Vec<f32>>> =
-                l.ring.newest_first().map(|s| s.iter().map(|x| b.download(x)).collect()).collect();
+            let held: Vec<Vec<Vec<f32>>> = l.ring.newest_first().map(|s| l.ring.download_slot(b, s)).collect();
             let want: Vec<Vec<Vec<f32>>> = pushed.iter().rev().take(2).cloned().collect();
             assert_eq!(held, want, "{variant:?}/{source:?} after step {step}");
             assert_eq!(l.metrics().target_sets, 1 + want.len());
@@ -143,7 +147,8 @@ pub fn learner_snapshot_schedule<B: Backend>(make: impl Fn() -> B) {
 pub fn replay_ring<B: Backend>(make: impl Fn() -> B) {
     let b = make();
     let mut r = Replay::new(&b, 5, 2, 1);
-    let rows = |lo: usize, n: usize| -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>) {
+    type Rows = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<bool>);
+    let rows = |lo: usize, n: usize| -> Rows {
         let ids: Vec<f32> = (lo..lo + n).map(|i| i as f32).collect();
         (
             ids.iter().flat_map(|&i| [i, i + 0.5]).collect(),
@@ -277,7 +282,22 @@ impl<B: Backend> PlainSac<B> {
         };
         let log_alpha = PlainNet::new(b, MlpLayout::new(vec![1, 1]), vec![cfg.alpha.ln() as f32]);
         let alpha = buffer_from(b, &[cfg.alpha as f32]);
-        Self { variant: cfg.variant, cfg: cfg.clone(), obs, act, seed, pi, q1, q2, v, v_target, q_targets, log_alpha, alpha, step: 0 }
+        Self {
+            variant: cfg.variant,
+            cfg: cfg.clone(),
+            obs,
+            act,
+            seed,
+            pi,
+            q1,
+            q2,
+            v,
+            v_target,
+            q_targets,
+            log_alpha,
+            alpha,
+            step: 0,
+        }
     }
 
     fn step(&mut self, b: &B, host_replay: &[Vec<f32>; 5], len: usize) {
@@ -286,14 +306,21 @@ impl<B: Backend> PlainSac<B> {
         let gamma = self.cfg.gamma as f32;
         let [ro, ra, rr, ro2, rd] = host_replay;
         // Minibatch on the host.
-        let idx: Vec<usize> = (0..n).map(|r| draws::minibatch_index(self.seed, t, r as u32, len as u32) as usize).collect();
-        let rows_of = |src: &[f32], w: usize| -> Vec<f32> { idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].to_vec()).collect() };
+        let idx: Vec<usize> =
+            (0..n).map(|r| draws::minibatch_index(self.seed, t, r as u32, len as u32) as usize).collect();
+        let rows_of = |src: &[f32], w: usize| -> Vec<f32> {
+            idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].to_vec()).collect()
+        };
         let (s, a, r, s2, d) = (rows_of(ro, o), rows_of(ra, na), rows_of(rr, 1), rows_of(ro2, o), rows_of(rd, 1));
         let concat = |x: &[f32], y: &[f32]| -> Vec<f32> {
-            (0..n).flat_map(|i| x[i * o..(i + 1) * o].iter().chain(&y[i * na..(i + 1) * na]).copied().collect::<Vec<_>>()).collect()
+            (0..n)
+                .flat_map(|i| x[i * o..(i + 1) * o].iter().chain(&y[i * na..(i + 1) * na]).copied().collect::<Vec<_>>())
+                .collect()
         };
         let noise = |slot: usize| -> Vec<f32> {
-            (0..n * na).map(|i| draws::normal(self.seed, streams::UPDATE_NOISE, t, (slot * n * na + i) as u32)).collect()
+            (0..n * na)
+                .map(|i| draws::normal(self.seed, streams::UPDATE_NOISE, t, (slot * n * na + i) as u32))
+                .collect()
         };
         let sb = buffer_from(b, &s);
         let sab = buffer_from(b, &concat(&s, &a));
@@ -303,7 +330,11 @@ impl<B: Backend> PlainSac<B> {
         let alpha_now = b.download(&self.alpha)[0];
         let y: Vec<f32> = match self.variant {
             Variant::V1 => {
-                let vbar = b.download(fwd(b, &self.v.as_ref().unwrap().layout, self.v_target.as_ref().unwrap(), &buffer_from(b, &s2), n).last().unwrap());
+                let vbar = b.download(
+                    fwd(b, &self.v.as_ref().unwrap().layout, self.v_target.as_ref().unwrap(), &buffer_from(b, &s2), n)
+                        .last()
+                        .unwrap(),
+                );
                 (0..n).map(|i| r[i] + (gamma * (1.0 - d[i])) * vbar[i]).collect()
             }
             Variant::V2 => {
@@ -345,7 +376,18 @@ impl<B: Backend> PlainSac<B> {
         }
 
         let (mut g1, mut g2, mut gl) = (b.alloc(n), b.alloc(n), b.alloc(n));
-        b.policy_loss_grad(n, qp1.last().unwrap(), qp2.last().unwrap(), &logp, &self.alpha, &mut g1, &mut g2, &mut gl, &mut met, 3);
+        b.policy_loss_grad(
+            n,
+            qp1.last().unwrap(),
+            qp2.last().unwrap(),
+            &logp,
+            &self.alpha,
+            &mut g1,
+            &mut g2,
+            &mut gl,
+            &mut met,
+            3,
+        );
         let dx1 = b.download(&bwd(b, &self.q1.layout, &self.q1.p, &spa, &qp1, g1, n, None));
         let dx2 = b.download(&bwd(b, &self.q2.layout, &self.q2.p, &spa, &qp2, g2, n, None));
         let g_a: Vec<f32> =
@@ -411,7 +453,11 @@ pub fn k1_equals_plain_sac<B: Backend>(make: impl Fn() -> B) {
             if step == 1 || step % 100 == 0 {
                 let lbk = l.backend();
                 let same = |what: &str, x: &B::Buf, y: &B::Buf| {
-                    assert_eq!(lbk.download(x), b.download(y), "{variant:?} K=1 vs plain SAC: {what} differs at step {step}");
+                    assert_eq!(
+                        lbk.download(x),
+                        b.download(y),
+                        "{variant:?} K=1 vs plain SAC: {what} differs at step {step}"
+                    );
                 };
                 same("pi", &l.pi.params, &plain.pi.p);
                 same("q1", &l.q1.params, &plain.q1.p);
@@ -438,7 +484,9 @@ pub fn k1_equals_plain_sac<B: Backend>(make: impl Fn() -> B) {
 
 /// `concat(x, y)` row by row.
 fn concat64(x: &[f64], xw: usize, y: &[f64], yw: usize, rows: usize) -> Vec<f64> {
-    (0..rows).flat_map(|i| x[i * xw..(i + 1) * xw].iter().chain(&y[i * yw..(i + 1) * yw]).copied().collect::<Vec<_>>()).collect()
+    (0..rows)
+        .flat_map(|i| x[i * xw..(i + 1) * xw].iter().chain(&y[i * yw..(i + 1) * yw]).copied().collect::<Vec<_>>())
+        .collect()
 }
 
 fn half_mse64(p: &[f64], t: &[f64]) -> f64 {
@@ -502,7 +550,7 @@ pub fn gradients_match_finite_differences<B: Backend>(make: impl Fn() -> B) {
             Variant::V1 => {
                 let vl = l.v.as_ref().unwrap().layout.clone();
                 let mut sets = vec![dl(l.v_target.as_ref().unwrap())];
-                sets.extend(l.ring.newest_first().map(|s| dl(&s[0])));
+                sets.extend(l.ring.newest_first().map(|s| to64(&l.ring.download_slot(b, s)[0])));
                 let mut vsum = vec![0.0; n];
                 for p in &sets {
                     for (acc, v) in vsum.iter_mut().zip(ref_mlp(&vl, p, &s2, n)) {
@@ -517,7 +565,10 @@ pub fn gradients_match_finite_differences<B: Backend>(make: impl Fn() -> B) {
                 let s2a2 = concat64(&s2, obs, &a2, act, n);
                 let (t1, t2) = l.q_targets.as_ref().unwrap();
                 let mut sets = vec![(dl(t1), dl(t2))];
-                sets.extend(l.ring.newest_first().map(|s| (dl(&s[0]), dl(&s[1]))));
+                sets.extend(l.ring.newest_first().map(|s| {
+                    let m = l.ring.download_slot(b, s);
+                    (to64(&m[0]), to64(&m[1]))
+                }));
                 let mut qsum = vec![0.0; n];
                 for (p1, p2) in &sets {
                     let (q1, q2) = (ref_mlp(&ql, p1, &s2a2, n), ref_mlp(&ql, p2, &s2a2, n));
@@ -568,7 +619,11 @@ pub fn gradients_match_finite_differences<B: Backend>(make: impl Fn() -> B) {
 
         // J(α) = mean(−α(log π + H̄)) w.r.t. log α.
         let j_alpha = |la: &[f64]| -la[0].exp() * logp_ref.iter().map(|lp| lp + hbar).sum::<f64>() / n as f64;
-        assert_grad(&format!("{variant:?} dJ_alpha/dlog_alpha"), &b.download(&l.log_alpha.grads), &fd_grad(j_alpha, &[alpha.ln()]));
+        assert_grad(
+            &format!("{variant:?} dJ_alpha/dlog_alpha"),
+            &b.download(&l.log_alpha.grads),
+            &fd_grad(j_alpha, &[alpha.ln()]),
+        );
 
         // The metrics read back the same step.
         let m = l.metrics();
@@ -637,11 +692,13 @@ pub fn act_semantics<B: Backend>(make: impl Fn() -> B) {
     let mut l = Learner::new(make(), small_cfg(Variant::V1, 1), obs, act, seed).unwrap();
     let o = TestRng::new(8).vec(rows * obs, -2.0, 2.0);
     let head = ref_mlp(&l.pi.layout, &to64(&l.backend().download(&l.pi.params)), &to64(&o), rows);
-    let mu_tanh: Vec<f64> = (0..rows).flat_map(|r| (0..act).map(move |j| (r, j))).map(|(r, j)| head[r * 2 * act + j].tanh()).collect();
+    let mu_tanh: Vec<f64> =
+        (0..rows).flat_map(|r| (0..act).map(move |j| (r, j))).map(|(r, j)| head[r * 2 * act + j].tanh()).collect();
     assert_close("deterministic act", &l.act(&o, true), &mu_tanh, 1e-5, 1e-6);
     assert_eq!(l.act_calls, 0, "deterministic acting draws no noise");
     for call in 0..3u32 {
-        let eps: Vec<f64> = (0..rows * act).map(|i| draws::normal(seed, streams::ACT_NOISE, call, i as u32) as f64).collect();
+        let eps: Vec<f64> =
+            (0..rows * act).map(|i| draws::normal(seed, streams::ACT_NOISE, call, i as u32) as f64).collect();
         let (want, _) = ref_tanh_gaussian(rows, act, &head, &eps);
         let got = l.act(&o, false);
         assert_close(&format!("stochastic act {call}"), &got, &want, 1e-5, 1e-6);

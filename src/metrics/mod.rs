@@ -117,16 +117,11 @@ impl Sink {
             .with_context(|| format!("writing {}", self.path.display()))
     }
     fn flush(&mut self) -> Result<()> {
-        self.out
-            .flush()
-            .with_context(|| format!("flushing {}", self.path.display()))
+        self.out.flush().with_context(|| format!("flushing {}", self.path.display()))
     }
     fn sync(&mut self) -> Result<()> {
         self.flush()?;
-        self.out
-            .get_ref()
-            .sync_data()
-            .with_context(|| format!("syncing {}", self.path.display()))
+        self.out.get_ref().sync_data().with_context(|| format!("syncing {}", self.path.display()))
     }
 }
 
@@ -175,14 +170,8 @@ impl Logger {
             Some(step) => {
                 // Check all three files before rewriting any, so an error changes nothing.
                 let rewrites = [
-                    (
-                        dir.join(SCALARS_CSV),
-                        truncate_csv(&dir.join(SCALARS_CSV), step)?,
-                    ),
-                    (
-                        dir.join(SCALARS_JSONL),
-                        truncate_jsonl(&dir.join(SCALARS_JSONL), step)?,
-                    ),
+                    (dir.join(SCALARS_CSV), truncate_csv(&dir.join(SCALARS_CSV), step)?),
+                    (dir.join(SCALARS_JSONL), truncate_jsonl(&dir.join(SCALARS_JSONL), step)?),
                     (dir.join(PERF_CSV), truncate_csv(&dir.join(PERF_CSV), step)?),
                 ];
                 for (path, text) in rewrites {
@@ -204,13 +193,7 @@ impl Logger {
         } else {
             None
         };
-        Ok(Logger {
-            dir: dir.to_path_buf(),
-            csv,
-            jsonl,
-            perf,
-            tb,
-        })
+        Ok(Logger { dir: dir.to_path_buf(), csv, jsonl, perf, tb })
     }
 
     /// The run directory.
@@ -249,16 +232,13 @@ impl Logger {
             self.perf.write_line(&csv_line)?;
         } else {
             self.csv.write_line(&csv_line)?;
-            let json_value =
-                if text.starts_with(|c: char| c.is_ascii_digit() || c == '-') && text != "-inf" {
-                    text.to_string()
-                } else {
-                    format!("\"{text}\"")
-                };
+            let json_value = if text.starts_with(|c: char| c.is_ascii_digit() || c == '-') && text != "-inf" {
+                text.to_string()
+            } else {
+                format!("\"{text}\"")
+            };
             let name_json = serde_json::to_string(name).expect("a str always serializes");
-            self.jsonl.write_line(&format!(
-                "{{\"step\":{step},\"name\":{name_json},\"value\":{json_value}}}"
-            ))?;
+            self.jsonl.write_line(&format!("{{\"step\":{step},\"name\":{name_json},\"value\":{json_value}}}"))?;
         }
         if let Some(tb) = &mut self.tb {
             tb.write_scalar(tfevent::wall_time_now(), step, name, tb_value)?;
@@ -296,10 +276,7 @@ fn open_append(path: &Path, header: Option<&str>) -> Result<Sink> {
         .append(true)
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
-    let mut sink = Sink {
-        path: path.to_path_buf(),
-        out: BufWriter::new(file),
-    };
+    let mut sink = Sink { path: path.to_path_buf(), out: BufWriter::new(file) };
     if fresh && let Some(h) = header {
         sink.write_line(h)?;
         sink.flush()?;
@@ -319,8 +296,7 @@ fn truncate_lines(
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
-    let text = std::str::from_utf8(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not UTF-8 text ({e})", path.display()))?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| anyhow::anyhow!("{}: not UTF-8 text ({e})", path.display()))?;
     let mut out = String::with_capacity(text.len());
     let mut changed = false;
     for (i, line) in text.split_inclusive('\n').enumerate() {
@@ -332,10 +308,7 @@ fn truncate_lines(
             && let Some(h) = header
         {
             if body != h {
-                bail!(
-                    "{}: first line is {body:?}, expected the header {h:?}",
-                    path.display()
-                );
+                bail!("{}: first line is {body:?}, expected the header {h:?}", path.display());
             }
             out.push_str(line);
             continue;
@@ -366,55 +339,34 @@ fn truncate_csv(path: &Path, step: u64) -> Result<Option<String>> {
 
 fn truncate_jsonl(path: &Path, step: u64) -> Result<Option<String>> {
     truncate_lines(path, None, |n, line| {
-        let s =
-            parse_jsonl_line(line).map_err(|e| anyhow::anyhow!("{}:{n}: {e}", path.display()))?;
+        let s = parse_jsonl_line(line).map_err(|e| anyhow::anyhow!("{}:{n}: {e}", path.display()))?;
         Ok(s.step <= step)
     })
 }
 
 fn parse_value(text: &str) -> Result<f64> {
-    text.parse::<f64>()
-        .map_err(|_| anyhow::anyhow!("bad value {text:?}"))
+    text.parse::<f64>().map_err(|_| anyhow::anyhow!("bad value {text:?}"))
 }
 
 /// Parses one data line of `scalars.csv` / `perf.csv`.
 pub fn parse_csv_line(line: &str) -> Result<Scalar> {
-    let (step, rest) = line
-        .split_once(',')
-        .ok_or_else(|| anyhow::anyhow!("expected step,name,value"))?;
-    let step: u64 = step
-        .parse()
-        .map_err(|_| anyhow::anyhow!("bad step {step:?}"))?;
-    let (name, value) = rest
-        .rsplit_once(',')
-        .ok_or_else(|| anyhow::anyhow!("expected step,name,value"))?;
+    let (step, rest) = line.split_once(',').ok_or_else(|| anyhow::anyhow!("expected step,name,value"))?;
+    let step: u64 = step.parse().map_err(|_| anyhow::anyhow!("bad step {step:?}"))?;
+    let (name, value) = rest.rsplit_once(',').ok_or_else(|| anyhow::anyhow!("expected step,name,value"))?;
     let name = if let Some(q) = name.strip_prefix('"') {
-        let inner = q
-            .strip_suffix('"')
-            .ok_or_else(|| anyhow::anyhow!("unterminated quoted name"))?;
+        let inner = q.strip_suffix('"').ok_or_else(|| anyhow::anyhow!("unterminated quoted name"))?;
         inner.replace("\"\"", "\"")
     } else {
         name.to_string()
     };
-    Ok(Scalar {
-        step,
-        name,
-        value: parse_value(value)?,
-    })
+    Ok(Scalar { step, name, value: parse_value(value)? })
 }
 
 /// Parses one line of `scalars.jsonl`.
 pub fn parse_jsonl_line(line: &str) -> Result<Scalar> {
-    let v: serde_json::Value =
-        serde_json::from_str(line).map_err(|e| anyhow::anyhow!("bad JSON: {e}"))?;
-    let step = v
-        .get("step")
-        .and_then(|s| s.as_u64())
-        .ok_or_else(|| anyhow::anyhow!("no u64 \"step\""))?;
-    let name = v
-        .get("name")
-        .and_then(|s| s.as_str())
-        .ok_or_else(|| anyhow::anyhow!("no string \"name\""))?;
+    let v: serde_json::Value = serde_json::from_str(line).map_err(|e| anyhow::anyhow!("bad JSON: {e}"))?;
+    let step = v.get("step").and_then(|s| s.as_u64()).ok_or_else(|| anyhow::anyhow!("no u64 \"step\""))?;
+    let name = v.get("name").and_then(|s| s.as_str()).ok_or_else(|| anyhow::anyhow!("no string \"name\""))?;
     let value = match v.get("value") {
         Some(serde_json::Value::Number(_)) => {
             // serde_json's default float parser is not always exact: parse the literal text of
@@ -425,46 +377,31 @@ pub fn parse_jsonl_line(line: &str) -> Result<Scalar> {
                 .ok_or_else(|| anyhow::anyhow!("\"value\" is not the last member"))?;
             parse_value(raw.trim())?
         }
-        Some(serde_json::Value::String(s)) if matches!(s.as_str(), "NaN" | "inf" | "-inf") => {
-            parse_value(s)?
-        }
+        Some(serde_json::Value::String(s)) if matches!(s.as_str(), "NaN" | "inf" | "-inf") => parse_value(s)?,
         _ => bail!("no numeric \"value\""),
     };
-    Ok(Scalar {
-        step,
-        name: name.to_string(),
-        value,
-    })
+    Ok(Scalar { step, name: name.to_string(), value })
 }
 
 /// Reads `scalars.csv` or `perf.csv` (errors name the file and line).
 pub fn read_csv(path: &Path) -> Result<Vec<Scalar>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
     match lines.next() {
         Some(CSV_HEADER) => {}
-        other => bail!(
-            "{}: first line is {other:?}, expected the header {CSV_HEADER:?}",
-            path.display()
-        ),
+        other => bail!("{}: first line is {other:?}, expected the header {CSV_HEADER:?}", path.display()),
     }
     lines
         .enumerate()
-        .map(|(i, l)| {
-            parse_csv_line(l).map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 2))
-        })
+        .map(|(i, l)| parse_csv_line(l).map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 2)))
         .collect()
 }
 
 /// Reads `scalars.jsonl` (errors name the file and line).
 pub fn read_jsonl(path: &Path) -> Result<Vec<Scalar>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     text.lines()
         .enumerate()
-        .map(|(i, l)| {
-            parse_jsonl_line(l).map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1))
-        })
+        .map(|(i, l)| parse_jsonl_line(l).map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1)))
         .collect()
 }

@@ -54,11 +54,7 @@ const CRC32C_TABLE: [u32; 256] = {
         let mut c = i as u32;
         let mut k = 0;
         while k < 8 {
-            c = if c & 1 != 0 {
-                (c >> 1) ^ 0x82F6_3B78
-            } else {
-                c >> 1
-            };
+            c = if c & 1 != 0 { (c >> 1) ^ 0x82F6_3B78 } else { c >> 1 };
             k += 1;
         }
         table[i] = c;
@@ -99,11 +95,7 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>> {
     while pos < bytes.len() {
         let rest = &bytes[pos..];
         if rest.len() < 12 {
-            bail!(
-                "record {} at byte {pos}: truncated header ({} bytes)",
-                out.len(),
-                rest.len()
-            );
+            bail!("record {} at byte {pos}: truncated header ({} bytes)", out.len(), rest.len());
         }
         let len_bytes = &rest[..8];
         let len = u64::from_le_bytes(len_bytes.try_into().unwrap());
@@ -114,10 +106,7 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>> {
         let len = usize::try_from(len).context("record length overflows usize")?;
         let end = 12usize.checked_add(len).and_then(|e| e.checked_add(4));
         let Some(end) = end.filter(|&e| e <= rest.len()) else {
-            bail!(
-                "record {} at byte {pos}: truncated data (length {len})",
-                out.len()
-            );
+            bail!("record {} at byte {pos}: truncated data (length {len})", out.len());
         };
         let data = &rest[12..12 + len];
         let crc = u32::from_le_bytes(rest[12 + len..end].try_into().unwrap());
@@ -191,10 +180,7 @@ pub fn encode_session_start_event(wall_time: f64, step: u64) -> Vec<u8> {
 
 /// Seconds since the Unix epoch, as TensorBoard's `wall_time`.
 pub fn wall_time_now() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
 /// The host name for event file names (`/proc/sys/kernel/hostname`, then `$HOSTNAME`, then
@@ -207,19 +193,9 @@ pub fn host_name() -> String {
     let clean: String = raw
         .trim()
         .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '.' || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
+        .map(|c| if c.is_ascii_alphanumeric() || c == '.' || c == '-' || c == '_' { c } else { '_' })
         .collect();
-    if clean.is_empty() {
-        "localhost".to_string()
-    } else {
-        clean
-    }
+    if clean.is_empty() { "localhost".to_string() } else { clean }
 }
 
 /// Appends events to one TensorBoard event file.
@@ -236,11 +212,7 @@ impl EventWriter {
         let base = format!("events.out.tfevents.{:010}.{}", wall as u64, host_name());
         let mut n = 0u32;
         let (path, file) = loop {
-            let name = if n == 0 {
-                base.clone()
-            } else {
-                format!("{base}.{n}")
-            };
+            let name = if n == 0 { base.clone() } else { format!("{base}.{n}") };
             let path = dir.join(name);
             match OpenOptions::new().write(true).create_new(true).open(&path) {
                 Ok(f) => break (path, f),
@@ -248,10 +220,7 @@ impl EventWriter {
                 Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
             }
         };
-        let mut w = EventWriter {
-            path,
-            out: BufWriter::new(file),
-        };
+        let mut w = EventWriter { path, out: BufWriter::new(file) };
         w.write_event(&encode_file_version_event(wall))?;
         Ok(w)
     }
@@ -263,9 +232,7 @@ impl EventWriter {
 
     /// Appends one serialized `Event`, framed.
     pub fn write_event(&mut self, event: &[u8]) -> Result<()> {
-        self.out
-            .write_all(&frame_record(event))
-            .with_context(|| format!("writing {}", self.path.display()))
+        self.out.write_all(&frame_record(event)).with_context(|| format!("writing {}", self.path.display()))
     }
 
     /// Appends a scalar event.
@@ -280,18 +247,13 @@ impl EventWriter {
 
     /// Hands buffered records to the OS.
     pub fn flush(&mut self) -> Result<()> {
-        self.out
-            .flush()
-            .with_context(|| format!("flushing {}", self.path.display()))
+        self.out.flush().with_context(|| format!("flushing {}", self.path.display()))
     }
 
     /// Flushes and fsyncs.
     pub fn sync(&mut self) -> Result<()> {
         self.flush()?;
-        self.out
-            .get_ref()
-            .sync_data()
-            .with_context(|| format!("syncing {}", self.path.display()))
+        self.out.get_ref().sync_data().with_context(|| format!("syncing {}", self.path.display()))
     }
 }
 
@@ -314,10 +276,7 @@ mod tests {
     fn masked_crc_matches_tensorflow() {
         // Mask definition of tensorflow/core/lib/hash/crc32c.h applied to the check value.
         let c = 0xE306_9283u32;
-        assert_eq!(
-            masked_crc32c(b"123456789"),
-            ((c >> 15) | (c << 17)).wrapping_add(0xa282ead8)
-        );
+        assert_eq!(masked_crc32c(b"123456789"), ((c >> 15) | (c << 17)).wrapping_add(0xa282ead8));
     }
 
     #[test]
@@ -355,17 +314,7 @@ mod tests {
         let mut bad = bytes.clone();
         let last = bad.len() - 6;
         bad[last] ^= 1;
-        assert!(
-            read_records(&bad)
-                .unwrap_err()
-                .to_string()
-                .contains("data CRC mismatch")
-        );
-        assert!(
-            read_records(&bytes[..bytes.len() - 1])
-                .unwrap_err()
-                .to_string()
-                .contains("truncated")
-        );
+        assert!(read_records(&bad).unwrap_err().to_string().contains("data CRC mismatch"));
+        assert!(read_records(&bytes[..bytes.len() - 1]).unwrap_err().to_string().contains("truncated"));
     }
 }

@@ -42,7 +42,10 @@ pub fn evaluate_checkpoint<B: Backend>(
     let cfg = file.config;
     let ck = crate::checkpoint::load(dir)?;
     let scalars: crate::learner::LearnerScalars = serde_json::from_value(
-        ck.meta.get("learner").cloned().with_context(|| format!("{}: checkpoint lacks 'learner'", ck.path.display()))?,
+        ck.meta
+            .get("learner")
+            .cloned()
+            .with_context(|| format!("{}: checkpoint lacks 'learner'", ck.path.display()))?,
     )?;
     let n = episodes.unwrap_or(cfg.eval_episodes);
     anyhow::ensure!(n >= 1, "--episodes must be at least 1");

@@ -102,6 +102,10 @@ pub struct Trainer<B: Backend> {
     recent_returns: VecDeque<f64>,
     last_eval: Option<(f64, f64)>,
     started: Instant,
+    /// Wall-clock seconds spent acting (obs upload, policy, action download — on an asynchronous
+    /// backend this includes waiting for queued gradient steps), stepping envs, storing
+    /// transitions (replay upload) and recording gradient steps, since this process started.
+    phase_s: [f64; 4],
     steps_at_start: (u64, u64),
     /// Env step of the checkpoint on disk, when this trainer wrote it or resumed from it.
     checkpointed_at: Option<u64>,
@@ -218,7 +222,9 @@ impl<B: Backend> Trainer<B> {
                 *x = self.warmup_rng.uniform_f32() * 2.0 - 1.0;
             }
         } else {
+            let t0 = Instant::now();
             let act = self.learner.act(self.pool.obs(), false);
+            self.phase_s[0] += t0.elapsed().as_secs_f64();
             if let Some(i) = act.iter().position(|x| !x.is_finite()) {
                 bail!(
                     "policy action became non-finite ({}) at env step {} (env {}, gradient step {}); \
@@ -234,7 +240,10 @@ impl<B: Backend> Trainer<B> {
         }
         self.scale.apply(&self.act, &mut self.env_act);
         self.prev_obs.copy_from_slice(self.pool.obs());
+        let t0 = Instant::now();
         self.pool.step(&self.env_act)?;
+        self.phase_s[1] += t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
         self.next_obs.copy_from_slice(self.pool.obs());
         for i in 0..n {
             if self.pool.done(i) {
@@ -247,14 +256,18 @@ impl<B: Backend> Trainer<B> {
             // Drop the unreliable transitions; keep the rest in env order.
             let keep: Vec<usize> = (0..n).filter(|&i| !unstable[i]).collect();
             self.st.dropped_unstable += (n - keep.len()) as u64;
-            let rows = |v: &[f32], w: usize| -> Vec<f32> { keep.iter().flat_map(|&i| v[i * w..(i + 1) * w].to_vec()).collect() };
+            let rows = |v: &[f32], w: usize| -> Vec<f32> {
+                keep.iter().flat_map(|&i| v[i * w..(i + 1) * w].to_vec()).collect()
+            };
             let term: Vec<bool> = keep.iter().map(|&i| self.pool.terminated()[i]).collect();
-            let (po, pa, pr, pn) = (rows(&self.prev_obs, o), rows(&self.act, a), rows(&self.rew, 1), rows(&self.next_obs, o));
+            let (po, pa, pr, pn) =
+                (rows(&self.prev_obs, o), rows(&self.act, a), rows(&self.rew, 1), rows(&self.next_obs, o));
             self.replay.push(self.learner.backend(), &po, &pa, &pr, &pn, &term);
         } else {
             let term = self.pool.terminated();
             self.replay.push(self.learner.backend(), &self.prev_obs, &self.act, &self.rew, &self.next_obs, term);
         }
+        self.phase_s[2] += t0.elapsed().as_secs_f64();
         self.st.env_steps += n as u64;
         self.st.round_transitions += n as u64;
         let step = self.st.env_steps;
@@ -276,7 +289,11 @@ impl<B: Backend> Trainer<B> {
         let learning = self.st.env_steps >= self.cfg.warmup_steps && !self.replay.is_empty();
         let steps = match self.cfg.schedule {
             Schedule::Step => {
-                if learning { n * self.cfg.updates_per_step as u64 } else { 0 }
+                if learning {
+                    n * self.cfg.updates_per_step as u64
+                } else {
+                    0
+                }
             }
             Schedule::Paper => {
                 if self.st.round_episodes >= n {
@@ -290,7 +307,9 @@ impl<B: Backend> Trainer<B> {
             }
         };
         if steps > 0 {
+            let t0 = Instant::now();
             self.learner.update(&self.replay, steps as usize);
+            self.phase_s[3] += t0.elapsed().as_secs_f64();
         }
         Ok(())
     }
@@ -415,6 +434,17 @@ impl<B: Backend> Trainer<B> {
         format!("env {env_sps:.0}/s  grad {grad_sps:.0}/s  return {recent}  eval {eval}")
     }
 
+    /// Where the loop's time went (share of wall-clock since this process started).
+    pub fn time_split(&self) -> String {
+        let total = self.started.elapsed().as_secs_f64().max(1e-9);
+        let [a, e, s, u] = self.phase_s.map(|x| 100.0 * x / total);
+        let other = (100.0 - a - e - s - u).max(0.0);
+        format!(
+            "time: act (upload, policy, download, GPU wait) {a:.1}%, env step {e:.1}%, store (replay upload) {s:.1}%, \
+             gradient steps (record/submit) {u:.1}%, other (eval, logs, checkpoints) {other:.1}%"
+        )
+    }
+
     pub fn last_eval(&self) -> Option<(f64, f64)> {
         self.last_eval
     }
@@ -446,7 +476,8 @@ impl<B: Backend> Parts<B> {
     /// `cfg`); returns the loop counters and the warm-up RNG.
     fn load(&mut self, cfg: &TrainConfig, dir: &Path, ck: &checkpoint::Checkpoint) -> Result<(LoopState, Philox)> {
         let meta = &ck.meta;
-        let field = |k: &str| meta.get(k).cloned().with_context(|| format!("{}: checkpoint lacks '{k}'", ck.path.display()));
+        let field =
+            |k: &str| meta.get(k).cloned().with_context(|| format!("{}: checkpoint lacks '{k}'", ck.path.display()));
         let saved_cfg: TrainConfig = serde_json::from_value(field("config")?)
             .with_context(|| format!("{}: checkpoint config", ck.path.display()))?;
         let mut want = saved_cfg.clone();
@@ -460,7 +491,8 @@ impl<B: Backend> Parts<B> {
         );
         let st: LoopState = serde_json::from_value(field("loop")?)?;
         let scalars: LearnerScalars = serde_json::from_value(field("learner")?)?;
-        let tensors: Vec<Tensor> = ck.tensors.iter().map(|t| (t.name.clone(), t.data.clone(), t.shape.clone())).collect();
+        let tensors: Vec<Tensor> =
+            ck.tensors.iter().map(|t| (t.name.clone(), t.data.clone(), t.shape.clone())).collect();
         self.learner.load_state(&tensors, &scalars).with_context(|| format!("{}", ck.path.display()))?;
         let pool: PoolState = serde_json::from_value(field("pool")?)?;
         self.pool.restore(&pool)?;
@@ -512,6 +544,7 @@ impl<B: Backend> Parts<B> {
             recent_returns: VecDeque::new(),
             last_eval: None,
             started: Instant::now(),
+            phase_s: [0.0; 4],
             steps_at_start: (0, 0),
             checkpointed_at: None,
             cfg,

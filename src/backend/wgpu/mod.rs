@@ -17,6 +17,19 @@
 //! * wgpu tracks the buffers of successive dispatches and inserts the barriers, so the ops have
 //!   the trait's sequential semantics.
 //!
+//! # Fused kernels
+//!
+//! With [`WgpuOptions::fuse`] (the default) the multi-op trait methods record fused kernels: the
+//! K-set targets and the tape forwards run `mlp.wgsl` (every layer of an MLP in one dispatch, a
+//! row tile resident in workgroup memory, all K parameter sets of the averaged target in one
+//! grid); the twin critics run as paired dispatches (`dense.wgsl` `PAIR`); a hidden layer's weight
+//! and data gradient are one dispatch (`DUAL`), the bias gradient a ones column of the weight
+//! gradient; Adam for every network with the Polyak update is `adam.wgsl`; the minibatch is
+//! `gather.wgsl`; the policy sample draws its noise inline. Each keeps the summation order of the
+//! chain of simple dispatches it replaces, which `fuse: false` records instead (tests compare
+//! the two bitwise). [`Backend::dispatch_count`] counts what was recorded; `ASAC_PROFILE=1`
+//! times every dispatch with timestamp queries ([`Backend::profile_report`]).
+//!
 //! # Kernels and determinism
 //!
 //! Dense layers use `dense.wgsl` (naive or tiled, a pure function of the shapes and of
@@ -33,7 +46,7 @@ use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use super::{Act, AdamStep, Backend, Layer, MlpLayout};
+use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
 use crate::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Tiling};
 use crate::gpu::pipelines::Access;
@@ -62,24 +75,23 @@ pub struct WgpuOptions {
     pub dense: DenseChoice,
     /// Workgroup size of the scalar reductions (a power of two; 1 = sequential, the CPU's order).
     pub reduce_wg: u32,
+    /// Record the fused kernels (bias gradient inside the weight-gradient product, the one-pass
+    /// K-set target, the paired / multi-buffer ops); `false` records every op as the chain of
+    /// simple single-purpose dispatches it replaces (the reference the fused kernels are tested
+    /// against).
+    pub fuse: bool,
 }
 
 impl Default for WgpuOptions {
     fn default() -> Self {
-        Self {
-            dense: DenseChoice::Auto,
-            reduce_wg: 256,
-        }
+        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true }
     }
 }
 
 impl WgpuOptions {
-    /// The simple reference kernels everywhere: naive dense, sequential reductions.
+    /// The simple reference kernels everywhere: naive dense, sequential reductions, no fusion.
     pub fn simple() -> Self {
-        Self {
-            dense: DenseChoice::Naive,
-            reduce_wg: 1,
-        }
+        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false }
     }
 }
 
@@ -154,9 +166,86 @@ pub struct WgpuBackend {
     binds: RefCell<HashMap<BindKey, ::wgpu::BindGroup>>,
     dropped: Arc<Mutex<Vec<u64>>>,
     next_id: Cell<u64>,
+    /// Dispatches recorded since the backend was built ([`Backend::dispatch_count`]).
+    total_dispatches: Cell<u64>,
+    tune: Tune,
+    prof: Option<RefCell<Profiler>>,
     /// Scratch buffers of the multi-layer targets, grown on demand.
     scratch: RefCell<Vec<GpuBuf>>,
+    /// One-element buffers bound to the unused read-write slots of multi-buffer kernels (each
+    /// slot its own buffer, so no buffer is bound writable twice).
+    dummies: RefCell<Vec<GpuBuf>>,
 }
+
+/// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256 and 256 invocations).
+const AUTO_TILES: [Tiling; 3] = [
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
+    Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
+    Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
+];
+/// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
+const AUTO_TARGET_WG: u32 = 128;
+
+/// Tuning knobs read from the environment once per backend (benchmarking on a device; the
+/// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_MLP_ROWS=8|16|32`,
+/// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused MLP kernel).
+#[derive(Clone, Copy, Debug, Default)]
+struct Tune {
+    dense_tile: Option<u32>,
+    mlp_rows: Option<u32>,
+    no_fused_mlp: bool,
+}
+
+impl Tune {
+    fn from_env() -> Self {
+        let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u32>().ok());
+        Self {
+            dense_tile: num("ASAC_DENSE_TILE"),
+            mlp_rows: num("ASAC_MLP_ROWS"),
+            no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
+        }
+    }
+}
+
+/// Timestamp profiling (`ASAC_PROFILE=1` and a device with timestamp queries inside passes):
+/// a timestamp after every dispatch, read back at each submit (blocking), accumulated per
+/// kernel label. A timestamp is written when all earlier work has finished, so the time
+/// charged to a dispatch is the step from the previous timestamp to its own — its execution
+/// plus the barrier and launch gap in front of it; the sum over all dispatches is the GPU span.
+struct Profiler {
+    queries: ::wgpu::QuerySet,
+    resolve: ::wgpu::Buffer,
+    readback: ::wgpu::Buffer,
+    period_ns: f64,
+    /// Labels of the dispatches recorded since the last submit (query i+1 follows dispatch i;
+    /// query 0 opens the submission).
+    labels: Vec<String>,
+    stats: HashMap<String, (u64, f64)>,
+}
+
+/// Queries per submission when profiling (one opening timestamp + one per dispatch).
+const PROFILE_QUERIES: u32 = 4096;
+
+/// How the fused MLP kernel (`mlp.wgsl`) is specialised for one network on this device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct MlpPlan {
+    /// Rows per workgroup.
+    r: u32,
+    /// Widest hidden layer supported (multiple of 64).
+    hmax: u32,
+    /// Staged weight-tile depth.
+    bk: u32,
+}
+
+/// `mlp.wgsl`'s limits: threads per workgroup, last-layer width of the per-output path, sets per
+/// dispatch, layers in the uniform block / in tape mode, read and write bindings.
+const MLP_NT: u32 = 256;
+const MLP_THIN: usize = 32;
+const MLP_MAX_SETS: usize = 40;
+const MLP_MAX_LAYERS: usize = 7;
+const MLP_TAPE_LAYERS: usize = 4;
+const MLP_PARAM_BINDINGS: usize = 4;
+const MLP_OUT_BINDINGS: usize = 8;
 
 /// Panic with a GPU error (the trait has no error channel).
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
@@ -192,10 +281,7 @@ impl WgpuBackend {
     /// Open a device as `gpu` says (`--adapter`, backends) and build a backend on it. Callers
     /// implementing `--backend auto` should check [`GpuContext::is_software`] on
     /// [`WgpuBackend::context`] and prefer the CPU backend on a software adapter.
-    pub fn open(
-        gpu: &crate::gpu::GpuOptions,
-        opts: WgpuOptions,
-    ) -> Result<Self, crate::gpu::GpuError> {
+    pub fn open(gpu: &crate::gpu::GpuOptions, opts: WgpuOptions) -> Result<Self, crate::gpu::GpuError> {
         Ok(Self::new(Arc::new(GpuContext::new(gpu)?), opts))
     }
 
@@ -206,10 +292,7 @@ impl WgpuBackend {
     }
 
     fn build(ctx: Ctx, opts: WgpuOptions) -> Self {
-        assert!(
-            opts.reduce_wg.is_power_of_two(),
-            "reduce_wg must be a power of two"
-        );
+        assert!(opts.reduce_wg.is_power_of_two(), "reduce_wg must be a power of two");
         assert!(
             SLOT.is_multiple_of(ctx.limits.min_uniform_buffer_offset_alignment as u64),
             "uniform offset alignment {} does not divide {SLOT}",
@@ -221,7 +304,35 @@ impl WgpuBackend {
             usage: ::wgpu::BufferUsages::UNIFORM | ::wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        let ts = ::wgpu::Features::TIMESTAMP_QUERY | ::wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
+        let prof =
+            (std::env::var("ASAC_PROFILE").is_ok_and(|v| v == "1") && ctx.device.features().contains(ts)).then(|| {
+                let bytes = PROFILE_QUERIES as u64 * 8;
+                RefCell::new(Profiler {
+                    queries: ctx.device.create_query_set(&::wgpu::QuerySetDescriptor {
+                        label: Some("profile"),
+                        ty: ::wgpu::QueryType::Timestamp,
+                        count: PROFILE_QUERIES,
+                    }),
+                    resolve: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
+                        label: Some("profile resolve"),
+                        size: bytes,
+                        usage: ::wgpu::BufferUsages::QUERY_RESOLVE | ::wgpu::BufferUsages::COPY_SRC,
+                        mapped_at_creation: false,
+                    }),
+                    readback: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
+                        label: Some("profile readback"),
+                        size: bytes,
+                        usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
+                        mapped_at_creation: false,
+                    }),
+                    period_ns: ctx.queue.get_timestamp_period() as f64,
+                    labels: vec![],
+                    stats: HashMap::new(),
+                })
+            });
         Self {
+            prof,
             ctx,
             opts,
             arena,
@@ -229,7 +340,10 @@ impl WgpuBackend {
             binds: RefCell::new(HashMap::new()),
             dropped: Arc::new(Mutex::new(Vec::new())),
             next_id: Cell::new(1),
+            total_dispatches: Cell::new(0),
+            tune: Tune::from_env(),
             scratch: RefCell::new(Vec::new()),
+            dummies: RefCell::new(Vec::new()),
         }
     }
 
@@ -244,17 +358,9 @@ impl WgpuBackend {
     fn raw(&self, len: usize, label: &str) -> (Raw, DropGuard) {
         let id = self.next_id.get();
         self.next_id.set(id + 1);
-        let buffer = self
-            .ctx
-            .storage_buffer(label, len as u64 * 4)
-            .unwrap_or_else(|e| gpu_fail("allocating a buffer", e));
-        (
-            Raw { buffer, len, id },
-            DropGuard {
-                id,
-                dropped: self.dropped.clone(),
-            },
-        )
+        let buffer =
+            self.ctx.storage_buffer(label, len as u64 * 4).unwrap_or_else(|e| gpu_fail("allocating a buffer", e));
+        (Raw { buffer, len, id }, DropGuard { id, dropped: self.dropped.clone() })
     }
 
     fn new_buf(&self, len: usize) -> GpuBuf {
@@ -278,35 +384,70 @@ impl WgpuBackend {
     fn submit(&self) {
         let mut rec = self.rec.borrow_mut();
         drop(rec.pass.take());
+        let mut profiled = 0;
+        if let (Some(prof), Some(enc)) = (&self.prof, rec.encoder.as_mut()) {
+            let p = prof.borrow();
+            profiled = p.labels.len();
+            if profiled > 0 {
+                let n = profiled as u32 + 1;
+                enc.resolve_query_set(&p.queries, 0..n, &p.resolve, 0);
+                enc.copy_buffer_to_buffer(&p.resolve, 0, &p.readback, 0, n as u64 * 8);
+            }
+        }
         if let Some(enc) = rec.encoder.take() {
             if !rec.staged.is_empty() {
                 self.ctx.queue.write_buffer(&self.arena, 0, &rec.staged);
             }
-            let cb = self
-                .ctx
-                .scoped("finishing the command buffer", || enc.finish());
+            let cb = self.ctx.scoped("finishing the command buffer", || enc.finish());
             let cb = cb.unwrap_or_else(|e| gpu_fail("recorded work", e));
-            self.ctx
-                .scoped("submitting", || self.ctx.queue.submit([cb]))
-                .unwrap_or_else(|e| gpu_fail("submit", e));
+            self.ctx.scoped("submitting", || self.ctx.queue.submit([cb])).unwrap_or_else(|e| gpu_fail("submit", e));
             rec.staged.clear();
             rec.dispatches = 0;
         }
         drop(rec);
+        if profiled > 0 {
+            self.collect_profile(profiled);
+        }
         self.purge();
+    }
+
+    /// Read the timestamps of the last submission back (blocking) into the per-label sums.
+    fn collect_profile(&self, n: usize) {
+        let Some(prof) = &self.prof else { return };
+        let mut p = prof.borrow_mut();
+        let (tx, rx) = std::sync::mpsc::channel();
+        p.readback.map_async(::wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.ctx.wait(None).unwrap_or_else(|e| gpu_fail("profile readback", e));
+        if rx.recv().map(|r| r.is_ok()).unwrap_or(false) {
+            let ticks: Vec<u64> = {
+                let view =
+                    p.readback.get_mapped_range(..(n as u64 + 1) * 8).unwrap_or_else(|e| gpu_fail("profile map", e));
+                bytemuck::pod_collect_to_vec(&view)
+            };
+            p.readback.unmap();
+            let labels = std::mem::take(&mut p.labels);
+            let period = p.period_ns;
+            for (i, label) in labels.into_iter().enumerate() {
+                let dt = ticks[i + 1].saturating_sub(ticks[i]) as f64 * period / 1e3;
+                let e = p.stats.entry(label).or_insert((0, 0.0));
+                e.0 += 1;
+                e.1 += dt;
+            }
+        } else {
+            p.labels.clear();
+        }
     }
 
     /// Forget bind groups that reference dropped buffers.
     fn purge(&self) {
-        let dead: Vec<u64> =
-            std::mem::take(&mut *self.dropped.lock().unwrap_or_else(|p| p.into_inner()));
+        let dead: Vec<u64> = std::mem::take(&mut *self.dropped.lock().unwrap_or_else(|p| p.into_inner()));
         if dead.is_empty() {
             return;
         }
         let dead: std::collections::HashSet<u64> = dead.into_iter().collect();
-        self.binds
-            .borrow_mut()
-            .retain(|(_, bufs), _| !bufs.iter().any(|(_, id)| dead.contains(id)));
+        self.binds.borrow_mut().retain(|(_, bufs), _| !bufs.iter().any(|(_, id)| dead.contains(id)));
     }
 
     /// Record one dispatch of `shader:entry` (specialised by `spec`) with `params` in its uniform
@@ -324,10 +465,7 @@ impl WgpuBackend {
         if groups.0 == 0 || groups.1 == 0 || groups.2 == 0 {
             return;
         }
-        assert!(
-            params.len() as u64 <= SLOT,
-            "params of {entry} exceed a uniform slot"
-        );
+        assert!(params.len() as u64 <= SLOT, "params of {entry} exceed a uniform slot");
         let mut sig: Vec<(u32, Access)> = vec![(0, Access::UniformDynamic)];
         sig.extend(bufs.iter().map(|&(b, a, _)| (b, a)));
         sig.sort();
@@ -359,13 +497,11 @@ impl WgpuBackend {
                     let bg = self
                         .ctx
                         .scoped(&format!("bind group for {shader}:{entry}"), || {
-                            self.ctx
-                                .device
-                                .create_bind_group(&::wgpu::BindGroupDescriptor {
-                                    label: Some(entry),
-                                    layout: &pipeline.layout,
-                                    entries: &entries,
-                                })
+                            self.ctx.device.create_bind_group(&::wgpu::BindGroupDescriptor {
+                                label: Some(entry),
+                                layout: &pipeline.layout,
+                                entries: &entries,
+                            })
                         })
                         .unwrap_or_else(|e| gpu_fail("bind group", e));
                     binds.insert(key, bg.clone());
@@ -373,7 +509,11 @@ impl WgpuBackend {
                 }
             }
         };
-        if self.rec.borrow().dispatches >= SLOTS {
+        let full = match &self.prof {
+            Some(p) => p.borrow().labels.len() + 1 >= PROFILE_QUERIES as usize,
+            None => false,
+        };
+        if self.rec.borrow().dispatches >= SLOTS || full {
             self.submit();
         }
         let mut rec = self.rec.borrow_mut();
@@ -382,26 +522,42 @@ impl WgpuBackend {
         rec.staged.extend_from_slice(params);
         rec.staged.resize((offset + SLOT) as usize, 0);
         rec.dispatches += 1;
+        self.total_dispatches.set(self.total_dispatches.get() + 1);
         if rec.encoder.is_none() {
-            rec.encoder = Some(self.ctx.device.create_command_encoder(
-                &::wgpu::CommandEncoderDescriptor {
-                    label: Some("wgpu backend"),
-                },
-            ));
+            rec.encoder = Some(
+                self.ctx
+                    .device
+                    .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some("wgpu backend") }),
+            );
         }
         if rec.pass.is_none() {
             let pass = rec
                 .encoder
                 .as_mut()
                 .unwrap()
-                .begin_compute_pass(&::wgpu::ComputePassDescriptor {
-                    label: Some("ops"),
-                    timestamp_writes: None,
-                })
+                .begin_compute_pass(&::wgpu::ComputePassDescriptor { label: Some("ops"), timestamp_writes: None })
                 .forget_lifetime();
             rec.pass = Some(pass);
         }
         let pass = rec.pass.as_mut().unwrap();
+        if let Some(prof) = &self.prof {
+            let mut p = prof.borrow_mut();
+            if p.labels.is_empty() {
+                pass.write_timestamp(&p.queries, 0);
+            }
+            pass.set_pipeline(&pipeline.pipeline);
+            pass.set_bind_group(0, &bind, &[offset as u32]);
+            pass.dispatch_workgroups(groups.0, groups.1, groups.2);
+            let i = p.labels.len() as u32 + 1;
+            pass.write_timestamp(&p.queries, i);
+            let spec: Vec<String> = spec
+                .iter()
+                .filter(|(n, _)| ["R", "BM", "PAIR", "SUM", "ACT"].contains(n))
+                .map(|(n, v)| format!("{n}={:?}", v.key().1))
+                .collect();
+            p.labels.push(format!("{entry}[{}] {}x{}x{}", spec.join(","), groups.0, groups.1, groups.2));
+            return;
+        }
         pass.set_pipeline(&pipeline.pipeline);
         pass.set_bind_group(0, &bind, &[offset as u32]);
         pass.dispatch_workgroups(groups.0, groups.1, groups.2);
@@ -416,16 +572,27 @@ impl WgpuBackend {
         crate::gpu::grid_1d(groups, self.ctx.limits.max_compute_workgroups_per_dimension)
     }
 
-    fn dense_kernel(&self, g: &Gemm) -> DenseKernel {
+    /// The dense kernel of a product with `members` grid layers (2 for a paired dispatch).
+    /// `Auto`: naive when either output dimension is below 16; else the largest tiling of
+    /// [`AUTO_TILES`] that still gives [`AUTO_TARGET_WG`] workgroups (at batch 256 a 64×64 tile
+    /// leaves most of a large GPU idle), the smallest otherwise. Every tiling sums k in index
+    /// order, so the choice never changes a result. `ASAC_DENSE_TILE=64|32|16` forces one (for
+    /// tuning on a device).
+    fn dense_kernel(&self, g: &Gemm, members: u32) -> DenseKernel {
         match self.opts.dense {
             DenseChoice::Naive => DenseKernel::Naive,
             DenseChoice::Tiled(t) => DenseKernel::Tiled(t),
             DenseChoice::Auto => {
-                if g.m >= 32 && g.n >= 32 {
-                    DenseKernel::Tiled(Tiling::default())
-                } else {
-                    DenseKernel::Naive
+                if g.m < 16 || g.n < 16 {
+                    return DenseKernel::Naive;
                 }
+                if let Some(t) = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
+                    return DenseKernel::Tiled(*t);
+                }
+                let wg = |t: &Tiling| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members;
+                let t =
+                    AUTO_TILES.iter().find(|t| wg(t) >= AUTO_TARGET_WG).unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]);
+                DenseKernel::Tiled(*t)
             }
         }
     }
@@ -433,30 +600,14 @@ impl WgpuBackend {
     /// Record a dense product: `a`, `b` read; `bias`/`mask` read when the flags use them; `c`
     /// written.
     #[allow(clippy::too_many_arguments)]
-    fn gemm(
-        &self,
-        g: Gemm,
-        act: Activation,
-        a: &Raw,
-        b: &Raw,
-        bias: Option<&Raw>,
-        mask: Option<&Raw>,
-        c: &Raw,
-    ) {
+    fn gemm(&self, g: Gemm, act: Activation, a: &Raw, b: &Raw, bias: Option<&Raw>, mask: Option<&Raw>, c: &Raw) {
         let len = |r: Option<&Raw>| r.map_or(0, |r| r.len as u64);
-        crate::gpu::dense::check_extents(
-            &g,
-            a.len as u64,
-            b.len as u64,
-            c.len as u64,
-            len(bias),
-            len(mask),
-        )
-        .unwrap_or_else(|e| panic!("wgpu backend: {e}"));
+        crate::gpu::dense::check_extents(&g, a.len as u64, b.len as u64, c.len as u64, len(bias), len(mask))
+            .unwrap_or_else(|e| panic!("wgpu backend: {e}"));
         if g.m == 0 || g.n == 0 {
             return;
         }
-        let plan = DensePlan::new(&self.ctx.limits, self.dense_kernel(&g), act, &g)
+        let plan = DensePlan::new(&self.ctx.limits, self.dense_kernel(&g, 1), act, &g)
             .unwrap_or_else(|e| gpu_fail("dense plan", e));
         let bias = bias.unwrap_or(a);
         let mask = mask.unwrap_or(a);
@@ -476,6 +627,193 @@ impl WgpuBackend {
         );
     }
 
+    /// Whether the paired kernels (dense `PAIR`, 10 storage bindings) are recorded.
+    fn pairs(&self) -> bool {
+        self.opts.fuse && self.ctx.limits.max_storage_buffers_per_shader_stage >= 10
+    }
+
+    /// Record a paired dense product (`dense.wgsl` with `PAIR`): member m reads `a[m]`, `b[m]`,
+    /// `bias[m]`, `mask[m]` and writes `c[m]`, one dispatch for both. With `sum`, the naive
+    /// kernel stores `product₀ + product₁` into `c[0]` (`c[1]` unused).
+    #[allow(clippy::too_many_arguments)]
+    fn gemm_pair(
+        &self,
+        g: Gemm,
+        act: Activation,
+        a: [&Raw; 2],
+        b: [&Raw; 2],
+        bias: Option<[&Raw; 2]>,
+        mask: Option<[&Raw; 2]>,
+        c: [&Raw; 2],
+        sum: bool,
+    ) {
+        for m in 0..2 {
+            let cl = if sum && m == 1 { u64::MAX } else { c[m].len as u64 };
+            crate::gpu::dense::check_extents(
+                &g,
+                a[m].len as u64,
+                b[m].len as u64,
+                cl,
+                bias.map_or(0, |x| x[m].len as u64),
+                mask.map_or(0, |x| x[m].len as u64),
+            )
+            .unwrap_or_else(|e| panic!("wgpu backend (pair member {m}): {e}"));
+        }
+        if sum {
+            assert!(g.flags == 0 && g.alpha == 1.0, "summed pair products take no epilogue");
+        }
+        if g.m == 0 || g.n == 0 {
+            return;
+        }
+        let kernel = if sum { DenseKernel::Naive } else { self.dense_kernel(&g, 2) };
+        let plan = DensePlan::new(&self.ctx.limits, kernel, act, &g).unwrap_or_else(|e| gpu_fail("dense plan", e));
+        let mut spec = plan.spec.clone();
+        spec.push(("PAIR", 1u32.into()));
+        if sum {
+            spec.push(("SUM", 1u32.into()));
+        }
+        let dummy = self.dummy(0);
+        let c1 = if sum { &dummy } else { c[1] };
+        self.dispatch(
+            "dense.wgsl",
+            plan.entry,
+            &spec,
+            bytemuck::bytes_of(&g),
+            &[
+                (1, Access::Read, a[0]),
+                (2, Access::Read, b[0]),
+                (3, Access::Read, bias.map_or(a[0], |x| x[0])),
+                (4, Access::ReadWrite, c[0]),
+                (5, Access::Read, mask.map_or(a[0], |x| x[0])),
+                (6, Access::Read, a[1]),
+                (7, Access::Read, b[1]),
+                (8, Access::Read, bias.map_or(a[1], |x| x[1])),
+                (9, Access::ReadWrite, c1),
+                (10, Access::Read, mask.map_or(a[1], |x| x[1])),
+            ],
+            (plan.groups.0, plan.groups.1, if sum { 1 } else { 2 }),
+        );
+    }
+
+    /// Record a hidden layer's weight and data gradient as ONE dispatch (`dense.wgsl` `DUAL`)
+    /// for `members` = 1 or 2 networks: job 0 `grads[m] (+)= dYᵀ·X` with the bias as a ones
+    /// column, job 1 `dx[m] = (dY·W) ⊙ [x > 0]`. Returns `false` (recording nothing) where the
+    /// two jobs would want different kernels or the grid would be too wide; the caller then
+    /// records them separately.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_dual(
+        &self,
+        layer: Layer,
+        params: &[&Raw],
+        x: &[&Raw],
+        dy: &[&Raw],
+        rows: usize,
+        grads: &[&Raw],
+        dx: &[&Raw],
+    ) -> bool {
+        let members = params.len();
+        let need = if members == 2 { 13 } else { 12 };
+        if !self.opts.fuse || self.ctx.limits.max_storage_buffers_per_shader_stage < need {
+            return false;
+        }
+        let (r, ni, no) = (u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
+        let mut g0 = Gemm::weight_grad(r, ni, no)
+            .offsets(0, 0, u32_of(layer.offset, "offset"))
+            .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        let mut g1 = Gemm::data_grad(r, ni, no).offsets(0, u32_of(layer.offset, "offset"), 0).relu_mask(0);
+        for m in 0..members {
+            crate::gpu::dense::check_extents(&g0, dy[m].len as u64, x[m].len as u64, grads[m].len as u64, 0, 0)
+                .and_then(|_| {
+                    crate::gpu::dense::check_extents(
+                        &g1,
+                        dy[m].len as u64,
+                        params[m].len as u64,
+                        dx[m].len as u64,
+                        0,
+                        x[m].len as u64,
+                    )
+                })
+                .unwrap_or_else(|e| panic!("wgpu backend (backward member {m}): {e}"));
+        }
+        if rows == 0 {
+            return true;
+        }
+        // One kernel for both jobs; the load orders become runtime flags.
+        let (k0, k1) = (self.dense_kernel(&g0, 0), self.dense_kernel(&g1, 0));
+        // Naive for both when one job is too small to tile and the other has a short k (the last
+        // layer: its weight gradient has one row per output, its data gradient k = out).
+        let short = |g: &Gemm| g.k <= 64;
+        let (bm, bn, kernel) = match (k0, k1) {
+            (DenseKernel::Naive, DenseKernel::Naive) => (16, 16, DenseKernel::Naive),
+            (DenseKernel::Naive, DenseKernel::Tiled(_)) if short(&g1) => (16, 16, DenseKernel::Naive),
+            (DenseKernel::Tiled(_), DenseKernel::Naive) if short(&g0) => (16, 16, DenseKernel::Naive),
+            (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
+                let wg = |t: &Tiling| {
+                    (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
+                        * members as u32
+                };
+                let t = match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
+                    Some(t) => *t,
+                    None => *AUTO_TILES
+                        .iter()
+                        .find(|t| wg(t) >= AUTO_TARGET_WG)
+                        .unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]),
+                };
+                (t.bm, t.bn, DenseKernel::Tiled(t))
+            }
+            _ => return false,
+        };
+        for g in [&mut g0, &mut g1] {
+            if g.a_sk == 1 || g.a_sm != 1 {
+                g.flags |= 16;
+            }
+            if g.b_sk == 1 || g.b_sn != 1 {
+                g.flags |= 32;
+            }
+        }
+        let (gx0, gx1) = (g0.n.div_ceil(bn), g1.n.div_ceil(bn));
+        let t0 = gx0 * g0.m.div_ceil(bm);
+        let t1 = gx1 * g1.m.div_ceil(bm);
+        if t0 + t1 > self.ctx.limits.max_compute_workgroups_per_dimension {
+            return false;
+        }
+        let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, &g0)
+            .unwrap_or_else(|e| gpu_fail("dense plan", e));
+        let mut spec: Vec<(&str, SpecValue)> =
+            plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
+        if matches!(kernel, DenseKernel::Tiled(_)) {
+            spec.push(("A_KC", 2u32.into()));
+            spec.push(("B_KC", 2u32.into()));
+        }
+        spec.push(("DUAL", 1u32.into()));
+        if members == 2 {
+            spec.push(("PAIR", 1u32.into()));
+        }
+        let mut uni: Vec<u8> = bytemuck::bytes_of(&g0).to_vec();
+        uni.extend_from_slice(bytemuck::bytes_of(&g1));
+        uni.extend_from_slice(&words(&[t0, gx0, gx1, 0]));
+        let mut bufs: Vec<(u32, Access, &Raw)> = vec![
+            (1, Access::Read, dy[0]),
+            (2, Access::Read, x[0]),
+            (3, Access::Read, params[0]),
+            (4, Access::ReadWrite, grads[0]),
+            (5, Access::Read, x[0]),
+            (11, Access::ReadWrite, dx[0]),
+        ];
+        if members == 2 {
+            bufs.extend([
+                (6, Access::Read, dy[1]),
+                (7, Access::Read, x[1]),
+                (8, Access::Read, params[1]),
+                (9, Access::ReadWrite, grads[1]),
+                (10, Access::Read, x[1]),
+                (12, Access::ReadWrite, dx[1]),
+            ]);
+        }
+        self.dispatch("dense.wgsl", plan.entry, &spec, &uni, &bufs, (t0 + t1, 1, members as u32));
+        true
+    }
+
     fn ew(&self, entry: &'static str, n: usize, k: u32, fl: &[f32], bufs: &[(u32, Access, &Raw)]) {
         let mut w = vec![u32_of(n, "n"), k, 0, 0];
         let mut fs = [0u32; 8];
@@ -483,33 +821,12 @@ impl WgpuBackend {
             fs[i] = f(*x);
         }
         w.extend_from_slice(&fs);
-        self.dispatch(
-            "elementwise.wgsl",
-            entry,
-            &[("WG", 256u32.into())],
-            &words(&w),
-            bufs,
-            self.grid(n, 256),
-        );
+        self.dispatch("elementwise.wgsl", entry, &[("WG", 256u32.into())], &words(&w), bufs, self.grid(n, 256));
     }
 
-    fn reduce(
-        &self,
-        entry: &'static str,
-        n: usize,
-        slot: usize,
-        f0: f32,
-        bufs: &[(u32, Access, &Raw)],
-    ) {
+    fn reduce(&self, entry: &'static str, n: usize, slot: usize, f0: f32, bufs: &[(u32, Access, &Raw)]) {
         let w = [u32_of(n, "n"), u32_of(slot, "slot"), 0, 0, f(f0), 0, 0, 0];
-        self.dispatch(
-            "reduce.wgsl",
-            entry,
-            &[("WG", self.opts.reduce_wg.into())],
-            &words(&w),
-            bufs,
-            (1, 1, 1),
-        );
+        self.dispatch("reduce.wgsl", entry, &[("WG", self.opts.reduce_wg.into())], &words(&w), bufs, (1, 1, 1));
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -534,14 +851,7 @@ impl WgpuBackend {
             0,
         ];
         let count = if entry == "copy" { n } else { rows * cols };
-        self.dispatch(
-            "copy.wgsl",
-            entry,
-            &[("WG", 256u32.into())],
-            &words(&w),
-            bufs,
-            self.grid(count, 256),
-        );
+        self.dispatch("copy.wgsl", entry, &[("WG", 256u32.into())], &words(&w), bufs, self.grid(count, 256));
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -580,14 +890,152 @@ impl WgpuBackend {
         );
     }
 
-    /// MLP forward of `net` with parameters `p` on `x` (`rows × in`) into `out`
+    /// Dummy buffer `i` (one element) for an unused read-write binding.
+    fn dummy(&self, i: usize) -> Raw {
+        let mut d = self.dummies.borrow_mut();
+        while d.len() <= i {
+            d.push(self.new_buf(1));
+        }
+        d[i].raw.clone()
+    }
+
+    /// The fused-MLP specialisation for `net` evaluated on `rows` rows × `sets` parameter sets,
+    /// or `None` when fusion is off or the network does not fit this device (then the callers
+    /// record the per-layer chain).
+    fn mlp_plan(&self, net: &MlpLayout, rows: usize, sets: usize) -> Option<MlpPlan> {
+        if !self.opts.fuse || self.tune.no_fused_mlp || net.n_layers() > MLP_MAX_LAYERS || rows == 0 || sets == 0 {
+            return None;
+        }
+        let l = &self.ctx.limits;
+        if (l.max_storage_buffers_per_shader_stage as usize) < 1 + MLP_PARAM_BINDINGS + MLP_OUT_BINDINGS
+            || l.max_compute_invocations_per_workgroup < MLP_NT
+            || l.max_compute_workgroup_size_x < MLP_NT
+        {
+            return None;
+        }
+        let nl = net.n_layers();
+        let mut widest = net.sizes[1..nl].iter().copied().max().unwrap_or(1);
+        if net.out_dim() > MLP_THIN {
+            widest = widest.max(net.out_dim());
+        }
+        let hmax = u32_of(widest.next_multiple_of(64), "hmax");
+        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * hmax + bk * r) <= l.max_compute_workgroup_storage_size;
+        let bk = 8;
+        let maxd = l.max_compute_workgroups_per_dimension as usize;
+        let cands: Vec<u32> =
+            [32u32, 16, 8].into_iter().filter(|&r| fits(r, bk) && rows.div_ceil(r as usize) <= maxd).collect();
+        // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
+        // re-reads per row), else the smallest (more parallelism).
+        let r = match self.tune.mlp_rows.filter(|r| cands.contains(r)) {
+            Some(r) => r,
+            None => cands
+                .iter()
+                .copied()
+                .find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128)
+                .or_else(|| cands.last().copied())?,
+        };
+        Some(MlpPlan { r, hmax, bk })
+    }
+
+    /// Record the fused MLP forward (`mlp.wgsl`) of `net` for every set in `sets` (`(buffer,
+    /// offset)`) on `x` (`rows × in`). Mode 0: the last layer of set s into
+    /// `outs[0][(s·rows + r)·out + j]`; mode 1 (≤ 2 sets): layer l of set s into
+    /// `outs[s·n_layers + l]`. Returns `false` (recording nothing) when the sets use more
+    /// distinct buffers than the kernel binds.
+    #[allow(clippy::too_many_arguments)]
+    fn mlp_fused(
+        &self,
+        net: &MlpLayout,
+        plan: MlpPlan,
+        sets: &[(&Raw, usize)],
+        x: &Raw,
+        rows: usize,
+        mode: u32,
+        outs: &[&Raw],
+    ) -> bool {
+        let nl = net.n_layers();
+        let np = net.n_params();
+        assert!(x.len >= rows * net.in_dim(), "fused MLP: input out of bounds");
+        for &(p, off) in sets {
+            assert!(off + np <= p.len, "fused MLP: parameter set out of bounds");
+        }
+        if mode == 0 {
+            assert!(outs.len() == 1 && outs[0].len >= sets.len() * rows * net.out_dim(), "fused MLP: output");
+        } else {
+            assert!(sets.len() <= 2 && nl <= MLP_TAPE_LAYERS && outs.len() == sets.len() * nl, "fused MLP: tape");
+            for (i, o) in outs.iter().enumerate() {
+                assert!(o.len >= rows * net.sizes[i % nl + 1], "fused MLP: tape output {i} out of bounds");
+            }
+        }
+        for (c, chunk) in sets.chunks(MLP_MAX_SETS).enumerate() {
+            let mut distinct: Vec<&Raw> = vec![];
+            let mut sel = [0u32; 8];
+            let mut offs = [0u32; MLP_MAX_SETS];
+            for (i, &(p, off)) in chunk.iter().enumerate() {
+                let b = match distinct.iter().position(|d| d.id == p.id) {
+                    Some(b) => b,
+                    None => {
+                        if distinct.len() == MLP_PARAM_BINDINGS {
+                            return false;
+                        }
+                        distinct.push(p);
+                        distinct.len() - 1
+                    }
+                };
+                sel[i / 16] |= (b as u32) << (2 * (i % 16));
+                offs[i] = u32_of(off, "parameter offset");
+            }
+            let mut w = vec![
+                u32_of(rows, "rows"),
+                nl as u32,
+                chunk.len() as u32,
+                mode,
+                u32_of(c * MLP_MAX_SETS * rows * net.out_dim(), "output offset"),
+                0,
+                0,
+                0,
+            ];
+            let mut sizes = [0u32; 8];
+            for (i, &sz) in net.sizes.iter().enumerate() {
+                sizes[i] = u32_of(sz, "layer size");
+            }
+            w.extend_from_slice(&sizes);
+            w.extend_from_slice(&sel);
+            w.extend_from_slice(&offs);
+            let mut bufs: Vec<(u32, Access, Raw)> = vec![(1, Access::Read, x.clone())];
+            for b in 0..MLP_PARAM_BINDINGS {
+                bufs.push((2 + b as u32, Access::Read, distinct.get(b).copied().unwrap_or(distinct[0]).clone()));
+            }
+            for o in 0..MLP_OUT_BINDINGS {
+                let r = outs.get(o).map(|r| (*r).clone()).unwrap_or_else(|| self.dummy(o));
+                bufs.push((6 + o as u32, Access::ReadWrite, r));
+            }
+            let refs: Vec<(u32, Access, &Raw)> = bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect();
+            self.dispatch(
+                "mlp.wgsl",
+                "mlp_forward",
+                &[
+                    ("R", plan.r.into()),
+                    ("HMAX", plan.hmax.into()),
+                    ("BK", plan.bk.into()),
+                    ("THIN", (MLP_THIN as u32).into()),
+                ],
+                &words(&w),
+                &refs,
+                (u32_of(rows.div_ceil(plan.r as usize), "workgroups"), chunk.len() as u32, 1),
+            );
+        }
+        true
+    }
+
+    /// MLP forward of `net` with the parameters at `p[p_off..]` on `x` (`rows × in`) into `out`
     /// (`rows × out_dim`); the last layer adds into `out` when `accumulate` (`out += y`, exact:
     /// `(dot + b) + out`). Hidden activations in scratch slots `s0`, `s0 + 1`.
     #[allow(clippy::too_many_arguments)]
     fn mlp(
         &self,
         net: &MlpLayout,
-        p: &Raw,
+        (p, p_off): (&Raw, usize),
         x: &Raw,
         rows: usize,
         out: &Raw,
@@ -602,13 +1050,9 @@ impl WgpuBackend {
             let layer = net.layer(l);
             let last = l + 1 == nl;
             let dst = if last { out } else { &h[l % 2] };
-            let mut g = Gemm::forward(
-                u32_of(rows, "rows"),
-                u32_of(layer.in_dim, "in"),
-                u32_of(layer.out_dim, "out"),
-            )
-            .offsets(0, u32_of(layer.offset, "offset"), 0)
-            .bias(u32_of(layer.bias_offset(), "bias offset"));
+            let mut g = Gemm::forward(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                .offsets(0, u32_of(p_off + layer.offset, "offset"), 0)
+                .bias(u32_of(p_off + layer.bias_offset(), "bias offset"));
             if last && accumulate {
                 g = g.accumulate(1.0);
             }
@@ -649,43 +1093,49 @@ impl Backend for WgpuBackend {
     }
 
     fn upload(&self, dst: &mut GpuBuf, offset: usize, data: &[f32]) {
-        assert!(
-            offset + data.len() <= dst.raw.len,
-            "upload of {} at {offset} into {}",
-            data.len(),
-            dst.raw.len
-        );
+        assert!(offset + data.len() <= dst.raw.len, "upload of {} at {offset} into {}", data.len(), dst.raw.len);
         if data.is_empty() {
             return;
         }
         self.submit();
-        self.ctx.queue.write_buffer(
-            &dst.raw.buffer,
-            offset as u64 * 4,
-            bytemuck::cast_slice(data),
-        );
+        self.ctx.queue.write_buffer(&dst.raw.buffer, offset as u64 * 4, bytemuck::cast_slice(data));
     }
 
     fn download(&self, src: &GpuBuf) -> Vec<f32> {
         self.submit();
-        let bytes = self
-            .ctx
-            .read_bytes(&src.raw.buffer, 0, src.raw.len as u64 * 4)
-            .unwrap_or_else(|e| gpu_fail("download", e));
+        let bytes =
+            self.ctx.read_bytes(&src.raw.buffer, 0, src.raw.len as u64 * 4).unwrap_or_else(|e| gpu_fail("download", e));
         bytemuck::pod_collect_to_vec(&bytes)
     }
 
     fn download_idx(&self, src: &GpuIdx) -> Vec<u32> {
         self.submit();
-        let bytes = self
-            .ctx
-            .read_bytes(&src.raw.buffer, 0, src.raw.len as u64 * 4)
-            .unwrap_or_else(|e| gpu_fail("download", e));
+        let bytes =
+            self.ctx.read_bytes(&src.raw.buffer, 0, src.raw.len as u64 * 4).unwrap_or_else(|e| gpu_fail("download", e));
         bytemuck::pod_collect_to_vec(&bytes)
     }
 
     fn flush(&self) {
         self.submit();
+    }
+
+    fn dispatch_count(&self) -> Option<u64> {
+        Some(self.total_dispatches.get())
+    }
+
+    fn profile_reset(&self) {
+        self.submit();
+        if let Some(p) = &self.prof {
+            p.borrow_mut().stats.clear();
+        }
+    }
+
+    fn profile_report(&self) -> Option<Vec<(String, u64, f64)>> {
+        let p = self.prof.as_ref()?;
+        self.submit();
+        let mut v: Vec<(String, u64, f64)> = p.borrow().stats.iter().map(|(k, &(n, t))| (k.clone(), n, t)).collect();
+        v.sort_by(|a, b| b.2.total_cmp(&a.2));
+        Some(v)
     }
 
     fn copy(&self, src: &GpuBuf, dst: &mut GpuBuf) {
@@ -698,10 +1148,7 @@ impl Backend for WgpuBackend {
             0,
             (0, 0),
             (0, 0),
-            &[
-                (1, Access::Read, &src.raw),
-                (3, Access::ReadWrite, &dst.raw),
-            ],
+            &[(1, Access::Read, &src.raw), (3, Access::ReadWrite, &dst.raw)],
         );
     }
 
@@ -719,14 +1166,8 @@ impl Backend for WgpuBackend {
         if rows == 0 || cols == 0 {
             return;
         }
-        assert!(
-            (rows - 1) * src_stride + src_off + cols <= src.raw.len,
-            "copy_cols: source out of bounds"
-        );
-        assert!(
-            (rows - 1) * dst_stride + dst_off + cols <= dst.raw.len,
-            "copy_cols: destination out of bounds"
-        );
+        assert!((rows - 1) * src_stride + src_off + cols <= src.raw.len, "copy_cols: source out of bounds");
+        assert!((rows - 1) * dst_stride + dst_off + cols <= dst.raw.len, "copy_cols: destination out of bounds");
         self.copy_kernel(
             "copy_cols",
             0,
@@ -734,92 +1175,40 @@ impl Backend for WgpuBackend {
             cols,
             (src_stride, src_off),
             (dst_stride, dst_off),
-            &[
-                (1, Access::Read, &src.raw),
-                (3, Access::ReadWrite, &dst.raw),
-            ],
+            &[(1, Access::Read, &src.raw), (3, Access::ReadWrite, &dst.raw)],
         );
     }
 
     fn add_assign(&self, n: usize, dst: &mut GpuBuf, src: &GpuBuf) {
-        assert!(
-            n <= dst.raw.len && n <= src.raw.len,
-            "add_assign: n out of bounds"
-        );
-        self.ew(
-            "add_assign",
-            n,
-            0,
-            &[],
-            &[
-                (1, Access::Read, &src.raw),
-                (6, Access::ReadWrite, &dst.raw),
-            ],
-        );
+        assert!(n <= dst.raw.len && n <= src.raw.len, "add_assign: n out of bounds");
+        self.ew("add_assign", n, 0, &[], &[(1, Access::Read, &src.raw), (6, Access::ReadWrite, &dst.raw)]);
     }
 
     fn exp(&self, n: usize, src: &GpuBuf, dst: &mut GpuBuf) {
         assert!(n <= dst.raw.len && n <= src.raw.len, "exp: n out of bounds");
-        self.ew(
-            "ew_exp",
-            n,
-            0,
-            &[],
-            &[
-                (1, Access::Read, &src.raw),
-                (6, Access::ReadWrite, &dst.raw),
-            ],
-        );
+        self.ew("ew_exp", n, 0, &[], &[(1, Access::Read, &src.raw), (6, Access::ReadWrite, &dst.raw)]);
     }
 
     fn min(&self, n: usize, a: &GpuBuf, b: &GpuBuf, out: &mut GpuBuf) {
-        assert!(
-            n <= a.raw.len && n <= b.raw.len && n <= out.raw.len,
-            "min: n out of bounds"
-        );
+        assert!(n <= a.raw.len && n <= b.raw.len && n <= out.raw.len, "min: n out of bounds");
         self.ew(
             "ew_min",
             n,
             0,
             &[],
-            &[
-                (1, Access::Read, &a.raw),
-                (2, Access::Read, &b.raw),
-                (6, Access::ReadWrite, &out.raw),
-            ],
+            &[(1, Access::Read, &a.raw), (2, Access::Read, &b.raw), (6, Access::ReadWrite, &out.raw)],
         );
     }
 
     fn mean(&self, n: usize, x: &GpuBuf, metrics: &mut GpuBuf, slot: usize) {
-        assert!(
-            n <= x.raw.len && slot < metrics.raw.len,
-            "mean: out of bounds"
-        );
-        self.reduce(
-            "mean",
-            n,
-            slot,
-            0.0,
-            &[
-                (1, Access::Read, &x.raw),
-                (5, Access::ReadWrite, &metrics.raw),
-            ],
-        );
+        assert!(n <= x.raw.len && slot < metrics.raw.len, "mean: out of bounds");
+        self.reduce("mean", n, slot, 0.0, &[(1, Access::Read, &x.raw), (5, Access::ReadWrite, &metrics.raw)]);
     }
 
     fn sample_indices(&self, seed: u64, step: u32, bound: u32, n: usize, dst: &mut GpuIdx) {
         assert!(bound > 0, "sample_indices: empty range");
         assert!(n <= dst.raw.len, "sample_indices: n out of bounds");
-        self.rng(
-            "draw_indices",
-            seed,
-            streams::MINIBATCH,
-            step,
-            n,
-            bound,
-            0,
-            &dst.raw,
-        );
+        self.rng("draw_indices", seed, streams::MINIBATCH, step, n, bound, 0, &dst.raw);
     }
 
     fn gather_rows(
@@ -836,10 +1225,7 @@ impl Backend for WgpuBackend {
             return;
         }
         assert!(rows <= idx.raw.len, "gather_rows: rows out of bounds");
-        assert!(
-            (rows - 1) * dst_stride + dst_off + cols <= dst.raw.len,
-            "gather_rows: destination out of bounds"
-        );
+        assert!((rows - 1) * dst_stride + dst_off + cols <= dst.raw.len, "gather_rows: destination out of bounds");
         self.copy_kernel(
             "gather_rows",
             0,
@@ -847,61 +1233,20 @@ impl Backend for WgpuBackend {
             cols,
             (0, 0),
             (dst_stride, dst_off),
-            &[
-                (1, Access::Read, &src.raw),
-                (2, Access::Read, &idx.raw),
-                (3, Access::ReadWrite, &dst.raw),
-            ],
+            &[(1, Access::Read, &src.raw), (2, Access::Read, &idx.raw), (3, Access::ReadWrite, &dst.raw)],
         );
     }
 
-    fn fill_normal(
-        &self,
-        seed: u64,
-        stream: u64,
-        step: u32,
-        elem_offset: u32,
-        n: usize,
-        dst: &mut GpuBuf,
-    ) {
+    fn fill_normal(&self, seed: u64, stream: u64, step: u32, elem_offset: u32, n: usize, dst: &mut GpuBuf) {
         assert!(n <= dst.raw.len, "fill_normal: n out of bounds");
-        self.rng(
-            "draw_normal",
-            seed,
-            stream,
-            step,
-            n,
-            0,
-            elem_offset,
-            &dst.raw,
-        );
+        self.rng("draw_normal", seed, stream, step, n, 0, elem_offset, &dst.raw);
     }
 
-    fn linear_forward(
-        &self,
-        layer: Layer,
-        params: &GpuBuf,
-        x: &GpuBuf,
-        rows: usize,
-        act: Act,
-        y: &mut GpuBuf,
-    ) {
-        let g = Gemm::forward(
-            u32_of(rows, "rows"),
-            u32_of(layer.in_dim, "in"),
-            u32_of(layer.out_dim, "out"),
-        )
-        .offsets(0, u32_of(layer.offset, "offset"), 0)
-        .bias(u32_of(layer.bias_offset(), "bias offset"));
-        self.gemm(
-            g,
-            act_of(act),
-            &x.raw,
-            &params.raw,
-            Some(&params.raw),
-            None,
-            &y.raw,
-        );
+    fn linear_forward(&self, layer: Layer, params: &GpuBuf, x: &GpuBuf, rows: usize, act: Act, y: &mut GpuBuf) {
+        let g = Gemm::forward(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+            .offsets(0, u32_of(layer.offset, "offset"), 0)
+            .bias(u32_of(layer.bias_offset(), "bias offset"));
+        self.gemm(g, act_of(act), &x.raw, &params.raw, Some(&params.raw), None, &y.raw);
     }
 
     fn linear_backward_data(
@@ -913,53 +1258,26 @@ impl Backend for WgpuBackend {
         relu_input: Option<&GpuBuf>,
         dx: &mut GpuBuf,
     ) {
-        let mut g = Gemm::data_grad(
-            u32_of(rows, "rows"),
-            u32_of(layer.in_dim, "in"),
-            u32_of(layer.out_dim, "out"),
-        )
-        .offsets(0, u32_of(layer.offset, "offset"), 0);
+        let mut g = Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+            .offsets(0, u32_of(layer.offset, "offset"), 0);
         if relu_input.is_some() {
             g = g.relu_mask(0);
         }
-        self.gemm(
-            g,
-            Activation::Identity,
-            &dy.raw,
-            &params.raw,
-            None,
-            relu_input.map(|b| &b.raw),
-            &dx.raw,
-        );
+        self.gemm(g, Activation::Identity, &dy.raw, &params.raw, None, relu_input.map(|b| &b.raw), &dx.raw);
     }
 
-    fn linear_backward_params(
-        &self,
-        layer: Layer,
-        x: &GpuBuf,
-        dy: &GpuBuf,
-        rows: usize,
-        grads: &mut GpuBuf,
-    ) {
-        let g = Gemm::weight_grad(
-            u32_of(rows, "rows"),
-            u32_of(layer.in_dim, "in"),
-            u32_of(layer.out_dim, "out"),
-        )
-        .offsets(0, 0, u32_of(layer.offset, "offset"));
-        self.gemm(
-            g,
-            Activation::Identity,
-            &dy.raw,
-            &x.raw,
-            None,
-            None,
-            &grads.raw,
-        );
-        assert!(
-            rows * layer.out_dim <= dy.raw.len,
-            "linear_backward_params: dy out of bounds"
-        );
+    fn linear_backward_params(&self, layer: Layer, x: &GpuBuf, dy: &GpuBuf, rows: usize, grads: &mut GpuBuf) {
+        let mut g = Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+            .offsets(0, 0, u32_of(layer.offset, "offset"));
+        assert!(rows * layer.out_dim <= dy.raw.len, "linear_backward_params: dy out of bounds");
+        if self.opts.fuse {
+            // db as a virtual ones column of the same product (one dispatch, same sums).
+            g = g.ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        }
+        self.gemm(g, Activation::Identity, &dy.raw, &x.raw, None, None, &grads.raw);
+        if self.opts.fuse {
+            return;
+        }
         let w = [
             u32_of(rows, "rows"),
             0,
@@ -975,11 +1293,436 @@ impl Backend for WgpuBackend {
             "col_sum",
             &[("WG", 64u32.into())],
             &words(&w),
-            &[
-                (1, Access::Read, &dy.raw),
-                (5, Access::ReadWrite, &grads.raw),
-            ],
+            &[(1, Access::Read, &dy.raw), (5, Access::ReadWrite, &grads.raw)],
             self.grid(layer.out_dim, 64),
+        );
+    }
+
+    fn sample_and_gather(
+        &self,
+        seed: u64,
+        step: u32,
+        bound: u32,
+        rows: usize,
+        idx: &mut GpuIdx,
+        outs: &mut [GatherInto<'_, Self>],
+    ) {
+        const SRCS: usize = 6;
+        const DSTS: usize = 8;
+        const PARTS: usize = 8;
+        let parts: usize = outs.iter().map(|o| o.from.len()).sum();
+        let mut srcs: Vec<&Raw> = vec![];
+        for o in outs.iter() {
+            for (src, _, _) in &o.from {
+                if !srcs.iter().any(|r| r.id == src.raw.id) {
+                    srcs.push(&src.raw);
+                }
+            }
+        }
+        let small =
+            outs.iter().all(|o| o.stride < 1 << 16 && o.from.iter().all(|&(_, c, off)| c < 1 << 16 && off < 1 << 16));
+        let fits = self.opts.fuse
+            && parts <= PARTS
+            && parts > 0
+            && outs.len() <= DSTS
+            && srcs.len() <= SRCS
+            && small
+            && self.ctx.limits.max_storage_buffers_per_shader_stage as usize >= 1 + SRCS + DSTS
+            && outs.iter().all(|o| o.from.iter().all(|(s, _, _)| outs.iter().all(|d| d.dst.raw.id != s.raw.id)));
+        if !fits || rows == 0 {
+            self.sample_indices(seed, step, bound, rows, idx);
+            for o in outs.iter_mut() {
+                for &(src, cols, off) in &o.from {
+                    self.gather_rows(src, cols, idx, rows, o.dst, o.stride, off);
+                }
+            }
+            return;
+        }
+        assert!(bound > 0, "sample_and_gather: empty range");
+        assert!(rows <= idx.raw.len, "sample_and_gather: idx out of bounds");
+        let mut w = vec![
+            seed as u32,
+            (seed >> 32) as u32,
+            streams::MINIBATCH as u32,
+            (streams::MINIBATCH >> 32) as u32,
+            step,
+            bound,
+            u32_of(rows, "rows"),
+            parts as u32,
+        ];
+        let mut table = [0u32; 2 * PARTS];
+        let mut q = 0;
+        let mut total = 0usize;
+        for (d, o) in outs.iter().enumerate() {
+            for &(src, cols, off) in &o.from {
+                assert!(
+                    cols > 0 && (rows - 1) * o.stride + off + cols <= o.dst.raw.len,
+                    "sample_and_gather: destination out of bounds"
+                );
+                let si = srcs.iter().position(|r| r.id == src.raw.id).unwrap() as u32;
+                table[2 * q] = cols as u32 | (o.stride as u32) << 16;
+                table[2 * q + 1] = off as u32 | si << 16 | (d as u32) << 20;
+                q += 1;
+                total += rows * cols;
+            }
+        }
+        w.extend_from_slice(&table);
+        let mut bufs: Vec<(u32, Access, Raw)> = vec![(1, Access::ReadWrite, idx.raw.clone())];
+        for j in 0..SRCS {
+            bufs.push((2 + j as u32, Access::Read, srcs.get(j).copied().unwrap_or(srcs[0]).clone()));
+        }
+        for j in 0..DSTS {
+            let r = outs.get(j).map(|o| o.dst.raw.clone()).unwrap_or_else(|| self.dummy(j));
+            bufs.push((8 + j as u32, Access::ReadWrite, r));
+        }
+        let refs: Vec<(u32, Access, &Raw)> = bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect();
+        self.dispatch(
+            "gather.wgsl",
+            "sample_gather",
+            &[("WG", 256u32.into())],
+            &words(&w),
+            &refs,
+            self.grid(total, 256),
+        );
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn sample_policy_into(
+        &self,
+        rows: usize,
+        act_dim: usize,
+        head: &GpuBuf,
+        noise: NoiseAt,
+        eps: &mut GpuBuf,
+        a: &mut GpuBuf,
+        logp: &mut GpuBuf,
+        (sa, sa_stride, sa_off): (&mut GpuBuf, usize, usize),
+    ) {
+        if !self.opts.fuse {
+            self.fill_normal(noise.seed, noise.stream, noise.step, noise.elem_offset, rows * act_dim, eps);
+            self.tanh_gaussian_sample(rows, act_dim, head, eps, a, logp);
+            self.copy_cols(rows, act_dim, a, act_dim, 0, sa, sa_stride, sa_off);
+            return;
+        }
+        if rows == 0 {
+            return;
+        }
+        assert!(
+            rows * 2 * act_dim <= head.raw.len
+                && rows * act_dim <= eps.raw.len
+                && rows * act_dim <= a.raw.len
+                && rows <= logp.raw.len
+                && (rows - 1) * sa_stride + sa_off + act_dim <= sa.raw.len,
+            "sample_policy_into: out of bounds"
+        );
+        let w = [
+            u32_of(rows, "rows"),
+            u32_of(act_dim, "act_dim"),
+            0,
+            0,
+            noise.seed as u32,
+            (noise.seed >> 32) as u32,
+            noise.stream as u32,
+            (noise.stream >> 32) as u32,
+            noise.step,
+            noise.elem_offset,
+            u32_of(sa_stride, "stride"),
+            u32_of(sa_off, "offset"),
+        ];
+        self.dispatch(
+            "policy.wgsl",
+            "sample_into",
+            &[("WG", 64u32.into())],
+            &words(&w),
+            &[
+                (1, Access::Read, &head.raw),
+                (6, Access::ReadWrite, &a.raw),
+                (7, Access::ReadWrite, &logp.raw),
+                (8, Access::ReadWrite, &eps.raw),
+                (9, Access::ReadWrite, &sa.raw),
+            ],
+            self.grid(rows, 64),
+        );
+    }
+
+    fn means(&self, n: usize, xs: &[(&GpuBuf, usize)], metrics: &mut GpuBuf) {
+        if !self.opts.fuse {
+            for &(x, slot) in xs {
+                self.mean(n, x, metrics, slot);
+            }
+            return;
+        }
+        for chunk in xs.chunks(3) {
+            for &(x, slot) in chunk {
+                assert!(n <= x.raw.len && slot < metrics.raw.len, "means: out of bounds");
+            }
+            let slot = |i: usize| chunk.get(i).map_or(0, |c| c.1);
+            let w = [u32_of(n, "n"), slot(0) as u32, slot(1) as u32, slot(2) as u32, f(chunk.len() as f32), 0, 0, 0];
+            let input = |i: usize| &chunk.get(i).unwrap_or(&chunk[0]).0.raw;
+            self.dispatch(
+                "reduce.wgsl",
+                "mean3",
+                &[("WG", self.opts.reduce_wg.into())],
+                &words(&w),
+                &[
+                    (1, Access::Read, input(0)),
+                    (2, Access::Read, input(1)),
+                    (3, Access::Read, input(2)),
+                    (5, Access::ReadWrite, &metrics.raw),
+                ],
+                (1, 1, 1),
+            );
+        }
+    }
+
+    fn mlp_forward(&self, net: &MlpLayout, params: &GpuBuf, x: &GpuBuf, rows: usize, outs: &mut [GpuBuf]) {
+        assert_eq!(outs.len(), net.n_layers(), "mlp_forward: one output per layer");
+        if net.n_layers() <= MLP_TAPE_LAYERS
+            && let Some(plan) = self.mlp_plan(net, rows, 1)
+        {
+            let o: Vec<&Raw> = outs.iter().map(|b| &b.raw).collect();
+            if self.mlp_fused(net, plan, &[(&params.raw, 0)], &x.raw, rows, 1, &o) {
+                return;
+            }
+        }
+        for l in 0..net.n_layers() {
+            let (done, rest) = outs.split_at_mut(l);
+            let input = if l == 0 { x } else { &done[l - 1] };
+            self.linear_forward(net.layer(l), params, input, rows, net.act(l), &mut rest[0]);
+        }
+    }
+
+    fn mlp_forward_pair(
+        &self,
+        net: &MlpLayout,
+        params: [&GpuBuf; 2],
+        x: &GpuBuf,
+        rows: usize,
+        outs: [&mut [GpuBuf]; 2],
+    ) {
+        let [o0, o1] = outs;
+        assert!(o0.len() == net.n_layers() && o1.len() == net.n_layers(), "mlp_forward_pair: one output per layer");
+        if net.n_layers() <= MLP_TAPE_LAYERS
+            && let Some(plan) = self.mlp_plan(net, rows, 2)
+        {
+            let o: Vec<&Raw> = o0.iter().chain(o1.iter()).map(|b| &b.raw).collect();
+            if self.mlp_fused(net, plan, &[(&params[0].raw, 0), (&params[1].raw, 0)], &x.raw, rows, 1, &o) {
+                return;
+            }
+        }
+        for l in 0..net.n_layers() {
+            let (d0, r0) = o0.split_at_mut(l);
+            let (d1, r1) = o1.split_at_mut(l);
+            let input = if l == 0 { [x, x] } else { [&d0[l - 1], &d1[l - 1]] };
+            self.linear_forward_pair(net.layer(l), params, input, rows, net.act(l), [&mut r0[0], &mut r1[0]]);
+        }
+    }
+
+    fn linear_backward(
+        &self,
+        layer: Layer,
+        params: &GpuBuf,
+        x: &GpuBuf,
+        dy: &GpuBuf,
+        rows: usize,
+        grads: &mut GpuBuf,
+        dx: &mut GpuBuf,
+    ) {
+        if !self.backward_dual(layer, &[&params.raw], &[&x.raw], &[&dy.raw], rows, &[&grads.raw], &[&dx.raw]) {
+            self.linear_backward_params(layer, x, dy, rows, grads);
+            self.linear_backward_data(layer, params, dy, rows, Some(x), dx);
+        }
+    }
+
+    fn linear_backward_pair(
+        &self,
+        layer: Layer,
+        params: [&GpuBuf; 2],
+        x: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        grads: [&mut GpuBuf; 2],
+        dx: [&mut GpuBuf; 2],
+    ) {
+        let fused = self.pairs()
+            && self.backward_dual(
+                layer,
+                &[&params[0].raw, &params[1].raw],
+                &[&x[0].raw, &x[1].raw],
+                &[&dy[0].raw, &dy[1].raw],
+                rows,
+                &[&grads[0].raw, &grads[1].raw],
+                &[&dx[0].raw, &dx[1].raw],
+            );
+        if !fused {
+            self.linear_backward_params_pair(layer, x, dy, rows, grads);
+            self.linear_backward_data_pair(layer, params, dy, rows, Some(x), dx);
+        }
+    }
+
+    fn linear_forward_pair(
+        &self,
+        layer: Layer,
+        params: [&GpuBuf; 2],
+        x: [&GpuBuf; 2],
+        rows: usize,
+        act: Act,
+        y: [&mut GpuBuf; 2],
+    ) {
+        if !self.pairs() {
+            let [y0, y1] = y;
+            self.linear_forward(layer, params[0], x[0], rows, act, y0);
+            self.linear_forward(layer, params[1], x[1], rows, act, y1);
+            return;
+        }
+        let g = Gemm::forward(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+            .offsets(0, u32_of(layer.offset, "offset"), 0)
+            .bias(u32_of(layer.bias_offset(), "bias offset"));
+        let p = [&params[0].raw, &params[1].raw];
+        self.gemm_pair(g, act_of(act), [&x[0].raw, &x[1].raw], p, Some(p), None, [&y[0].raw, &y[1].raw], false);
+    }
+
+    fn linear_backward_data_pair(
+        &self,
+        layer: Layer,
+        params: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        relu_input: Option<[&GpuBuf; 2]>,
+        dx: [&mut GpuBuf; 2],
+    ) {
+        if !self.pairs() {
+            let [dx0, dx1] = dx;
+            self.linear_backward_data(layer, params[0], dy[0], rows, relu_input.map(|r| r[0]), dx0);
+            self.linear_backward_data(layer, params[1], dy[1], rows, relu_input.map(|r| r[1]), dx1);
+            return;
+        }
+        let mut g = Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+            .offsets(0, u32_of(layer.offset, "offset"), 0);
+        if relu_input.is_some() {
+            g = g.relu_mask(0);
+        }
+        self.gemm_pair(
+            g,
+            Activation::Identity,
+            [&dy[0].raw, &dy[1].raw],
+            [&params[0].raw, &params[1].raw],
+            None,
+            relu_input.map(|r| [&r[0].raw, &r[1].raw]),
+            [&dx[0].raw, &dx[1].raw],
+            false,
+        );
+    }
+
+    fn linear_backward_params_pair(
+        &self,
+        layer: Layer,
+        x: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        grads: [&mut GpuBuf; 2],
+    ) {
+        if !self.pairs() {
+            let [g0, g1] = grads;
+            self.linear_backward_params(layer, x[0], dy[0], rows, g0);
+            self.linear_backward_params(layer, x[1], dy[1], rows, g1);
+            return;
+        }
+        let g = Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+            .offsets(0, 0, u32_of(layer.offset, "offset"))
+            .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        self.gemm_pair(
+            g,
+            Activation::Identity,
+            [&dy[0].raw, &dy[1].raw],
+            [&x[0].raw, &x[1].raw],
+            None,
+            None,
+            [&grads[0].raw, &grads[1].raw],
+            false,
+        );
+    }
+
+    fn linear_backward_data_pair_sum(
+        &self,
+        layer: Layer,
+        params: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        col_off: usize,
+        cols: usize,
+        out: &mut GpuBuf,
+    ) {
+        assert!(col_off + cols <= layer.in_dim, "linear_backward_data_pair_sum: columns out of range");
+        if !self.pairs() {
+            // The default's chain, with the two full input gradients in scratch.
+            let n = rows * layer.in_dim;
+            let (dx0, dx1) = (self.scratch(6, n), self.scratch(7, n));
+            for (m, dx) in [(0, &dx0), (1, &dx1)] {
+                let g = Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                    .offsets(0, u32_of(layer.offset, "offset"), 0);
+                self.gemm(g, Activation::Identity, &dy[m].raw, &params[m].raw, None, None, dx);
+            }
+            self.ew("add_assign", n, 0, &[], &[(1, Access::Read, &dx1), (6, Access::ReadWrite, &dx0)]);
+            assert!(rows * cols <= out.raw.len, "linear_backward_data_pair_sum: out of bounds");
+            self.copy_kernel(
+                "copy_cols",
+                0,
+                rows,
+                cols,
+                (layer.in_dim, col_off),
+                (cols, 0),
+                &[(1, Access::Read, &dx0), (3, Access::ReadWrite, &out.raw)],
+            );
+            return;
+        }
+        let (ni, no) = (u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
+        let g =
+            Gemm::plain(u32_of(rows, "rows"), u32_of(cols, "cols"), no, (no, 1), (1, ni), (u32_of(cols, "cols"), 1))
+                .offsets(0, u32_of(layer.offset + col_off, "offset"), 0);
+        self.gemm_pair(
+            g,
+            Activation::Identity,
+            [&dy[0].raw, &dy[1].raw],
+            [&params[0].raw, &params[1].raw],
+            None,
+            None,
+            [&out.raw, &out.raw],
+            true,
+        );
+    }
+
+    fn half_mse_grad_pair(
+        &self,
+        n: usize,
+        pred: [&GpuBuf; 2],
+        target: &GpuBuf,
+        grad: [&mut GpuBuf; 2],
+        metrics: &mut GpuBuf,
+        slots: [usize; 2],
+    ) {
+        assert!(slots[0] < metrics.raw.len && slots[1] < metrics.raw.len);
+        if !self.opts.fuse {
+            let [g0, g1] = grad;
+            self.half_mse_grad(n, pred[0], target, g0, metrics, slots[0]);
+            self.half_mse_grad(n, pred[1], target, g1, metrics, slots[1]);
+            return;
+        }
+        let w = [u32_of(n, "n"), u32_of(slots[0], "slot"), u32_of(slots[1], "slot"), 0, 0, 0, 0, 0];
+        self.dispatch(
+            "reduce.wgsl",
+            "half_mse_grad_pair",
+            &[("WG", self.opts.reduce_wg.into())],
+            &words(&w),
+            &[
+                (1, Access::Read, &pred[0].raw),
+                (2, Access::Read, &target.raw),
+                (3, Access::Read, &pred[1].raw),
+                (5, Access::ReadWrite, &grad[0].raw),
+                (6, Access::ReadWrite, &metrics.raw),
+                (7, Access::ReadWrite, &grad[1].raw),
+            ],
+            (1, 1, 1),
         );
     }
 
@@ -1044,15 +1787,7 @@ impl Backend for WgpuBackend {
         );
     }
 
-    fn soft_value_target(
-        &self,
-        n: usize,
-        q1: &GpuBuf,
-        q2: &GpuBuf,
-        logp: &GpuBuf,
-        alpha: &GpuBuf,
-        out: &mut GpuBuf,
-    ) {
+    fn soft_value_target(&self, n: usize, q1: &GpuBuf, q2: &GpuBuf, logp: &GpuBuf, alpha: &GpuBuf, out: &mut GpuBuf) {
         self.ew(
             "soft_value_target",
             n,
@@ -1088,6 +1823,43 @@ impl Backend for WgpuBackend {
                 (2, Access::Read, &target.raw),
                 (5, Access::ReadWrite, &grad.raw),
                 (6, Access::ReadWrite, &metrics.raw),
+            ],
+        );
+    }
+
+    fn value_loss_grad(
+        &self,
+        n: usize,
+        pred: &GpuBuf,
+        (q1, q2, logp, alpha): (&GpuBuf, &GpuBuf, &GpuBuf, &GpuBuf),
+        target: &mut GpuBuf,
+        grad: &mut GpuBuf,
+        metrics: &mut GpuBuf,
+        slot: usize,
+    ) {
+        if !self.opts.fuse {
+            self.soft_value_target(n, q1, q2, logp, alpha, target);
+            self.half_mse_grad(n, pred, target, grad, metrics, slot);
+            return;
+        }
+        assert!(slot < metrics.raw.len);
+        for len in [pred.raw.len, q1.raw.len, q2.raw.len, logp.raw.len, target.raw.len, grad.raw.len] {
+            assert!(n <= len, "value_loss_grad: n out of bounds");
+        }
+        self.reduce(
+            "value_loss_grad",
+            n,
+            slot,
+            0.0,
+            &[
+                (1, Access::Read, &pred.raw),
+                (2, Access::Read, &q1.raw),
+                (3, Access::Read, &q2.raw),
+                (4, Access::Read, &logp.raw),
+                (9, Access::Read, &alpha.raw),
+                (5, Access::ReadWrite, &target.raw),
+                (6, Access::ReadWrite, &grad.raw),
+                (7, Access::ReadWrite, &metrics.raw),
             ],
         );
     }
@@ -1152,7 +1924,7 @@ impl Backend for WgpuBackend {
     fn averaged_value_target(
         &self,
         net: &MlpLayout,
-        sets: &[&GpuBuf],
+        sets: &[(&GpuBuf, usize)],
         s2: &GpuBuf,
         r: &GpuBuf,
         d: &GpuBuf,
@@ -1162,9 +1934,30 @@ impl Backend for WgpuBackend {
     ) {
         assert!(!sets.is_empty(), "averaged_value_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a value network has one output");
+        assert!(rows <= r.raw.len && rows <= d.raw.len && rows <= y.raw.len, "averaged_value_target: rows");
+        if let Some(plan) = self.mlp_plan(net, rows, sets.len()) {
+            // All K forwards in one dispatch, then the per-row mean in set order.
+            let part = self.scratch(5, sets.len() * rows);
+            let raws: Vec<(&Raw, usize)> = sets.iter().map(|&(p, off)| (&p.raw, off)).collect();
+            if self.mlp_fused(net, plan, &raws, &s2.raw, rows, 0, &[&part]) {
+                self.ew(
+                    "value_target_sets",
+                    rows,
+                    sets.len() as u32,
+                    &[gamma, sets.len() as f32],
+                    &[
+                        (1, Access::Read, &r.raw),
+                        (2, Access::Read, &d.raw),
+                        (3, Access::Read, &part),
+                        (6, Access::ReadWrite, &y.raw),
+                    ],
+                );
+                return;
+            }
+        }
         let acc = self.scratch(0, rows);
-        for (k, p) in sets.iter().enumerate() {
-            self.mlp(net, &p.raw, &s2.raw, rows, &acc, k > 0, 1);
+        for (k, &(p, off)) in sets.iter().enumerate() {
+            self.mlp(net, (&p.raw, off), &s2.raw, rows, &acc, k > 0, 1);
         }
         self.ew(
             "value_target",
@@ -1183,7 +1976,7 @@ impl Backend for WgpuBackend {
     fn averaged_twin_q_target(
         &self,
         net: &MlpLayout,
-        sets: &[(&GpuBuf, &GpuBuf)],
+        sets: &[[(&GpuBuf, usize); 2]],
         s2a2: &GpuBuf,
         logp2: &GpuBuf,
         alpha: &GpuBuf,
@@ -1193,27 +1986,45 @@ impl Backend for WgpuBackend {
         rows: usize,
         y: &mut GpuBuf,
     ) {
-        assert!(
-            !sets.is_empty(),
-            "averaged_twin_q_target: no parameter sets"
-        );
+        assert!(!sets.is_empty(), "averaged_twin_q_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a Q network has one output");
+        assert!(rows <= r.raw.len && rows <= d.raw.len && rows <= y.raw.len && rows <= logp2.raw.len);
+        if let Some(plan) = self.mlp_plan(net, rows, 2 * sets.len()) {
+            // Both members of all K sets in one dispatch (set-major: 2s + m), then min, mean
+            // and the entropy term per row.
+            let part = self.scratch(5, 2 * sets.len() * rows);
+            let raws: Vec<(&Raw, usize)> =
+                sets.iter().flat_map(|[(p1, o1), (p2, o2)]| [(&p1.raw, *o1), (&p2.raw, *o2)]).collect();
+            if self.mlp_fused(net, plan, &raws, &s2a2.raw, rows, 0, &[&part]) {
+                self.ew(
+                    "twin_target_sets",
+                    rows,
+                    sets.len() as u32,
+                    &[gamma, sets.len() as f32],
+                    &[
+                        (1, Access::Read, &r.raw),
+                        (2, Access::Read, &d.raw),
+                        (3, Access::Read, &part),
+                        (4, Access::Read, &logp2.raw),
+                        (5, Access::Read, &alpha.raw),
+                        (6, Access::ReadWrite, &y.raw),
+                    ],
+                );
+                return;
+            }
+        }
         let acc = self.scratch(0, rows);
         let q1 = self.scratch(1, rows);
         let q2 = self.scratch(2, rows);
-        for (k, (p1, p2)) in sets.iter().enumerate() {
-            self.mlp(net, &p1.raw, &s2a2.raw, rows, &q1, false, 3);
-            self.mlp(net, &p2.raw, &s2a2.raw, rows, &q2, false, 3);
+        for (k, [(p1, o1), (p2, o2)]) in sets.iter().enumerate() {
+            self.mlp(net, (&p1.raw, *o1), &s2a2.raw, rows, &q1, false, 3);
+            self.mlp(net, (&p2.raw, *o2), &s2a2.raw, rows, &q2, false, 3);
             self.ew(
                 "twin_min_acc",
                 rows,
                 k as u32,
                 &[],
-                &[
-                    (1, Access::Read, &q1),
-                    (2, Access::Read, &q2),
-                    (6, Access::ReadWrite, &acc),
-                ],
+                &[(1, Access::Read, &q1), (2, Access::Read, &q2), (6, Access::ReadWrite, &acc)],
             );
         }
         self.ew(
@@ -1234,23 +2045,12 @@ impl Backend for WgpuBackend {
 
     fn adam(&self, p: &mut GpuBuf, g: &GpuBuf, m: &mut GpuBuf, v: &mut GpuBuf, h: AdamStep) {
         let n = p.raw.len;
-        assert!(
-            g.raw.len >= n && m.raw.len >= n && v.raw.len >= n,
-            "adam: buffer lengths"
-        );
+        assert!(g.raw.len >= n && m.raw.len >= n && v.raw.len >= n, "adam: buffer lengths");
         self.ew(
             "adam",
             n,
             0,
-            &[
-                h.beta1,
-                h.beta2,
-                h.one_minus_beta1,
-                h.one_minus_beta2,
-                h.eps,
-                h.step_size,
-                h.bias_c2_sqrt,
-            ],
+            &[h.beta1, h.beta2, h.one_minus_beta1, h.one_minus_beta2, h.eps, h.step_size, h.bias_c2_sqrt],
             &[
                 (1, Access::Read, &g.raw),
                 (6, Access::ReadWrite, &p.raw),
@@ -1260,6 +2060,78 @@ impl Backend for WgpuBackend {
         );
     }
 
+    fn adam_many(&self, sets: &mut [AdamSet<'_, Self>], h: AdamStep) {
+        const MEMBERS: usize = 4;
+        let fused = self.opts.fuse && self.ctx.limits.max_storage_buffers_per_shader_stage as usize >= 5 * MEMBERS;
+        if !fused {
+            for s in sets.iter_mut() {
+                self.adam(s.p, s.g, s.m, s.v, h);
+                if let Some((t, tau)) = s.polyak.as_mut() {
+                    self.polyak(t, s.p, *tau);
+                }
+            }
+            return;
+        }
+        for chunk in sets.chunks_mut(MEMBERS) {
+            let mut head = vec![
+                f(h.beta1),
+                f(h.beta2),
+                f(h.one_minus_beta1),
+                f(h.one_minus_beta2),
+                f(h.eps),
+                f(h.step_size),
+                f(h.bias_c2_sqrt),
+                chunk.len() as u32,
+            ];
+            let (mut members, mut taus) = (vec![0u32; 4 * MEMBERS], vec![0u32; 4 * MEMBERS]);
+            let mut bufs: Vec<(u32, Access, Raw)> = vec![];
+            let mut wg = 0usize;
+            for (j, s) in chunk.iter().enumerate() {
+                let n = s.p.raw.len;
+                assert!(s.g.raw.len >= n && s.m.raw.len >= n && s.v.raw.len >= n, "adam: buffer lengths");
+                members[4 * j] = u32_of(wg, "workgroups");
+                members[4 * j + 1] = u32_of(n, "n");
+                let base = 1 + 5 * j as u32;
+                bufs.push((base, Access::Read, s.g.raw.clone()));
+                bufs.push((base + 1, Access::ReadWrite, s.p.raw.clone()));
+                bufs.push((base + 2, Access::ReadWrite, s.m.raw.clone()));
+                bufs.push((base + 3, Access::ReadWrite, s.v.raw.clone()));
+                match &s.polyak {
+                    Some((t, tau)) => {
+                        // polyak's n = min(target, online): the update covers the target's prefix.
+                        assert!(t.raw.len >= n, "adam_many: Polyak target shorter than its network");
+                        members[4 * j + 2] = 1;
+                        taus[4 * j] = f(*tau);
+                        taus[4 * j + 1] = f(1.0 - *tau);
+                        bufs.push((base + 4, Access::ReadWrite, t.raw.clone()));
+                    }
+                    None => bufs.push((base + 4, Access::ReadWrite, self.dummy(5 * j + 4))),
+                }
+                wg += n.div_ceil(256);
+            }
+            for j in chunk.len()..MEMBERS {
+                let base = 1 + 5 * j as u32;
+                bufs.push((base, Access::Read, chunk[0].g.raw.clone()));
+                for k in 1..5 {
+                    bufs.push((base + k, Access::ReadWrite, self.dummy(5 * j + k as usize)));
+                }
+            }
+            head.extend_from_slice(&members);
+            head.extend_from_slice(&taus);
+            let refs: Vec<(u32, Access, &Raw)> = bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect();
+            let groups =
+                crate::gpu::grid_1d(u32_of(wg, "workgroups"), self.ctx.limits.max_compute_workgroups_per_dimension);
+            self.dispatch(
+                "adam.wgsl",
+                "adam_many",
+                &[("WG", 256u32.into())],
+                &words(&head),
+                &refs,
+                if wg == 0 { (0, 0, 0) } else { groups },
+            );
+        }
+    }
+
     fn polyak(&self, target: &mut GpuBuf, online: &GpuBuf, tau: f32) {
         let n = target.raw.len.min(online.raw.len);
         self.ew(
@@ -1267,10 +2139,7 @@ impl Backend for WgpuBackend {
             n,
             0,
             &[tau, 1.0 - tau],
-            &[
-                (1, Access::Read, &online.raw),
-                (6, Access::ReadWrite, &target.raw),
-            ],
+            &[(1, Access::Read, &online.raw), (6, Access::ReadWrite, &target.raw)],
         );
     }
 }

@@ -1,0 +1,95 @@
+// Adam on up to four flat parameter buffers in ONE dispatch (every network of a gradient step),
+// each optionally followed by its Polyak target update. Member j owns the workgroups
+// [members[j].x, members[j + 1].x) of the linear grid (each member's range starts on a workgroup
+// boundary, so a workgroup never straddles two members) and elements i < members[j].y.
+// Per element, exactly elementwise.wgsl's `adam` and `polyak` (same expressions, same order), so
+// results are bitwise those two kernels':
+//   m ← β₁·m + (1−β₁)·g;  v ← β₂·v + ((1−β₂)·g)·g;  p ← p − step_size·(m / (√v / √(1−β₂ᵗ) + ε))
+//   target ← τ·p + (1−τ)·target   (members[j].z = 1)
+// Bindings of member j: g at 1 + 5j (read), p, m, v, target at 2 + 5j … 5 + 5j (read-write).
+
+const WG: u32 = 256u; // @spec workgroup size
+
+struct AdamParams {
+    beta1: f32,
+    beta2: f32,
+    one_minus_beta1: f32,
+    one_minus_beta2: f32,
+    eps: f32,
+    step_size: f32,
+    bias_c2_sqrt: f32,
+    count: u32,
+    members: array<vec4<u32>, 4>, // (first workgroup, elements, polyak?, 0)
+    taus: array<vec4<f32>, 4>,    // (τ, 1 − τ rounded on the host, 0, 0)
+}
+
+@group(0) @binding(0) var<uniform> u: AdamParams;
+@group(0) @binding(1) var<storage, read> g0: array<f32>;
+@group(0) @binding(2) var<storage, read_write> p0: array<f32>;
+@group(0) @binding(3) var<storage, read_write> m0: array<f32>;
+@group(0) @binding(4) var<storage, read_write> v0: array<f32>;
+@group(0) @binding(5) var<storage, read_write> t0: array<f32>;
+@group(0) @binding(6) var<storage, read> g1: array<f32>;
+@group(0) @binding(7) var<storage, read_write> p1: array<f32>;
+@group(0) @binding(8) var<storage, read_write> m1: array<f32>;
+@group(0) @binding(9) var<storage, read_write> v1: array<f32>;
+@group(0) @binding(10) var<storage, read_write> t1: array<f32>;
+@group(0) @binding(11) var<storage, read> g2: array<f32>;
+@group(0) @binding(12) var<storage, read_write> p2: array<f32>;
+@group(0) @binding(13) var<storage, read_write> m2: array<f32>;
+@group(0) @binding(14) var<storage, read_write> v2: array<f32>;
+@group(0) @binding(15) var<storage, read_write> t2: array<f32>;
+@group(0) @binding(16) var<storage, read> g3: array<f32>;
+@group(0) @binding(17) var<storage, read_write> p3: array<f32>;
+@group(0) @binding(18) var<storage, read_write> m3: array<f32>;
+@group(0) @binding(19) var<storage, read_write> v3: array<f32>;
+@group(0) @binding(20) var<storage, read_write> t3: array<f32>;
+
+// (new m, new v, new p) from (g, m, v, p).
+fn step(g: f32, m_old: f32, v_old: f32, p_old: f32) -> vec3<f32> {
+    let m = u.beta1 * m_old + u.one_minus_beta1 * g;
+    let v = u.beta2 * v_old + (u.one_minus_beta2 * g) * g;
+    let denom = sqrt(v) / u.bias_c2_sqrt + u.eps;
+    return vec3<f32>(m, v, p_old - u.step_size * (m / denom));
+}
+
+@compute @workgroup_size(WG)
+fn adam_many(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) lid: u32) {
+    let w = wid.x + wid.y * nwg.x;
+    var j = 0u;
+    for (var t = 1u; t < u.count; t = t + 1u) {
+        if (w >= u.members[t].x) {
+            j = t;
+        }
+    }
+    let i = (w - u.members[j].x) * WG + lid;
+    if (i >= u.members[j].y) {
+        return;
+    }
+    let pol = u.members[j].z != 0u;
+    let tau = u.taus[j].x;
+    let keep = u.taus[j].y;
+    switch j {
+        case 0u: {
+            let r = step(g0[i], m0[i], v0[i], p0[i]);
+            m0[i] = r.x; v0[i] = r.y; p0[i] = r.z;
+            if (pol) { t0[i] = tau * r.z + keep * t0[i]; }
+        }
+        case 1u: {
+            let r = step(g1[i], m1[i], v1[i], p1[i]);
+            m1[i] = r.x; v1[i] = r.y; p1[i] = r.z;
+            if (pol) { t1[i] = tau * r.z + keep * t1[i]; }
+        }
+        case 2u: {
+            let r = step(g2[i], m2[i], v2[i], p2[i]);
+            m2[i] = r.x; v2[i] = r.y; p2[i] = r.z;
+            if (pol) { t2[i] = tau * r.z + keep * t2[i]; }
+        }
+        default: {
+            let r = step(g3[i], m3[i], v3[i], p3[i]);
+            m3[i] = r.x; v3[i] = r.y; p3[i] = r.z;
+            if (pol) { t3[i] = tau * r.z + keep * t3[i]; }
+        }
+    }
+}
