@@ -138,9 +138,10 @@ def main():
     for t in threads:
         rows.append((f"mujoco.rollout nthread={t} (physics only)", bench_rollout(xml, fs, a.num_envs, a.steps, t, a.repeats)))
     w = max(len(r[0]) for r in rows)
-    print(f"{'':{w}}  {'env-steps/s':>12}  {'vs ' + rows[len(threads) - 1][0].split()[-1]:>14}")
+    ref = "vs VectorEnv(" + rows[len(threads) - 1][0].split()[-1] + ")"
+    print(f"{'':{w}}  {'env-steps/s':>12}  {ref:>22}")
     for name, r in rows:
-        print(f"{name:{w}}  {r:12.0f}  {r / base:13.2f}x")
+        print(f"{name:{w}}  {r:12.0f}  {r / base:21.2f}x")
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ fetch_wheel() { # name version -> path of the wheel in .deps/wheels
   local name=$1 ver=$2 w
   w=$(ls "$deps/wheels/${name}-${ver}-"*.whl 2>/dev/null | head -1 || true)
   if [ -z "$w" ]; then
-    say "downloading ${name}==${ver} from PyPI"
+    say "downloading ${name}==${ver} from PyPI" >&2
     "$py" -m pip download -q --no-deps --only-binary=:all: "${name}==${ver}" -d "$deps/wheels" >&2
     w=$(ls "$deps/wheels/${name}-${ver}-"*.whl | head -1)
   fi
