@@ -11,30 +11,8 @@ use asac_gpu::checkpoint;
 
 const BIN: &str = env!("CARGO_BIN_EXE_asac-gpu");
 
-/// A scratch directory, removed at the end (kept, and named, if the test failed).
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(test: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("asac-gpu-train_cli-{}-{test}", std::process::id()));
-        let _ = fs::remove_dir_all(&d);
-        fs::create_dir_all(&d).unwrap();
-        Scratch(d)
-    }
-    fn join(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            eprintln!("keeping {} for inspection", self.0.display());
-        } else {
-            let _ = fs::remove_dir_all(&self.0);
-        }
-    }
-}
+mod common;
+use common::Scratch;
 
 /// The binary with `args`, run in the scratch dir (MuJoCo may write MUJOCO_LOG.TXT there).
 fn run<S: AsRef<std::ffi::OsStr>>(s: &Scratch, args: &[S]) -> Output {
@@ -146,7 +124,7 @@ fn known_ids() -> Vec<&'static str> {
 
 #[test]
 fn unknown_env_id_lists_the_known_ones() {
-    let s = Scratch::new("unknown_env");
+    let s = Scratch::new("train_cli", "unknown_env");
     let d = s.join("run");
     let mut args = tiny_args(&d);
     set(&mut args, "--env", "Hopper-v4");
@@ -159,7 +137,7 @@ fn unknown_env_id_lists_the_known_ones() {
 
 #[test]
 fn bad_flag_values_are_refused() {
-    let s = Scratch::new("bad_flags");
+    let s = Scratch::new("train_cli", "bad_flags");
     let d = s.join("run");
     let cases: &[(&str, &str, &[&str])] = &[
         ("--num-envs", "0", &["--num-envs must be at least 1"]),
@@ -193,7 +171,7 @@ fn bad_flag_values_are_refused() {
 
 #[test]
 fn a_directory_holding_a_run_is_not_overwritten() {
-    let s = Scratch::new("holds_run");
+    let s = Scratch::new("train_cli", "holds_run");
     let d = tiny_run(&s, "run");
     let before = files(&d);
     let o = run(&s, &tiny_args(&d));
@@ -211,7 +189,7 @@ fn a_directory_holding_a_run_is_not_overwritten() {
 
 #[test]
 fn resume_refuses_flags_that_cannot_change() {
-    let s = Scratch::new("resume_flags");
+    let s = Scratch::new("train_cli", "resume_flags");
     let d = tiny_run(&s, "run");
     let before = files(&d);
     let ds = d.display().to_string();
@@ -225,7 +203,7 @@ fn resume_refuses_flags_that_cannot_change() {
 
 #[test]
 fn resume_of_something_that_is_not_a_run() {
-    let s = Scratch::new("not_a_run");
+    let s = Scratch::new("train_cli", "not_a_run");
     let missing = s.join("missing");
     let o = run(&s, &["train".as_ref(), "--resume".as_ref(), missing.as_os_str()]);
     assert_one_line_error(&o, &["does not exist", &missing.display().to_string()]);
@@ -264,7 +242,7 @@ fn resume_of_something_that_is_not_a_run() {
 
 #[test]
 fn malformed_checkpoint_is_named_and_left_alone() {
-    let s = Scratch::new("malformed");
+    let s = Scratch::new("train_cli", "malformed");
     let d = tiny_run(&s, "run");
     let ds = d.display().to_string();
     let ck = d.join("checkpoint.safetensors");
@@ -313,7 +291,7 @@ fn edit_config(d: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
 
 #[test]
 fn mismatched_checkpoint_is_refused() {
-    let s = Scratch::new("mismatched");
+    let s = Scratch::new("train_cli", "mismatched");
     let d = tiny_run(&s, "env");
     let ds = d.display().to_string();
     edit_config(&d, |c| c["env"] = "Hopper-v5".into());
@@ -344,7 +322,7 @@ fn mismatched_checkpoint_is_refused() {
 /// written before (here: the end of a first run to 400 steps, all warm-up) stays byte for byte.
 #[test]
 fn non_finite_values_stop_the_run_and_keep_the_checkpoint() {
-    let s = Scratch::new("non_finite");
+    let s = Scratch::new("train_cli", "non_finite");
     for (flag, value, what) in
         [("--alpha", "1e20", "losses/"), ("--lr", "1e20", "policy action"), ("--lr", "1e4", "parameter tensor")]
     {
@@ -388,7 +366,7 @@ fn non_finite_values_stop_the_run_and_keep_the_checkpoint() {
 
 #[test]
 fn eval_prints_mean_and_std_of_the_final_checkpoint() {
-    let s = Scratch::new("eval");
+    let s = Scratch::new("train_cli", "eval");
     let d = tiny_run(&s, "run");
     let ds = d.display().to_string();
     let o = run(&s, &["eval", "--checkpoint", &ds]);
@@ -417,7 +395,7 @@ fn eval_prints_mean_and_std_of_the_final_checkpoint() {
 
 #[test]
 fn envs_lists_all_seven_tasks() {
-    let s = Scratch::new("envs");
+    let s = Scratch::new("train_cli", "envs");
     let o = run(&s, &["envs"]);
     assert!(o.status.success());
     let out = String::from_utf8(o.stdout).unwrap();
@@ -442,7 +420,7 @@ fn envs_lists_all_seven_tasks() {
 
 #[test]
 fn train_help_shows_the_defaults() {
-    let s = Scratch::new("help");
+    let s = Scratch::new("train_cli", "help");
     let o = run(&s, &["train", "--help"]);
     assert!(o.status.success());
     let help = String::from_utf8(o.stdout).unwrap();

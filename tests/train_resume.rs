@@ -8,7 +8,7 @@
 //! checkpoint appeared (possibly mid-write of a later one), which is what a crash does.
 use std::fs;
 use std::os::unix::process::ExitStatusExt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -16,30 +16,8 @@ use asac_gpu::checkpoint;
 
 const BIN: &str = env!("CARGO_BIN_EXE_asac-gpu");
 
-/// A scratch directory, removed at the end (kept, and named, if the test failed).
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(test: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("asac-gpu-train_resume-{}-{test}", std::process::id()));
-        let _ = fs::remove_dir_all(&d);
-        fs::create_dir_all(&d).unwrap();
-        Scratch(d)
-    }
-    fn join(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            eprintln!("keeping {} for inspection", self.0.display());
-        } else {
-            let _ = fs::remove_dir_all(&self.0);
-        }
-    }
-}
+mod common;
+use common::Scratch;
 
 /// The binary, run in the scratch dir (MuJoCo may write MUJOCO_LOG.TXT to the working dir).
 fn bin(s: &Scratch) -> Command {
@@ -237,7 +215,7 @@ fn assert_same_run(a: &Path, b: &Path) {
 /// C: to `x`, then `--resume --total-steps T` (when `kill_extension`, that resumed run is killed
 /// too and finished by a plain `--resume`, which must keep the extended total). B = C = A.
 fn resume_matches_uninterrupted(test: &str, spec: Spec, x: u64, kill_extension: bool) {
-    let s = Scratch::new(test);
+    let s = Scratch::new("train_resume", test);
     let (t, c) = (spec.total, spec.checkpoint_every);
     let a = s.join("a");
     spec.run(&s, &a, t);
@@ -289,7 +267,7 @@ fn step_schedule_resume_is_bitwise() {
 fn extension_from_an_interval_step_is_bitwise() {
     // x = 1000 is on the eval, log and checkpoint intervals: the first run's end is a regular
     // interval step of the uninterrupted run.
-    let s = Scratch::new("interval");
+    let s = Scratch::new("train_resume", "interval");
     let spec = Spec { env: "InvertedPendulum-v5", total: 2000, checkpoint_every: 500, extra: &[] };
     let (a, c) = (s.join("a"), s.join("c"));
     spec.run(&s, &a, 2000);
