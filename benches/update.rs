@@ -3,13 +3,16 @@
 //! (plain SAC) and K = 10 (the paper's Averaged-SAC), plus SAC-v2 with K = 10.
 //! The replay holds 10⁶ random transitions (so minibatch gathers miss the cache as in a real
 //! run) and the snapshot ring is full before timing (every target averages K sets).
-//! Single-threaded. Run: `cargo bench --bench update` (reported "elem/s" = gradient steps/s).
+//! Run: `cargo bench --bench update` (reported "elem/s" = gradient steps/s).
 //!
-//! Two groups: `update/…` times wall clock (the number to report on an idle machine);
-//! `update-cputime/…` times the benchmark thread's CPU time (Linux `/proc/thread-self/schedstat`),
-//! which stays meaningful when other jobs share the cores.
+//! Two groups: `update/…` times wall clock with the backend's default two threads (the number to
+//! report on an idle machine); `update-1thread-cputime/…` computes on one thread
+//! (`cpu::single_threaded`) and times that thread's CPU time (Linux
+//! `/proc/thread-self/schedstat`), which stays meaningful when other jobs share the cores.
+//! The side-by-side with the JAX anchor on the same cores is `tools/bench_cpu_vs_jax.py`.
 
 use asac_gpu::backend::CpuBackend;
+use asac_gpu::backend::cpu::single_threaded;
 use asac_gpu::learner::{Learner, LearnerConfig, Replay, Variant};
 use std::time::Duration;
 
@@ -61,9 +64,11 @@ fn run_group(c: &mut Criterion, group: &str, cpu_time: bool) {
         g.bench_function(id, |bch| {
             if cpu_time {
                 bch.iter_custom(|iters| {
-                    let t0 = thread_cpu_time();
-                    l.update(r, iters as usize);
-                    thread_cpu_time() - t0
+                    single_threaded(|| {
+                        let t0 = thread_cpu_time();
+                        l.update(r, iters as usize);
+                        thread_cpu_time() - t0
+                    })
                 })
             } else {
                 bch.iter(|| l.update(r, 1))
@@ -78,7 +83,7 @@ fn update(c: &mut Criterion) {
 }
 
 fn update_cputime(c: &mut Criterion) {
-    run_group(c, "update-cputime/cpu/batch256-h256x256", true);
+    run_group(c, "update-1thread-cputime/cpu/batch256-h256x256", true);
 }
 
 criterion_group!(benches, update, update_cputime);

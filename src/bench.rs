@@ -79,7 +79,7 @@ pub fn bench_env(pool: &mut EnvPool, steps: usize) -> Result<EnvBench> {
 /// One `bench-update` measurement.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct UpdateBench {
-    /// Gradient steps per second (wall clock, recorded work completed).
+    /// Gradient steps per second (wall clock, recorded work completed; the best run).
     pub steps_per_s: f64,
     /// Host time spent recording (inside `Learner::update`) per step, in µs.
     pub host_us_per_step: f64,
@@ -92,13 +92,15 @@ pub struct UpdateBench {
 }
 
 /// Gradient steps/s of one learner configuration on random replay data (`obs_dim`, `act_dim`),
-/// after 5 untimed steps; `steps` timed steps in chunks of 50 per `update` call.
+/// after 5 untimed steps; the best of `reps` runs of `steps` timed steps, in chunks of 50 per
+/// `update` call.
 pub fn bench_update<B: crate::backend::Backend>(
     backend: B,
     cfg: crate::learner::LearnerConfig,
     obs_dim: usize,
     act_dim: usize,
     steps: usize,
+    reps: usize,
 ) -> Result<UpdateBench> {
     let mut cfg = cfg;
     cfg.replay_capacity = cfg.replay_capacity.min(100_000);
@@ -111,22 +113,32 @@ pub fn bench_update<B: crate::backend::Backend>(
     let term: Vec<bool> = (0..rows).map(|i| i % 97 == 0).collect();
     replay.push(learner.backend(), &obs, &act, &rew, &next, &term);
     learner.update(&replay, 5);
-    let _ = learner.metrics(); // warm-up done on the device too
+    let mut m = learner.metrics(); // warm-up done on the device too
     let chunk = 50;
     let d0 = learner.backend().dispatch_count();
     learner.backend().profile_reset();
-    let t = Instant::now();
-    let mut host = 0.0;
-    let mut done = 0;
-    while done < steps {
-        let k = chunk.min(steps - done);
-        let h = Instant::now();
-        learner.update(&replay, k);
-        host += h.elapsed().as_secs_f64();
-        done += k;
+    // Best of `reps` timed runs (as the JAX anchor reports its best of 3): on a shared VM the
+    // slower runs measure the neighbours.
+    let (mut best_sps, mut best_host, mut done) = (0.0f64, f64::INFINITY, 0);
+    for _ in 0..reps.max(1) {
+        let t = Instant::now();
+        let mut host = 0.0;
+        let mut rep_done = 0;
+        while rep_done < steps {
+            let k = chunk.min(steps - rep_done);
+            let h = Instant::now();
+            learner.update(&replay, k);
+            host += h.elapsed().as_secs_f64();
+            rep_done += k;
+        }
+        m = learner.metrics(); // forces completion on asynchronous backends
+        let wall = t.elapsed().as_secs_f64();
+        done += rep_done;
+        if rep_done as f64 / wall > best_sps {
+            best_sps = rep_done as f64 / wall;
+            best_host = 1e6 * host / rep_done as f64;
+        }
     }
-    let m = learner.metrics(); // forces completion on asynchronous backends
-    let wall = t.elapsed().as_secs_f64();
     anyhow::ensure!(m.q_loss.is_finite(), "bench-update: the loss became non-finite");
     let d1 = learner.backend().dispatch_count();
     let profile = learner
@@ -135,8 +147,8 @@ pub fn bench_update<B: crate::backend::Backend>(
         .map(|v| v.into_iter().map(|(k, n, t)| (k, n as f64 / done as f64, t / done as f64)).collect());
     Ok(UpdateBench {
         profile,
-        steps_per_s: done as f64 / wall,
-        host_us_per_step: 1e6 * host / done as f64,
+        steps_per_s: best_sps,
+        host_us_per_step: best_host,
         dispatches_per_step: d0.zip(d1).map(|(a, b)| (b - a) as f64 / done as f64),
     })
 }

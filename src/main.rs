@@ -241,9 +241,12 @@ enum Cmd {
         obs_dim: usize,
         #[arg(long, default_value_t = 3)]
         act_dim: usize,
-        /// Timed gradient steps per configuration.
+        /// Timed gradient steps per run.
         #[arg(long, default_value_t = 500)]
         steps: usize,
+        /// Timed runs per configuration; the best is reported (as the JAX anchor does).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
         /// wgpu: record the simple unfused dispatch chains (tiled GEMMs, tree reductions, no
         /// fused ops) instead of the fused kernels — the before/after of benches/NOTES.md.
         #[arg(long)]
@@ -424,7 +427,7 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
             }
             Ok(())
         }
-        Cmd::BenchUpdate { backend, adapter, batch_size, hidden, k, algo, obs_dim, act_dim, steps, unfused } => {
+        Cmd::BenchUpdate { backend, adapter, batch_size, hidden, k, algo, obs_dim, act_dim, steps, reps, unfused } => {
             for &kk in &k {
                 let mut cfg = match algo {
                     Algo::Asac => LearnerConfig::default(),
@@ -438,7 +441,7 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                 let wopts = WgpuOptions { fuse: !unfused, ..WgpuOptions::default() };
                 let (name, r) = with_backend!(backend, adapter.as_deref(), wopts, |b| {
                     let name = b.name();
-                    (name, asac_gpu::bench::bench_update(b, cfg, obs_dim, act_dim, steps)?)
+                    (name, asac_gpu::bench::bench_update(b, cfg, obs_dim, act_dim, steps, reps)?)
                 });
                 let disp = r.dispatches_per_step.map_or(String::new(), |d| format!(", {d:.1} dispatches/step"));
                 println!(

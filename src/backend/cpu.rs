@@ -11,6 +11,10 @@
 //! output; they are memory-bound on L2-resident data and cheap next to the GEMMs.
 
 use std::cell::RefCell;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+
+use super::partner::Partner;
 
 use super::{Act, AdamStep, Backend, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, draws};
 
@@ -82,8 +86,105 @@ fn gemm(
     assert!((m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: A out of bounds");
     assert!((k - 1) * rsb + (n - 1) * csb < b.len(), "gemm: B out of bounds");
     assert!((m - 1) * rsc + (n - 1) * csc < c.len(), "gemm: C out of bounds");
-    // SAFETY: the three asserts above bound every element the kernel touches; C does not alias
-    // A or B (distinct borrows).
+    if m >= 2 * PAR_MIN_ROWS
+        && rsc >= n * csc
+        && let Some((h, p)) = split2(m, m * n * k, PAR_MIN_WORK)
+    {
+        // The two row blocks of C are independent products with the same k-order per element
+        // (matrixmultiply blocks k by shape-independent constants), so the bits do not depend
+        // on the split or on who runs which half: `gemm_row_split_is_bitwise` checks it.
+        let (top, bottom) = c[..(m - 1) * rsc + (n - 1) * csc + 1].split_at_mut(h * rsc);
+        p.join(
+            || sgemm_raw(h, k, n, a, rsa, csa, b, rsb, csb, top, rsc, csc),
+            || sgemm_raw(m - h, k, n, &a[h * rsa..], rsa, csa, b, rsb, csb, bottom, rsc, csc),
+        );
+        return;
+    }
+    sgemm_raw(m, k, n, a, rsa, csa, b, rsb, csb, c, rsc, csc);
+}
+
+/// Products of at least this many multiply-adds split C's rows in two, one half on the
+/// partner thread.
+const PAR_MIN_WORK: usize = 1 << 19;
+/// Elementwise and row-wise passes over at least this many elements split the same way.
+const PAR_MIN_ELEMS: usize = 1 << 14;
+/// The smallest row block of a split product (smaller blocks lose more to packing than they
+/// gain).
+const PAR_MIN_ROWS: usize = 64;
+
+/// Threads the CPU backend computes with: 2 where the machine has at least two cores, unless
+/// `ASAC_CPU_THREADS=1`. Results are bitwise the same either way.
+pub fn cpu_threads() -> usize {
+    static T: OnceLock<usize> = OnceLock::new();
+    *T.get_or_init(|| {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let asked = std::env::var("ASAC_CPU_THREADS").ok().and_then(|v| v.parse::<usize>().ok());
+        asked.unwrap_or(cores).clamp(1, 2).min(cores.max(1))
+    })
+}
+
+/// Where to split `rows` in two (a multiple of 8) and the partner to run the second half, when
+/// `work ≥ min_work` and the partner is free; `None`: run it whole here.
+fn split2(rows: usize, work: usize, min_work: usize) -> Option<(usize, MutexGuard<'static, Partner>)> {
+    if work < min_work || rows < 16 {
+        return None;
+    }
+    Some(((rows / 2).next_multiple_of(8), partner()?))
+}
+
+/// The process's partner thread (`None` with one thread).
+fn partner_slot() -> Option<&'static Mutex<Partner>> {
+    static P: OnceLock<Option<Mutex<Partner>>> = OnceLock::new();
+    P.get_or_init(|| if cpu_threads() >= 2 { Partner::spawn().map(Mutex::new) } else { None }).as_ref()
+}
+
+/// Two-way splits run so far in this process (tests and benchmarks read it).
+static SPLITS: AtomicU64 = AtomicU64::new(0);
+
+/// The partner, if it computes with two threads and no other thread is using the partner right
+/// now (then the caller computes alone: same bits).
+fn partner() -> Option<MutexGuard<'static, Partner>> {
+    let g = partner_slot()?.try_lock().ok()?;
+    SPLITS.fetch_add(1, Ordering::Relaxed);
+    Some(g)
+}
+
+/// Runs `f` with the partner reserved, so that every CPU-backend op in `f` computes on this
+/// thread alone (tests: the bits must not change).
+#[doc(hidden)]
+pub fn single_threaded<R>(f: impl FnOnce() -> R) -> R {
+    let _held = partner_slot().map(|m| m.lock().unwrap_or_else(|e| e.into_inner()));
+    f()
+}
+
+/// Two-way splits run so far in this process.
+#[doc(hidden)]
+pub fn split_count() -> u64 {
+    SPLITS.load(Ordering::Relaxed)
+}
+
+/// `matrixmultiply::sgemm` on bounds-checked slices (the caller asserted the bounds).
+#[allow(clippy::too_many_arguments)]
+fn sgemm_raw(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    rsa: usize,
+    csa: usize,
+    b: &[f32],
+    rsb: usize,
+    csb: usize,
+    c: &mut [f32],
+    rsc: usize,
+    csc: usize,
+) {
+    debug_assert!((m - 1) * rsa + (k - 1) * csa < a.len());
+    debug_assert!((k - 1) * rsb + (n - 1) * csb < b.len());
+    debug_assert!((m - 1) * rsc + (n - 1) * csc < c.len());
+    // SAFETY: `gemm` asserted that A, B and C bound every element the kernel touches (the row
+    // blocks it passes here are sub-slices with the same strides; the debug checks above restate
+    // it); C does not alias A or B (distinct borrows).
     unsafe {
         matrixmultiply::sgemm(
             m,
@@ -197,11 +298,11 @@ multiversion! {
 }
 
 multiversion! {
-    /// `gb[o] = Σ_r dy[r, o]`, rows in order.
-    fn bias_grad(gb: &mut [f32], dy: &[f32], no: usize) {
+    /// `gb[j] = Σ_r dy[r, o0 + j]` for the columns `o0 .. o0 + gb.len()`, rows in order.
+    fn bias_grad(gb: &mut [f32], dy: &[f32], no: usize, o0: usize) {
         gb.fill(0.0);
         for dyr in dy.chunks_exact(no) {
-            for (b, g) in gb.iter_mut().zip(dyr) {
+            for (b, g) in gb.iter_mut().zip(&dyr[o0..]) {
                 *b += g;
             }
         }
@@ -277,12 +378,23 @@ fn linear_fwd(layer: Layer, p: &[f32], x: &[f32], rows: usize, act: Act, y: &mut
     let x = &x[..rows * ni];
     let y = &mut y[..rows * no];
     if no <= THIN {
-        thin_forward(x, w, y, ni, no);
+        if let Some((h, p)) = split2(rows, rows * ni * no, PAR_MIN_ELEMS) {
+            let ((x0, x1), (y0, y1)) = (x.split_at(h * ni), y.split_at_mut(h * no));
+            p.join(|| thin_forward(x0, w, y0, ni, no), || thin_forward(x1, w, y1, ni, no));
+        } else {
+            thin_forward(x, w, y, ni, no);
+        }
     } else {
         // Y[rows×out] = X[rows×in] · Wᵀ, Wᵀ[i, o] = W[o·in + i].
         gemm(rows, ni, no, x, ni, 1, w, 1, ni, y, no, 1);
     }
-    bias_act(y, bias, no, act == Act::Relu);
+    let relu = act == Act::Relu;
+    if let Some((h, p)) = split2(rows, rows * no, PAR_MIN_ELEMS) {
+        let (y0, y1) = y.split_at_mut(h * no);
+        p.join(|| bias_act(y0, bias, no, relu), || bias_act(y1, bias, no, relu));
+    } else {
+        bias_act(y, bias, no, relu);
+    }
 }
 
 /// A full MLP forward into `out` (`rows × net.out_dim()`), hidden activations in `scratch`
@@ -452,7 +564,12 @@ impl Backend for CpuBackend {
         let dy = &dy.0[..rows * no];
         let dx = &mut dx.0[..rows * ni];
         if no <= THIN {
-            thin_backward_data(dy, w, dx, ni, no);
+            if let Some((h, p)) = split2(rows, rows * ni * no, PAR_MIN_ELEMS) {
+                let ((dy0, dy1), (dx0, dx1)) = (dy.split_at(h * no), dx.split_at_mut(h * ni));
+                p.join(|| thin_backward_data(dy0, w, dx0, ni, no), || thin_backward_data(dy1, w, dx1, ni, no));
+            } else {
+                thin_backward_data(dy, w, dx, ni, no);
+            }
         } else {
             // dX[rows×in] = dY[rows×out] · W[out×in]. Rows of dY that are all zero give exactly
             // +0.0 rows of dX (the GEMM accumulates from +0), so when at least a quarter of the
@@ -481,7 +598,13 @@ impl Backend for CpuBackend {
             }
         }
         if let Some(x) = relu_input {
-            relu_mask(dx, &x.0[..rows * ni]);
+            let x = &x.0[..rows * ni];
+            if let Some((h, p)) = split2(rows, rows * ni, PAR_MIN_ELEMS) {
+                let ((dx0, dx1), (x0, x1)) = (dx.split_at_mut(h * ni), x.split_at(h * ni));
+                p.join(|| relu_mask(dx0, x0), || relu_mask(dx1, x1));
+            } else {
+                relu_mask(dx, x);
+            }
         }
     }
 
@@ -496,7 +619,13 @@ impl Backend for CpuBackend {
             // dW[out×in] = dYᵀ · X: A = dYᵀ (A[o, r] = dy[r·out + o]).
             gemm(no, rows, ni, dy, 1, no, x, ni, 1, gw, ni, 1);
         }
-        bias_grad(gb, dy, no);
+        // Split by columns: each column still sums its rows in order.
+        if let Some((h, p)) = split2(no, rows * no, PAR_MIN_ELEMS) {
+            let (gb0, gb1) = gb.split_at_mut(h);
+            p.join(|| bias_grad(gb0, dy, no, 0), || bias_grad(gb1, dy, no, h));
+        } else {
+            bias_grad(gb, dy, no, 0);
+        }
     }
 
     fn tanh_gaussian_sample(
@@ -701,12 +830,54 @@ impl Backend for CpuBackend {
     fn adam(&self, p: &mut CpuBuf, g: &CpuBuf, m: &mut CpuBuf, v: &mut CpuBuf, h: AdamStep) {
         let n = p.0.len();
         assert!(g.0.len() >= n && m.0.len() >= n && v.0.len() >= n, "adam: buffer lengths");
-        adam_loop(&mut p.0, &g.0[..n], &mut m.0[..n], &mut v.0[..n], h);
+        let (g, m, v) = (&g.0[..n], &mut m.0[..n], &mut v.0[..n]);
+        if let Some((s, partner)) = split2(n, n, PAR_MIN_ELEMS) {
+            let ((p0, p1), (g0, g1)) = (p.0.split_at_mut(s), g.split_at(s));
+            let ((m0, m1), (v0, v1)) = (m.split_at_mut(s), v.split_at_mut(s));
+            partner.join(|| adam_loop(p0, g0, m0, v0, h), || adam_loop(p1, g1, m1, v1, h));
+        } else {
+            adam_loop(&mut p.0, g, m, v, h);
+        }
     }
 
     fn polyak(&self, target: &mut CpuBuf, online: &CpuBuf, tau: f32) {
         assert!(online.0.len() >= target.0.len(), "polyak: buffer lengths");
         let n = target.0.len();
-        polyak_loop(&mut target.0, &online.0[..n], tau);
+        let o = &online.0[..n];
+        if let Some((s, p)) = split2(n, n, PAR_MIN_ELEMS) {
+            let ((t0, t1), (o0, o1)) = (target.0.split_at_mut(s), o.split_at(s));
+            p.join(|| polyak_loop(t0, o0, tau), || polyak_loop(t1, o1, tau));
+        } else {
+            polyak_loop(&mut target.0, o, tau);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The premise of the two-way split: two row blocks of a product are bitwise the rows of
+    /// the whole product, for every operand layout the backend uses and for uneven shapes.
+    #[test]
+    fn gemm_row_split_is_bitwise() {
+        let mut rng = crate::rng::Philox::new(3, 0);
+        for &(m, k, n) in &[(256, 256, 256), (256, 11, 256), (136, 300, 77), (256, 1000, 6), (64, 256, 256)] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.uniform_f32() - 0.5).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.uniform_f32() - 0.5).collect();
+            // (rsa, csa, rsb, csb): forward (B = Wᵀ), data gradient, weight gradient (A = dYᵀ).
+            for (rsa, csa, rsb, csb) in [(k, 1, 1, k), (k, 1, n, 1), (1, m, n, 1)] {
+                let mut whole = vec![0.0; m * n];
+                sgemm_raw(m, k, n, &a, rsa, csa, &b, rsb, csb, &mut whole, n, 1);
+                for h in [8, 64, m / 2].into_iter().filter(|&h| h < m) {
+                    let mut split = vec![0.0; m * n];
+                    let (top, bottom) = split.split_at_mut(h * n);
+                    sgemm_raw(h, k, n, &a, rsa, csa, &b, rsb, csb, top, n, 1);
+                    sgemm_raw(m - h, k, n, &a[h * rsa..], rsa, csa, &b, rsb, csb, bottom, n, 1);
+                    let same = whole.iter().zip(&split).all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(same, "m{m} k{k} n{n} layout ({rsa},{csa},{rsb},{csb}) split at {h}");
+                }
+            }
+        }
     }
 }

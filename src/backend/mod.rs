@@ -57,6 +57,7 @@
 //! backend calls those functions and a WGSL shader must reproduce them).
 
 pub mod cpu;
+pub mod partner;
 #[doc(hidden)]
 pub mod testsuite;
 pub mod wgpu;
