@@ -1,43 +1,39 @@
 #!/bin/bash
-# The H100 measurement of benches/NOTES.md, ready to run (not run yet: no machine came).
-# Correctness of the fused kernels on the device (the GPU test binaries), then the old binary
-# (HEAD before issue 4) vs the new one, fused vs --unfused, the tuning knobs, a per-kernel
-# profile, a batch/K sweep, SAC-v2, and the JAX anchor.
+# The GPU measurement of benches/NOTES.md and the README (run 2026-12-13 on an H100 80GB HBM3,
+# device tool, ~2 minutes): GPU tests with the parity messages, the wgpu update throughput of
+# this build against a previous one (asac-gpu-base) and the batch/K sweep, a per-kernel profile,
+# end-to-end Hopper-v5 with 64 envs, then the jitted-JAX anchor in the same call.
 #
-# Prepare here (repo root):
-#   the old binary: .device/h100/asac-gpu-base (release build of commit e72b6b2, before issue 4);
-#   cargo build --release --bin asac-gpu && strip -o .device/h100/asac-gpu target/release/asac-gpu
+# Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
+#   cargo build --release && strip -o .device/h100/asac-gpu target/release/asac-gpu
+#   (the build to compare against, stripped, as .device/h100/asac-gpu-base)
 #   cargo test --release --no-run --test gpu_backend --test learner_gpu --test gpu_dense --test gpu_backend_parity
 #   for t in gpu_backend learner_gpu gpu_dense gpu_backend_parity; do
 #     strip -o .device/h100/$t "$(ls -t target/release/deps/$t-* | grep -v '\.d$' | head -1)"; done
-#   cp benches/h100_measure.sh .device/h100/run.sh
-# Run (device tool): command `bash .device/h100/run.sh`, kind nvidia-h100-x1, carry
-#   [".gl", ".device/h100", ".device/anchors", ".deps/mujoco/lib", ".deps/assets"]; ~5 minutes.
+#   mkdir -p .device/anchors && cp ../shared/anchors/gpu/jax_sac.py .device/anchors/
+#   cp benches/h100_measure.sh .device/c.sh
+# Run (device tool): command `bash .device/c.sh`, carry
+#   [".gl", ".device/h100", ".device/anchors", ".device/c.sh", ".deps/mujoco/lib", ".deps/assets"].
 for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig
 export VK_DRIVER_FILES=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
 export LD_LIBRARY_PATH=$PWD/.deps/mujoco/lib:${LD_LIBRARY_PATH:-}
-export XDG_RUNTIME_DIR=/tmp
+export XDG_RUNTIME_DIR=/tmp ASAC_DEPS_DIR=$PWD/.deps
 D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base
-nvidia-smi -L; $N info 2>&1 | grep -v XDG
+{ nvidia-smi -L; $N info 2>&1 | grep -v XDG; } > $OUT/info.txt
+export ASAC_REQUIRE_GPU=1
+{ for t in gpu_dense gpu_backend learner_gpu; do echo "== $t"; timeout 60 $D/$t -q 2>&1 | grep -E "test result|FAILED|panicked"; done
+  echo "== gpu_backend_parity"; timeout 60 $D/gpu_backend_parity --nocapture --test-threads 1 2>&1 | grep -v -i "warn\|XDG" | tail -70; } > $OUT/tests.txt 2>&1
+unset ASAC_REQUIRE_GPU
+bu() { timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 {
-for t in gpu_dense gpu_backend gpu_backend_parity learner_gpu; do
-  echo "== $t"; timeout 100 $D/$t -q 2>&1 | grep -E "test result|FAILED|panicked|SKIP|gpu tests on" | head -8
-done
-} 2>&1 | tee $OUT/tests.txt
-bu() { timeout 60 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
-{
-bu $B bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 1,10
-bu $N bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 1,10 --unfused
-bu $N bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 1,10,20
-for t in 64 32 16; do echo "ASAC_DENSE_TILE=$t"; ASAC_DENSE_TILE=$t bu $N bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 10; done
-for r in 8 16 32; do echo "ASAC_MLP_ROWS=$r"; ASAC_MLP_ROWS=$r bu $N bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 10; done
-echo "ASAC_FUSED_MLP=0"; ASAC_FUSED_MLP=0 bu $N bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 10
-echo "PROFILE"; ASAC_PROFILE=1 bu $N bench-update --backend wgpu --hidden 256,256 --steps 100 --batch-size 256 --k 10
-for bs in 1024 4096; do
-  bu $B bench-update --backend wgpu --hidden 256,256 --steps 200 --batch-size $bs --k 10
-  bu $N bench-update --backend wgpu --hidden 256,256 --steps 200 --batch-size $bs --k 1,10,20
-done
-bu $N bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 10 --algo sac-v2
-bu $B bench-update --backend wgpu --hidden 256,256 --steps 300 --batch-size 256 --k 10 --algo sac-v2
-} 2>&1 | tee $OUT/wgpu.txt
-timeout 170 python3 .device/anchors/jax_sac.py 11 2>&1 | grep -v "^W\|^I" | tee $OUT/jax.txt
+bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,5,10,20
+bu $B bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,10
+bu $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
+bu $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
+bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 10 --algo sac-v2
+echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -28
+} > $OUT/wgpu.txt 2>&1
+timeout 80 $N train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64 2>&1 | grep -v -i warn | tail -4 > $OUT/train_h64.txt
+cp /tmp/h64/perf.csv $OUT/train_h64_perf.csv
+timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax.txt
+cat $OUT/*.txt | tail -150

@@ -206,8 +206,39 @@ fn finish(mm: u32, nn: u32, dot: f32) {
 }
 
 fn naive_dot(mm: u32, nn: u32) -> f32 {
+    // Eight loads issued before the eight dependent adds (one accumulator, k in index order): the
+    // loads' latency overlaps instead of serialising the chain (a k loop that a driver does not
+    // unroll otherwise waits one memory latency per k).
     var acc = 0.0;
-    for (var kk = 0u; kk < p.k; kk = kk + 1u) {
+    var kk = 0u;
+    for (; kk + 8u <= p.k; kk = kk + 8u) {
+        let ai = p.a_off + mm * p.a_sm + kk * p.a_sk;
+        let a0 = ld_a(ai);
+        let a1 = ld_a(ai + p.a_sk);
+        let a2 = ld_a(ai + 2u * p.a_sk);
+        let a3 = ld_a(ai + 3u * p.a_sk);
+        let a4 = ld_a(ai + 4u * p.a_sk);
+        let a5 = ld_a(ai + 5u * p.a_sk);
+        let a6 = ld_a(ai + 6u * p.a_sk);
+        let a7 = ld_a(ai + 7u * p.a_sk);
+        let b0 = load_b(nn, kk);
+        let b1 = load_b(nn, kk + 1u);
+        let b2 = load_b(nn, kk + 2u);
+        let b3 = load_b(nn, kk + 3u);
+        let b4 = load_b(nn, kk + 4u);
+        let b5 = load_b(nn, kk + 5u);
+        let b6 = load_b(nn, kk + 6u);
+        let b7 = load_b(nn, kk + 7u);
+        acc = acc + a0 * b0;
+        acc = acc + a1 * b1;
+        acc = acc + a2 * b2;
+        acc = acc + a3 * b3;
+        acc = acc + a4 * b4;
+        acc = acc + a5 * b5;
+        acc = acc + a6 * b6;
+        acc = acc + a7 * b7;
+    }
+    for (; kk < p.k; kk = kk + 1u) {
         acc = acc + ld_a(p.a_off + mm * p.a_sm + kk * p.a_sk) * load_b(nn, kk);
     }
     return acc;
@@ -243,6 +274,32 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
 var<workgroup> a_tile: array<f32, BK * BM>; // [kk][mm]
 var<workgroup> b_tile: array<f32, BK * BN>; // [kk][nn]
 
+// The register tile lives in named vec4 accumulators, row i of the invocation in acc_i (lane j =
+// column j), never in an indexed array: with a dynamically indexed array a driver that does not
+// unroll the loops keeps the tile in local memory (measured: ~0.1 TFLOP/s on an H200). TM ≤ 8 and
+// TN ≤ 4 (Tiling::check); the `TM > i` / `TN > j` tests are constants.
+
+// B(kk, tx + j·TX) for the invocation's TN columns (lanes ≥ TN are 0 and never stored).
+fn b_vec(kk: u32, tx: u32) -> vec4<f32> {
+    let base = kk * BN + tx;
+    var v = vec4<f32>(b_tile[base], 0.0, 0.0, 0.0);
+    if (TN > 1u) { v.y = b_tile[base + TX]; }
+    if (TN > 2u) { v.z = b_tile[base + 2u * TX]; }
+    if (TN > 3u) { v.w = b_tile[base + 3u * TX]; }
+    return v;
+}
+
+// Row ty + i·TY of the tile: the epilogue for its TN columns.
+fn finish_row(m0: u32, n0: u32, ty: u32, tx: u32, i: u32, v: vec4<f32>) {
+    let gm = m0 + ty + i * TY;
+    for (var j = 0u; j < TN; j = j + 1u) {
+        let gn = n0 + tx + j * TX;
+        if (gm < p.m && gn < p.n) {
+            finish(gm, gn, v[j]);
+        }
+    }
+}
+
 @compute @workgroup_size(TX, TY)
 fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_id) lid3: vec3<u32>,
@@ -257,12 +314,14 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     }
     let tx = lid3.x;
     let ty = lid3.y;
-    var acc: array<f32, TM * TN>;
-    for (var i = 0u; i < TM * TN; i = i + 1u) {
-        acc[i] = 0.0;
-    }
-    var a_reg: array<f32, TM>;
-    var b_reg: array<f32, TN>;
+    var acc0 = vec4<f32>(0.0);
+    var acc1 = vec4<f32>(0.0);
+    var acc2 = vec4<f32>(0.0);
+    var acc3 = vec4<f32>(0.0);
+    var acc4 = vec4<f32>(0.0);
+    var acc5 = vec4<f32>(0.0);
+    var acc6 = vec4<f32>(0.0);
+    var acc7 = vec4<f32>(0.0);
     let num_k_tiles = (k_of(wid.x) + BK - 1u) / BK;
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
         let k0 = t * BK;
@@ -293,27 +352,26 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         }
         workgroupBarrier();
         for (var kk = 0u; kk < BK; kk = kk + 1u) {
-            for (var i = 0u; i < TM; i = i + 1u) {
-                a_reg[i] = a_tile[kk * BM + ty + i * TY];
-            }
-            for (var j = 0u; j < TN; j = j + 1u) {
-                b_reg[j] = b_tile[kk * BN + tx + j * TX];
-            }
-            for (var i = 0u; i < TM; i = i + 1u) {
-                for (var j = 0u; j < TN; j = j + 1u) {
-                    acc[i * TN + j] = acc[i * TN + j] + a_reg[i] * b_reg[j];
-                }
-            }
+            // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.
+            let bv = b_vec(kk, tx);
+            let ab = kk * BM + ty;
+            acc0 = acc0 + a_tile[ab] * bv;
+            if (TM > 1u) { acc1 = acc1 + a_tile[ab + TY] * bv; }
+            if (TM > 2u) { acc2 = acc2 + a_tile[ab + 2u * TY] * bv; }
+            if (TM > 3u) { acc3 = acc3 + a_tile[ab + 3u * TY] * bv; }
+            if (TM > 4u) { acc4 = acc4 + a_tile[ab + 4u * TY] * bv; }
+            if (TM > 5u) { acc5 = acc5 + a_tile[ab + 5u * TY] * bv; }
+            if (TM > 6u) { acc6 = acc6 + a_tile[ab + 6u * TY] * bv; }
+            if (TM > 7u) { acc7 = acc7 + a_tile[ab + 7u * TY] * bv; }
         }
         workgroupBarrier();
     }
-    for (var i = 0u; i < TM; i = i + 1u) {
-        let gm = m0 + ty + i * TY;
-        for (var j = 0u; j < TN; j = j + 1u) {
-            let gn = n0 + tx + j * TX;
-            if (gm < p.m && gn < p.n) {
-                finish(gm, gn, acc[i * TN + j]);
-            }
-        }
-    }
+    finish_row(m0, n0, ty, tx, 0u, acc0);
+    if (TM > 1u) { finish_row(m0, n0, ty, tx, 1u, acc1); }
+    if (TM > 2u) { finish_row(m0, n0, ty, tx, 2u, acc2); }
+    if (TM > 3u) { finish_row(m0, n0, ty, tx, 3u, acc3); }
+    if (TM > 4u) { finish_row(m0, n0, ty, tx, 4u, acc4); }
+    if (TM > 5u) { finish_row(m0, n0, ty, tx, 5u, acc5); }
+    if (TM > 6u) { finish_row(m0, n0, ty, tx, 6u, acc6); }
+    if (TM > 7u) { finish_row(m0, n0, ty, tx, 7u, acc7); }
 }

@@ -112,6 +112,35 @@ fn emit(s: u32, l: u32, row: u32, j: u32, width: u32, v: f32) {
     }
 }
 
+// Layer input (row rg + 4i, column k0 + kk) of the tile: the staged network input on layer 0,
+// else the previous layer's activations.
+fn in_at(l: u32, kk: u32, k0: u32, i: u32, rg: u32) -> f32 {
+    if (l == 0u) {
+        return xs[kk * R + rg + 4u * i];
+    }
+    return hs[(rg + 4u * i) * HMAX + k0 + kk];
+}
+
+// Row rg + 4i of a layer's output tile: bias, ReLU on hidden layers, into hs and out.
+fn finish_row(s: u32, l: u32, r0: u32, rg: u32, cg: u32, i: u32, nout: u32, boff: u32, last: bool,
+              acc: vec4<f32>) {
+    let r = rg + 4u * i;
+    let sel = sel_of(s);
+    for (var j = 0u; j < TC; j = j + 1u) {
+        let o = cg + 64u * j;
+        if (o < nout) {
+            var v = acc[j] + load_p(sel, boff + o);
+            if (!last) {
+                v = max(v, 0.0);
+                hs[r * HMAX + o] = v;
+            }
+            if (r0 + r < u.rows) {
+                emit(s, l, r0 + r, o, nout, v);
+            }
+        }
+    }
+}
+
 @compute @workgroup_size(NT)
 fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
@@ -159,12 +188,16 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                 }
             }
         } else {
-            var acc: array<f32, TR * TC>;
-            for (var i = 0u; i < TR * TC; i = i + 1u) {
-                acc[i] = 0.0;
-            }
-            var av: array<f32, TR>;
-            var wv: array<f32, TC>;
+            // The register tile in named vec4 accumulators (row rg + 4i in acc_i, lane j = column
+            // cg + 64j), never an indexed array (see dense.wgsl); TR ≤ 8, TC ≤ 4 (mlp_plan).
+            var acc0 = vec4<f32>(0.0);
+            var acc1 = vec4<f32>(0.0);
+            var acc2 = vec4<f32>(0.0);
+            var acc3 = vec4<f32>(0.0);
+            var acc4 = vec4<f32>(0.0);
+            var acc5 = vec4<f32>(0.0);
+            var acc6 = vec4<f32>(0.0);
+            var acc7 = vec4<f32>(0.0);
             for (var k0 = 0u; k0 < kin; k0 = k0 + BK) {
                 // Stage W[o, k0 + kk] (k-contiguous reads) and, on layer 0, the input tile.
                 for (var e = lid; e < HMAX * BK; e = e + NT) {
@@ -190,44 +223,32 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                 workgroupBarrier();
                 let kmax = min(BK, kin - k0);
                 for (var kk = 0u; kk < kmax; kk = kk + 1u) {
-                    if (l == 0u) {
-                        for (var i = 0u; i < TR; i = i + 1u) {
-                            av[i] = xs[kk * R + rg + 4u * i];
-                        }
-                    } else {
-                        for (var i = 0u; i < TR; i = i + 1u) {
-                            av[i] = hs[(rg + 4u * i) * HMAX + k0 + kk];
-                        }
-                    }
-                    for (var j = 0u; j < TC; j = j + 1u) {
-                        wv[j] = ws[kk * HMAX + cg + 64u * j];
-                    }
-                    for (var i = 0u; i < TR; i = i + 1u) {
-                        for (var j = 0u; j < TC; j = j + 1u) {
-                            acc[i * TC + j] = acc[i * TC + j] + av[i] * wv[j];
-                        }
-                    }
+                    let wb = kk * HMAX + cg;
+                    var wv = vec4<f32>(ws[wb], 0.0, 0.0, 0.0);
+                    if (TC > 1u) { wv.y = ws[wb + 64u]; }
+                    if (TC > 2u) { wv.z = ws[wb + 128u]; }
+                    if (TC > 3u) { wv.w = ws[wb + 192u]; }
+                    acc0 = acc0 + in_at(l, kk, k0, 0u, rg) * wv;
+                    if (TR > 1u) { acc1 = acc1 + in_at(l, kk, k0, 1u, rg) * wv; }
+                    if (TR > 2u) { acc2 = acc2 + in_at(l, kk, k0, 2u, rg) * wv; }
+                    if (TR > 3u) { acc3 = acc3 + in_at(l, kk, k0, 3u, rg) * wv; }
+                    if (TR > 4u) { acc4 = acc4 + in_at(l, kk, k0, 4u, rg) * wv; }
+                    if (TR > 5u) { acc5 = acc5 + in_at(l, kk, k0, 5u, rg) * wv; }
+                    if (TR > 6u) { acc6 = acc6 + in_at(l, kk, k0, 6u, rg) * wv; }
+                    if (TR > 7u) { acc7 = acc7 + in_at(l, kk, k0, 7u, rg) * wv; }
                 }
                 workgroupBarrier();
             }
             // Epilogue: bias after the sum, ReLU on hidden layers; then the outputs become the
             // next layer's input tile (every read of hs is behind the barrier above).
-            for (var i = 0u; i < TR; i = i + 1u) {
-                let r = rg + 4u * i;
-                for (var j = 0u; j < TC; j = j + 1u) {
-                    let o = cg + 64u * j;
-                    if (o < nout) {
-                        var v = acc[i * TC + j] + load_p(sel, boff + o);
-                        if (!last) {
-                            v = max(v, 0.0);
-                            hs[r * HMAX + o] = v;
-                        }
-                        if (r0 + r < u.rows) {
-                            emit(s, l, r0 + r, o, nout, v);
-                        }
-                    }
-                }
-            }
+            finish_row(s, l, r0, rg, cg, 0u, nout, boff, last, acc0);
+            if (TR > 1u) { finish_row(s, l, r0, rg, cg, 1u, nout, boff, last, acc1); }
+            if (TR > 2u) { finish_row(s, l, r0, rg, cg, 2u, nout, boff, last, acc2); }
+            if (TR > 3u) { finish_row(s, l, r0, rg, cg, 3u, nout, boff, last, acc3); }
+            if (TR > 4u) { finish_row(s, l, r0, rg, cg, 4u, nout, boff, last, acc4); }
+            if (TR > 5u) { finish_row(s, l, r0, rg, cg, 5u, nout, boff, last, acc5); }
+            if (TR > 6u) { finish_row(s, l, r0, rg, cg, 6u, nout, boff, last, acc6); }
+            if (TR > 7u) { finish_row(s, l, r0, rg, cg, 7u, nout, boff, last, acc7); }
             workgroupBarrier();
         }
         off = boff + nout;

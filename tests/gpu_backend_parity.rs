@@ -177,9 +177,11 @@ fn short_training_chain_matches_cpu() {
             );
             let tol = match i {
                 1..=3 => 0.1 * lr * steps as f32,
-                // Later steps see the parameters' rounding-level drift through the whole network.
                 _ if steps == 1 => 1e-5 * scale.max(1e-2),
-                _ => 1e-3 * scale.max(1e-2),
+                // Later steps see the parameters' drift (up to 0.1·lr per step, above) through the
+                // whole network: on an H100 the Q gradient of the parameter that had drifted most
+                // (0.055·lr) differed by 1.4e-3 of the largest gradient after 5 steps.
+                _ => 5e-3 * scale.max(1e-2),
             };
             assert!(ea <= tol, "{name} after {steps} steps: {ea} > {tol}");
         }
@@ -204,18 +206,28 @@ fn simple_kernels_agree_with_fused() {
     }
 }
 
+/// The sequential reductions sum in the CPU's order, so they are bitwise the CPU's wherever the
+/// driver evaluates `a·b + c` as two rounded operations (lavapipe does); a hardware driver may
+/// contract it into one fused multiply-add (WGSL allows it: on an H100 the half-MSE of 256
+/// elements differed in the last bit), so there the bound is a few ulp.
 #[test]
 fn sequential_reductions_are_bitwise_cpu() {
     let Some(g) = gpu(WgpuOptions::simple()) else {
         return;
     };
+    let software = g.name().contains("Cpu");
     let c = CpuBackend::new();
     let mut rng = TestRng::new(3);
     for n in [1usize, 17, 256, 1000] {
         let x = rng.vec(n, -3.0, 3.0);
         let t = rng.vec(n, -3.0, 3.0);
         let (mg, mc) = (mean_mse(&g, &x, &t), mean_mse(&c, &x, &t));
-        assert_eq!(mg, mc, "n {n}: mean / half-MSE with sequential reduction must be bitwise the CPU's");
+        if software {
+            assert_eq!(mg, mc, "n {n}: mean / half-MSE with sequential reduction must be bitwise the CPU's");
+        } else {
+            let e = max_rel(&mg, &mc, 1e-6);
+            assert!(e <= 4.0 * f32::EPSILON, "n {n}: mean / half-MSE differ from the CPU's by {e:e} relative");
+        }
     }
 }
 

@@ -26,7 +26,8 @@ impl Activation {
 }
 
 /// Tile shape of the tiled kernel: a `bm × bn` output tile per workgroup, `bk`-deep staged tiles,
-/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup).
+/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup;
+/// `tm ≤ 8`, `tn ≤ 4`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Tiling {
     pub bm: u32,
@@ -49,8 +50,11 @@ impl Tiling {
 
     fn check(&self, limits: &wgpu::Limits) -> Result<()> {
         let t = self;
+        // The kernel keeps the register tile in eight vec4 accumulators (shaders/dense.wgsl).
         let ok = t.tm > 0
             && t.tn > 0
+            && t.tm <= 8
+            && t.tn <= 4
             && t.bk > 0
             && t.bm.is_multiple_of(t.tm)
             && t.bn.is_multiple_of(t.tn)

@@ -177,11 +177,13 @@ pub struct WgpuBackend {
     dummies: RefCell<Vec<GpuBuf>>,
 }
 
-/// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256 and 256 invocations).
-const AUTO_TILES: [Tiling; 3] = [
+/// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256, 256 and 128
+/// invocations; every invocation a full vec4 of columns).
+const AUTO_TILES: [Tiling; 4] = [
     Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
-    Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
+    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4 },
+    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4 },
+    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
 ];
 /// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
 const AUTO_TARGET_WG: u32 = 128;
@@ -919,6 +921,9 @@ impl WgpuBackend {
             widest = widest.max(net.out_dim());
         }
         let hmax = u32_of(widest.next_multiple_of(64), "hmax");
+        if hmax > 256 {
+            return None; // the kernel's register tile holds 4 column groups of 64 (TC ≤ 4)
+        }
         let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * hmax + bk * r) <= l.max_compute_workgroup_storage_size;
         let bk = 8;
         let maxd = l.max_compute_workgroups_per_dimension as usize;
