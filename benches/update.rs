@@ -9,7 +9,7 @@
 //! report on an idle machine); `update-1thread-cputime/…` computes on one thread
 //! (`cpu::single_threaded`) and times that thread's CPU time (Linux
 //! `/proc/thread-self/schedstat`), which stays meaningful when other jobs share the cores.
-//! The side-by-side with the JAX anchor on the same cores is `tools/bench_cpu_vs_jax.py`.
+//! The side-by-side with the JAX anchor on the same cores is `tools/bench_cpu_vs_anchors.py`.
 
 use asac_gpu::backend::CpuBackend;
 use asac_gpu::backend::cpu::single_threaded;

@@ -415,6 +415,30 @@ fn mlp_fwd(net: &MlpLayout, p: &[f32], x: &[f32], rows: usize, out: &mut [f32], 
     linear_fwd(net.layer(nl - 1), p, cur, rows, net.act(nl - 1), out);
 }
 
+/// MLP forwards of several parameter sets on one input: set `s` into `outs[s·rows·out ..]`.
+/// Two halves of the list run on the two threads (each set's forward whole on one thread, so
+/// its weights are packed once); bitwise the same as calling [`mlp_fwd`] per set.
+fn mlp_fwd_sets(net: &MlpLayout, sets: &[&[f32]], x: &[f32], rows: usize, outs: &mut [f32], scratch: &mut [f32]) {
+    let (w, no) = (2 * rows * net.max_width(), rows * net.out_dim());
+    let run = |sets: &[&[f32]], outs: &mut [f32], scr: &mut [f32]| {
+        for (p, o) in sets.iter().zip(outs.chunks_exact_mut(no)) {
+            mlp_fwd(net, p, x, rows, o, scr);
+        }
+    };
+    let (scr0, scr1) = scratch[..2 * w].split_at_mut(w);
+    if sets.len() >= 2
+        && rows * net.n_params() >= PAR_MIN_WORK
+        && let Some(p) = partner()
+    {
+        let h = sets.len() / 2;
+        let (s0, s1) = sets.split_at(h);
+        let (o0, o1) = outs[..sets.len() * no].split_at_mut(h * no);
+        p.join(|| run(s0, o0, scr0), || run(s1, o1, scr1));
+    } else {
+        run(sets, outs, scr0);
+    }
+}
+
 /// The `np` parameters of a set stored at `off` in `p`.
 fn param_set(p: &CpuBuf, off: usize, np: usize) -> &[f32] {
     &p.0[off..off + np]
@@ -457,6 +481,11 @@ impl Backend for CpuBackend {
         src.0.clone()
     }
     fn flush(&self) {}
+
+    fn compute_scope<R>(f: impl FnOnce() -> R) -> R {
+        let _mode = super::float_mode::Flush::on();
+        f()
+    }
 
     fn copy(&self, src: &CpuBuf, dst: &mut CpuBuf) {
         dst.0[..src.0.len()].copy_from_slice(&src.0);
@@ -763,20 +792,19 @@ impl Backend for CpuBackend {
         assert!(!sets.is_empty(), "averaged_value_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a value network has one output");
         let np = net.n_params();
-        let w = rows * net.max_width();
-        self.with_scratch(3 * w + rows, |scr| {
-            let (hid, rest) = scr.split_at_mut(2 * w);
-            let (v, acc) = rest.split_at_mut(w);
-            let (v, acc) = (&mut v[..rows], &mut acc[..rows]);
+        let (k, w) = (sets.len(), rows * net.max_width());
+        self.with_scratch(4 * w + k * rows, |scr| {
+            let (hid, v) = scr.split_at_mut(4 * w);
+            let params: Vec<&[f32]> = sets.iter().map(|p| param_set(p.0, p.1, np)).collect();
+            mlp_fwd_sets(net, &params, s2, rows, v, hid);
             // ψ̄_1 first, then the snapshots, summed left to right.
-            mlp_fwd(net, param_set(sets[0].0, sets[0].1, np), s2, rows, acc, hid);
-            for p in &sets[1..] {
-                mlp_fwd(net, param_set(p.0, p.1, np), s2, rows, v, hid);
-                for (a, x) in acc.iter_mut().zip(v.iter()) {
+            let (acc, rest) = v.split_at_mut(rows);
+            for vs in rest.chunks_exact(rows) {
+                for (a, x) in acc.iter_mut().zip(vs) {
                     *a += x;
                 }
             }
-            let kf = sets.len() as f32;
+            let kf = k as f32;
             for (i, &sum) in acc.iter().enumerate() {
                 let vbar = sum / kf;
                 y.0[i] = r.0[i] + (gamma * (1.0 - d.0[i])) * vbar;
@@ -800,15 +828,15 @@ impl Backend for CpuBackend {
         assert!(!sets.is_empty(), "averaged_twin_q_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a Q network has one output");
         let np = net.n_params();
-        let w = rows * net.max_width();
-        self.with_scratch(3 * w + 2 * rows, |scr| {
-            let (hid, rest) = scr.split_at_mut(2 * w);
-            let (q1, rest) = rest.split_at_mut(w);
-            let (q2, acc) = rest.split_at_mut(rows);
-            let (q1, acc) = (&mut q1[..rows], &mut acc[..rows]);
-            for (k, [p1, p2]) in sets.iter().enumerate() {
-                mlp_fwd(net, param_set(p1.0, p1.1, np), s2a2, rows, q1, hid);
-                mlp_fwd(net, param_set(p2.0, p2.1, np), s2a2, rows, q2, hid);
+        let (k, w) = (sets.len(), rows * net.max_width());
+        self.with_scratch(4 * w + 2 * k * rows + rows, |scr| {
+            let (hid, rest) = scr.split_at_mut(4 * w);
+            let (q, acc) = rest.split_at_mut(2 * k * rows);
+            // Q̄₁ and Q̄₂ of each set, in set order: [Q̄₁⁽⁰⁾, Q̄₂⁽⁰⁾, Q̄₁⁽¹⁾, …].
+            let params: Vec<&[f32]> = sets.iter().flatten().map(|p| param_set(p.0, p.1, np)).collect();
+            mlp_fwd_sets(net, &params, s2a2, rows, q, hid);
+            for (k, pair) in q.chunks_exact(2 * rows).enumerate() {
+                let (q1, q2) = pair.split_at(rows);
                 for i in 0..rows {
                     let m = q1[i].min(q2[i]);
                     if k == 0 {
@@ -818,7 +846,7 @@ impl Backend for CpuBackend {
                     }
                 }
             }
-            let kf = sets.len() as f32;
+            let kf = k as f32;
             let al = alpha.0[0];
             for (i, &sum) in acc.iter().enumerate() {
                 let qbar = sum / kf;

@@ -57,6 +57,7 @@
 //! backend calls those functions and a WGSL shader must reproduce them).
 
 pub mod cpu;
+pub mod float_mode;
 pub mod partner;
 #[doc(hidden)]
 pub mod testsuite;
@@ -322,6 +323,15 @@ pub trait Backend {
     fn download_idx(&self, src: &Self::Idx) -> Vec<u32>;
     /// Submit everything recorded so far (no-op on the CPU). Never waits.
     fn flush(&self);
+    /// Runs `f`, a run of this backend's ops (the learner's gradient steps, its acting), in the
+    /// backend's arithmetic mode. CPU: f32 denormals flushed to zero ([`float_mode`]). Default:
+    /// `f()`, the device's own mode.
+    fn compute_scope<R>(f: impl FnOnce() -> R) -> R
+    where
+        Self: Sized,
+    {
+        f()
+    }
     /// Device dispatches recorded since the backend was created (a GPU backend's diagnostic for
     /// benchmarks: dispatches per gradient step); `None` where the notion does not apply.
     fn dispatch_count(&self) -> Option<u64> {

@@ -19,6 +19,8 @@ use std::sync::atomic::{AtomicBool, AtomicPtr, Ordering::SeqCst};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
+use super::float_mode;
+
 /// How long the partner spins for new work after its last job before it parks.
 const SPIN: Duration = Duration::from_micros(500);
 
@@ -26,6 +28,8 @@ const SPIN: Duration = Duration::from_micros(500);
 struct JobRef {
     data: *const (),
     run: unsafe fn(*const ()),
+    /// The caller's float mode ([`float_mode`]), which the partner adopts to run it.
+    mode: u32,
 }
 
 /// The job `b` of one `join`, living on the caller's stack until the join returns.
@@ -84,7 +88,8 @@ impl Partner {
     /// returns when both are done. A panic in either is resumed on the caller after both ended.
     pub fn join<A: FnOnce() + Send, B: FnOnce() + Send>(&self, a: A, b: B) {
         let job = StackJob { f: UnsafeCell::new(Some(b)), panic: UnsafeCell::new(None), done: AtomicBool::new(false) };
-        let mut jref = JobRef { data: &job as *const StackJob<B> as *const (), run: StackJob::<B>::run };
+        let data = &job as *const StackJob<B> as *const ();
+        let mut jref = JobRef { data, run: StackJob::<B>::run, mode: float_mode::get() };
         let jptr: *mut JobRef = &mut jref;
         self.shared.slot.store(jptr, SeqCst);
         if self.shared.sleeping.load(SeqCst)
@@ -119,7 +124,10 @@ fn partner_loop(s: &Shared) {
             // SAFETY: we swapped the pointer out, so we own running the job; the caller keeps
             // `JobRef` and the job alive until it sees `done`.
             unsafe {
-                let JobRef { data, run } = p.read();
+                let JobRef { data, run, mode } = p.read();
+                if float_mode::get() != mode {
+                    float_mode::set(mode);
+                }
                 run(data);
             }
             last = Instant::now();

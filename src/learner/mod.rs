@@ -249,16 +249,19 @@ impl<B: Backend> Learner<B> {
         }
         let w = self.act_work.as_mut().unwrap();
         b.upload(&mut w.obs, 0, obs);
-        w.tape.forward(b, &self.pi.layout, &self.pi.params, &w.obs);
-        let eps = if deterministic {
-            &w.zeros
-        } else {
-            let n = u32::try_from(self.act_calls).expect("more than 2³² acting calls");
-            b.fill_normal(self.seed, streams::ACT_NOISE, n, 0, rows * na, &mut w.eps);
-            self.act_calls += 1;
-            &w.eps
-        };
-        b.tanh_gaussian_sample(rows, na, w.tape.out(), eps, &mut w.a, &mut w.logp);
+        let (pi, seed, act_calls) = (&self.pi, self.seed, &mut self.act_calls);
+        B::compute_scope(|| {
+            w.tape.forward(b, &pi.layout, &pi.params, &w.obs);
+            let eps = if deterministic {
+                &w.zeros
+            } else {
+                let n = u32::try_from(*act_calls).expect("more than 2³² acting calls");
+                b.fill_normal(seed, streams::ACT_NOISE, n, 0, rows * na, &mut w.eps);
+                *act_calls += 1;
+                &w.eps
+            };
+            b.tanh_gaussian_sample(rows, na, w.tape.out(), eps, &mut w.a, &mut w.logp);
+        });
         let mut a = b.download(&w.a);
         a.truncate(rows * na);
         a

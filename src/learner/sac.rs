@@ -122,10 +122,12 @@ impl<B: Backend> Learner<B> {
             replay.obs_dim() == self.obs_dim && replay.act_dim() == self.act_dim,
             "update: replay dims differ from the learner's"
         );
-        for _ in 0..n_steps {
-            self.compute_gradients(replay);
-            self.apply_gradients();
-        }
+        B::compute_scope(|| {
+            for _ in 0..n_steps {
+                self.compute_gradients(replay);
+                self.apply_gradients();
+            }
+        });
         self.b.flush();
     }
 

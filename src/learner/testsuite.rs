@@ -448,7 +448,8 @@ pub fn k1_equals_plain_sac<B: Backend>(make: impl Fn() -> B) {
             r
         };
         for step in 1..=1000u64 {
-            plain.step(&b, &host, replay.len());
+            // In the backend's arithmetic mode, as `Learner::update` runs (CPU: denormals flushed).
+            B::compute_scope(|| plain.step(&b, &host, replay.len()));
             l.update(&replay_l, 1);
             if step == 1 || step % 100 == 0 {
                 let lbk = l.backend();
