@@ -415,27 +415,35 @@ fn mlp_fwd(net: &MlpLayout, p: &[f32], x: &[f32], rows: usize, out: &mut [f32], 
     linear_fwd(net.layer(nl - 1), p, cur, rows, net.act(nl - 1), out);
 }
 
-/// MLP forwards of several parameter sets on one input: set `s` into `outs[s·rows·out ..]`.
-/// Two halves of the list run on the two threads (each set's forward whole on one thread, so
-/// its weights are packed once); bitwise the same as calling [`mlp_fwd`] per set.
-fn mlp_fwd_sets(net: &MlpLayout, sets: &[&[f32]], x: &[f32], rows: usize, outs: &mut [f32], scratch: &mut [f32]) {
+/// MLP forwards of `n_sets` parameter sets (`set(s)`) on one input: set `s` into
+/// `outs[s·rows·out ..]`. Two halves of the list run on the two threads (each set's forward whole
+/// on one thread, so its weights are packed once); bitwise the same as [`mlp_fwd`] per set.
+fn mlp_fwd_sets<'p>(
+    net: &MlpLayout,
+    n_sets: usize,
+    set: impl Fn(usize) -> &'p [f32] + Sync,
+    x: &[f32],
+    rows: usize,
+    outs: &mut [f32],
+    scratch: &mut [f32],
+) {
     let (w, no) = (2 * rows * net.max_width(), rows * net.out_dim());
-    let run = |sets: &[&[f32]], outs: &mut [f32], scr: &mut [f32]| {
-        for (p, o) in sets.iter().zip(outs.chunks_exact_mut(no)) {
-            mlp_fwd(net, p, x, rows, o, scr);
+    let run = |first: usize, outs: &mut [f32], scr: &mut [f32]| {
+        for (i, o) in outs.chunks_exact_mut(no).enumerate() {
+            mlp_fwd(net, set(first + i), x, rows, o, scr);
         }
     };
     let (scr0, scr1) = scratch[..2 * w].split_at_mut(w);
-    if sets.len() >= 2
+    let outs = &mut outs[..n_sets * no];
+    if n_sets >= 2
         && rows * net.n_params() >= PAR_MIN_WORK
         && let Some(p) = partner()
     {
-        let h = sets.len() / 2;
-        let (s0, s1) = sets.split_at(h);
-        let (o0, o1) = outs[..sets.len() * no].split_at_mut(h * no);
-        p.join(|| run(s0, o0, scr0), || run(s1, o1, scr1));
+        let h = n_sets / 2;
+        let (o0, o1) = outs.split_at_mut(h * no);
+        p.join(|| run(0, o0, scr0), || run(h, o1, scr1));
     } else {
-        run(sets, outs, scr0);
+        run(0, outs, scr0);
     }
 }
 
@@ -795,8 +803,7 @@ impl Backend for CpuBackend {
         let (k, w) = (sets.len(), rows * net.max_width());
         self.with_scratch(4 * w + k * rows, |scr| {
             let (hid, v) = scr.split_at_mut(4 * w);
-            let params: Vec<&[f32]> = sets.iter().map(|p| param_set(p.0, p.1, np)).collect();
-            mlp_fwd_sets(net, &params, s2, rows, v, hid);
+            mlp_fwd_sets(net, k, |s| param_set(sets[s].0, sets[s].1, np), s2, rows, v, hid);
             // ψ̄_1 first, then the snapshots, summed left to right.
             let (acc, rest) = v.split_at_mut(rows);
             for vs in rest.chunks_exact(rows) {
@@ -833,8 +840,8 @@ impl Backend for CpuBackend {
             let (hid, rest) = scr.split_at_mut(4 * w);
             let (q, acc) = rest.split_at_mut(2 * k * rows);
             // Q̄₁ and Q̄₂ of each set, in set order: [Q̄₁⁽⁰⁾, Q̄₂⁽⁰⁾, Q̄₁⁽¹⁾, …].
-            let params: Vec<&[f32]> = sets.iter().flatten().map(|p| param_set(p.0, p.1, np)).collect();
-            mlp_fwd_sets(net, &params, s2a2, rows, q, hid);
+            let member = |s: usize| sets[s / 2][s % 2];
+            mlp_fwd_sets(net, 2 * k, |s| param_set(member(s).0, member(s).1, np), s2a2, rows, q, hid);
             for (k, pair) in q.chunks_exact(2 * rows).enumerate() {
                 let (q1, q2) = pair.split_at(rows);
                 for i in 0..rows {
