@@ -19,19 +19,26 @@
 //     n_layers ≤ 4): the activations a backward pass needs.
 //
 // Shapes: hidden widths (and a last layer wider than THIN) at most HMAX; any input width (the
-// input tile is streamed BK columns at a time). Threads: NT = 256, viewed as 64 column groups ×
-// 4 row groups; thread (cg, rg) owns rows rg + 4i (i < TR) and columns cg + 64j (j < TC) of a
-// layer's output, accumulating them in registers while BK-deep weight tiles are staged through
-// workgroup memory. A last layer of at most THIN outputs (a value head, a policy head) uses one
+// input is streamed BK columns at a time). Threads: NT = 256, viewed as 64 column groups × 4 row
+// groups; thread (cg, rg) owns rows rg + 4i (i < TR) and columns cg + 64j (j < TC) of a layer's
+// output, accumulating them in registers while BK-deep weight tiles are staged through workgroup
+// memory. Staging is software-pipelined: each thread loads its share of tile t + 1 from global
+// memory into registers before it multiplies tile t, so the load latency hides behind the
+// arithmetic; the weight tile's rows are padded (WS) so the transposing stores hit distinct banks.
+// On layer 0 the input tile is staged into the first BK columns of the activation tile hs (which
+// holds nothing yet). A last layer of at most THIN outputs (a value head, a policy head) uses one
 // invocation per (row, output) instead.
 
 const NT: u32 = 256u;
 const R: u32 = 16u;      // @spec rows per workgroup (a multiple of 4)
 const HMAX: u32 = 256u;  // @spec widest hidden layer (a multiple of 64)
-const BK: u32 = 8u;      // @spec k depth of a staged weight tile
+const BK: u32 = 8u;      // @spec k depth of a staged weight tile (8, 16 or 32)
 const THIN: u32 = 32u;   // @spec last layers up to this width: one invocation per output
 const TC: u32 = HMAX / 64u;
 const TR: u32 = R / 4u;
+const WS: u32 = HMAX + 32u / BK; // padded row stride of the staged weight tile
+const NPF: u32 = HMAX * BK / NT; // weights each thread stages per tile (≤ 32: 8 vec4)
+const NPX: u32 = (R * BK + NT - 1u) / NT; // input elements each thread stages per tile (≤ 4)
 
 struct MlpParams {
     rows: u32,
@@ -63,8 +70,22 @@ struct MlpParams {
 @group(0) @binding(13) var<storage, read_write> o7: array<f32>;
 
 var<workgroup> hs: array<f32, R * HMAX>; // the current layer's input activations [row][col]
-var<workgroup> ws: array<f32, BK * HMAX>; // a weight tile [kk][out]
-var<workgroup> xs: array<f32, BK * R>;    // a tile of the network input [kk][row]
+var<workgroup> ws: array<f32, BK * WS>;  // a weight tile [kk][out], rows padded to WS
+
+// The register tile: row rg + 4i in a_i, lane j = column cg + 64j. Named vec4s, never an indexed
+// array (a driver that does not unroll keeps indexed arrays in local memory; see dense.wgsl).
+struct Acc {
+    a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>,
+    a4: vec4<f32>, a5: vec4<f32>, a6: vec4<f32>, a7: vec4<f32>,
+}
+
+// A thread's staged share of one tile: weight i (i < NPF) in component i % 4 of w_{i / 4}, input
+// element i (i < NPX) in component i of xv.
+struct Stage {
+    w0: vec4<f32>, w1: vec4<f32>, w2: vec4<f32>, w3: vec4<f32>,
+    w4: vec4<f32>, w5: vec4<f32>, w6: vec4<f32>, w7: vec4<f32>,
+    xv: vec4<f32>,
+}
 
 fn size_of(i: u32) -> u32 {
     return u.sizes[i / 4u][i % 4u];
@@ -112,13 +133,99 @@ fn emit(s: u32, l: u32, row: u32, j: u32, width: u32, v: f32) {
     }
 }
 
-// Layer input (row rg + 4i, column k0 + kk) of the tile: the staged network input on layer 0,
-// else the previous layer's activations.
-fn in_at(l: u32, kk: u32, k0: u32, i: u32, rg: u32) -> f32 {
-    if (l == 0u) {
-        return xs[kk * R + rg + 4u * i];
+// Weight i of this thread's share of the tile at k0: W[o, k0 + kk] with o = e / BK, kk = e % BK,
+// e = lid + NT·i (k-contiguous across lanes); 0 outside the layer.
+fn w_at(sel: u32, off: u32, kin: u32, nout: u32, k0: u32, lid: u32, i: u32) -> f32 {
+    let e = lid + NT * i;
+    let o = e / BK;
+    let kk = e % BK;
+    if (i < NPF && o < nout && k0 + kk < kin) {
+        return load_p(sel, off + o * kin + k0 + kk);
     }
-    return hs[(rg + 4u * i) * HMAX + k0 + kk];
+    return 0.0;
+}
+
+fn w4_at(sel: u32, off: u32, kin: u32, nout: u32, k0: u32, lid: u32, q: u32) -> vec4<f32> {
+    return vec4<f32>(w_at(sel, off, kin, nout, k0, lid, 4u * q), w_at(sel, off, kin, nout, k0, lid, 4u * q + 1u),
+                     w_at(sel, off, kin, nout, k0, lid, 4u * q + 2u), w_at(sel, off, kin, nout, k0, lid, 4u * q + 3u));
+}
+
+// Input element i of this thread's share of the layer-0 tile at k0: x[r0 + r, k0 + kk] with
+// r = e / BK, kk = e % BK, e = lid + NT·i; 0 outside.
+fn x_at(r0: u32, kin: u32, k0: u32, lid: u32, i: u32) -> f32 {
+    let e = lid + NT * i;
+    let r = e / BK;
+    let kk = e % BK;
+    if (i < NPX && r < R && r0 + r < u.rows && k0 + kk < kin) {
+        return x[(r0 + r) * kin + k0 + kk];
+    }
+    return 0.0;
+}
+
+// Load this thread's share of the tile at k0 from global memory (the input too on layer 0).
+fn fetch(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
+    var st: Stage;
+    st.w0 = w4_at(sel, off, kin, nout, k0, lid, 0u);
+    if (NPF > 4u) { st.w1 = w4_at(sel, off, kin, nout, k0, lid, 1u); }
+    if (NPF > 8u) { st.w2 = w4_at(sel, off, kin, nout, k0, lid, 2u); }
+    if (NPF > 12u) { st.w3 = w4_at(sel, off, kin, nout, k0, lid, 3u); }
+    if (NPF > 16u) { st.w4 = w4_at(sel, off, kin, nout, k0, lid, 4u); }
+    if (NPF > 20u) { st.w5 = w4_at(sel, off, kin, nout, k0, lid, 5u); }
+    if (NPF > 24u) { st.w6 = w4_at(sel, off, kin, nout, k0, lid, 6u); }
+    if (NPF > 28u) { st.w7 = w4_at(sel, off, kin, nout, k0, lid, 7u); }
+    if (l == 0u) {
+        st.xv = vec4<f32>(x_at(r0, kin, k0, lid, 0u), x_at(r0, kin, k0, lid, 1u), x_at(r0, kin, k0, lid, 2u),
+                          x_at(r0, kin, k0, lid, 3u));
+    }
+    return st;
+}
+
+fn put_w4(lid: u32, q: u32, v: vec4<f32>) {
+    for (var c = 0u; c < 4u; c = c + 1u) {
+        let i = 4u * q + c;
+        if (i < NPF) {
+            let e = lid + NT * i;
+            ws[(e % BK) * WS + e / BK] = v[c];
+        }
+    }
+}
+
+// Store the staged share into workgroup memory: weights into ws, the layer-0 input into hs.
+fn put(l: u32, lid: u32, st: Stage) {
+    put_w4(lid, 0u, st.w0);
+    if (NPF > 4u) { put_w4(lid, 1u, st.w1); }
+    if (NPF > 8u) { put_w4(lid, 2u, st.w2); }
+    if (NPF > 12u) { put_w4(lid, 3u, st.w3); }
+    if (NPF > 16u) { put_w4(lid, 4u, st.w4); }
+    if (NPF > 20u) { put_w4(lid, 5u, st.w5); }
+    if (NPF > 24u) { put_w4(lid, 6u, st.w6); }
+    if (NPF > 28u) { put_w4(lid, 7u, st.w7); }
+    if (l == 0u) {
+        for (var i = 0u; i < NPX; i = i + 1u) {
+            let e = lid + NT * i;
+            if (e / BK < R) {
+                hs[(e / BK) * HMAX + e % BK] = st.xv[i];
+            }
+        }
+    }
+}
+
+// acc += one k step: input column kb + kk of the tile's rows times staged weight row kk.
+fn mac(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
+    let wb = kk * WS + cg;
+    var wv = vec4<f32>(ws[wb], 0.0, 0.0, 0.0);
+    if (TC > 1u) { wv.y = ws[wb + 64u]; }
+    if (TC > 2u) { wv.z = ws[wb + 128u]; }
+    if (TC > 3u) { wv.w = ws[wb + 192u]; }
+    let hb = rg * HMAX + kb + kk;
+    (*acc).a0 = (*acc).a0 + hs[hb] * wv;
+    if (TR > 1u) { (*acc).a1 = (*acc).a1 + hs[hb + 4u * HMAX] * wv; }
+    if (TR > 2u) { (*acc).a2 = (*acc).a2 + hs[hb + 8u * HMAX] * wv; }
+    if (TR > 3u) { (*acc).a3 = (*acc).a3 + hs[hb + 12u * HMAX] * wv; }
+    if (TR > 4u) { (*acc).a4 = (*acc).a4 + hs[hb + 16u * HMAX] * wv; }
+    if (TR > 5u) { (*acc).a5 = (*acc).a5 + hs[hb + 20u * HMAX] * wv; }
+    if (TR > 6u) { (*acc).a6 = (*acc).a6 + hs[hb + 24u * HMAX] * wv; }
+    if (TR > 7u) { (*acc).a7 = (*acc).a7 + hs[hb + 28u * HMAX] * wv; }
 }
 
 // Row rg + 4i of a layer's output tile: bias, ReLU on hidden layers, into hs and out.
@@ -141,6 +248,40 @@ fn finish_row(s: u32, l: u32, r0: u32, rg: u32, cg: u32, i: u32, nout: u32, boff
     }
 }
 
+// A thin last layer, one invocation per (row, output): a plain dot product in k order, eight
+// loads issued before their eight (dependent) adds. Reads the activations in hs and W (row-major
+// [j][k]) staged in ws when `staged`, from global memory otherwise.
+fn thin_dot(l: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u32, staged: bool) -> f32 {
+    var acc = 0.0;
+    if (l == 0u) {
+        for (var k = 0u; k < kin; k = k + 1u) {
+            acc = acc + x[(r0 + r) * kin + k] * load_p(sel, off + j * kin + k);
+        }
+        return acc;
+    }
+    let hb = r * HMAX;
+    let wb = j * kin;
+    var k = 0u;
+    if (staged) {
+        for (; k + 8u <= kin; k = k + 8u) {
+            let h0 = hs[hb + k]; let h1 = hs[hb + k + 1u]; let h2 = hs[hb + k + 2u]; let h3 = hs[hb + k + 3u];
+            let h4 = hs[hb + k + 4u]; let h5 = hs[hb + k + 5u]; let h6 = hs[hb + k + 6u]; let h7 = hs[hb + k + 7u];
+            let w0 = ws[wb + k]; let w1 = ws[wb + k + 1u]; let w2 = ws[wb + k + 2u]; let w3 = ws[wb + k + 3u];
+            let w4 = ws[wb + k + 4u]; let w5 = ws[wb + k + 5u]; let w6 = ws[wb + k + 6u]; let w7 = ws[wb + k + 7u];
+            acc = acc + h0 * w0; acc = acc + h1 * w1; acc = acc + h2 * w2; acc = acc + h3 * w3;
+            acc = acc + h4 * w4; acc = acc + h5 * w5; acc = acc + h6 * w6; acc = acc + h7 * w7;
+        }
+        for (; k < kin; k = k + 1u) {
+            acc = acc + hs[hb + k] * ws[wb + k];
+        }
+    } else {
+        for (; k < kin; k = k + 1u) {
+            acc = acc + hs[hb + k] * load_p(sel, off + wb + k);
+        }
+    }
+    return acc;
+}
+
 @compute @workgroup_size(NT)
 fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
@@ -157,99 +298,55 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
         let last = l + 1u == nl;
         let boff = off + nout * kin;
         if (last && nout <= THIN) {
-            // One invocation per (row, output): a plain dot product in k order. W (row-major
-            // [j][k], contiguous) is staged into ws first when it fits.
-            let staged = l > 0u && nout * kin <= BK * HMAX;
+            // Every read of ws by the previous layer is behind the barrier before its epilogue.
+            let staged = l > 0u && nout * kin <= BK * WS;
             if (staged) {
                 for (var e = lid; e < nout * kin; e = e + NT) {
                     ws[e] = load_p(sel, off + e);
                 }
-                workgroupBarrier();
             }
+            workgroupBarrier(); // the staged head and the previous layer's epilogue in hs
             for (var e = lid; e < R * nout; e = e + NT) {
                 let r = e / nout;
                 let j = e % nout;
                 if (r0 + r < u.rows) {
-                    var acc = 0.0;
-                    if (l == 0u) {
-                        for (var k = 0u; k < kin; k = k + 1u) {
-                            acc = acc + x[(r0 + r) * kin + k] * load_p(sel, off + j * kin + k);
-                        }
-                    } else if (staged) {
-                        for (var k = 0u; k < kin; k = k + 1u) {
-                            acc = acc + hs[r * HMAX + k] * ws[j * kin + k];
-                        }
-                    } else {
-                        for (var k = 0u; k < kin; k = k + 1u) {
-                            acc = acc + hs[r * HMAX + k] * load_p(sel, off + j * kin + k);
-                        }
-                    }
-                    emit(s, l, r0 + r, j, nout, acc + load_p(sel, boff + j));
+                    emit(s, l, r0 + r, j, nout, thin_dot(l, sel, off, kin, r0, r, j, staged) + load_p(sel, boff + j));
                 }
             }
         } else {
-            // The register tile in named vec4 accumulators (row rg + 4i in acc_i, lane j = column
-            // cg + 64j), never an indexed array (see dense.wgsl); TR ≤ 8, TC ≤ 4 (mlp_plan).
-            var acc0 = vec4<f32>(0.0);
-            var acc1 = vec4<f32>(0.0);
-            var acc2 = vec4<f32>(0.0);
-            var acc3 = vec4<f32>(0.0);
-            var acc4 = vec4<f32>(0.0);
-            var acc5 = vec4<f32>(0.0);
-            var acc6 = vec4<f32>(0.0);
-            var acc7 = vec4<f32>(0.0);
+            var acc: Acc;
+            acc.a0 = vec4<f32>(0.0); acc.a1 = vec4<f32>(0.0); acc.a2 = vec4<f32>(0.0); acc.a3 = vec4<f32>(0.0);
+            acc.a4 = vec4<f32>(0.0); acc.a5 = vec4<f32>(0.0); acc.a6 = vec4<f32>(0.0); acc.a7 = vec4<f32>(0.0);
+            var st = fetch(l, sel, off, kin, nout, 0u, r0, lid);
             for (var k0 = 0u; k0 < kin; k0 = k0 + BK) {
-                // Stage W[o, k0 + kk] (k-contiguous reads) and, on layer 0, the input tile.
-                for (var e = lid; e < HMAX * BK; e = e + NT) {
-                    let o = e / BK;
-                    let kk = e % BK;
-                    var v = 0.0;
-                    if (o < nout && k0 + kk < kin) {
-                        v = load_p(sel, off + o * kin + k0 + kk);
-                    }
-                    ws[kk * HMAX + o] = v;
+                workgroupBarrier(); // every read of the previous tile (and layer) is done
+                put(l, lid, st);
+                workgroupBarrier();
+                if (k0 + BK < kin) {
+                    st = fetch(l, sel, off, kin, nout, k0 + BK, r0, lid); // in flight during the FMAs
                 }
-                if (l == 0u) {
-                    for (var e = lid; e < R * BK; e = e + NT) {
-                        let r = e / BK;
-                        let kk = e % BK;
-                        var v = 0.0;
-                        if (r0 + r < u.rows && k0 + kk < kin) {
-                            v = x[(r0 + r) * kin + k0 + kk];
-                        }
-                        xs[kk * R + r] = v;
+                let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
+                if (k0 + BK <= kin) {
+                    for (var kk = 0u; kk < BK; kk = kk + 1u) {
+                        mac(&acc, kk, kb, rg, cg);
+                    }
+                } else {
+                    for (var kk = 0u; kk < kin - k0; kk = kk + 1u) {
+                        mac(&acc, kk, kb, rg, cg);
                     }
                 }
-                workgroupBarrier();
-                let kmax = min(BK, kin - k0);
-                for (var kk = 0u; kk < kmax; kk = kk + 1u) {
-                    let wb = kk * HMAX + cg;
-                    var wv = vec4<f32>(ws[wb], 0.0, 0.0, 0.0);
-                    if (TC > 1u) { wv.y = ws[wb + 64u]; }
-                    if (TC > 2u) { wv.z = ws[wb + 128u]; }
-                    if (TC > 3u) { wv.w = ws[wb + 192u]; }
-                    acc0 = acc0 + in_at(l, kk, k0, 0u, rg) * wv;
-                    if (TR > 1u) { acc1 = acc1 + in_at(l, kk, k0, 1u, rg) * wv; }
-                    if (TR > 2u) { acc2 = acc2 + in_at(l, kk, k0, 2u, rg) * wv; }
-                    if (TR > 3u) { acc3 = acc3 + in_at(l, kk, k0, 3u, rg) * wv; }
-                    if (TR > 4u) { acc4 = acc4 + in_at(l, kk, k0, 4u, rg) * wv; }
-                    if (TR > 5u) { acc5 = acc5 + in_at(l, kk, k0, 5u, rg) * wv; }
-                    if (TR > 6u) { acc6 = acc6 + in_at(l, kk, k0, 6u, rg) * wv; }
-                    if (TR > 7u) { acc7 = acc7 + in_at(l, kk, k0, 7u, rg) * wv; }
-                }
-                workgroupBarrier();
             }
-            // Epilogue: bias after the sum, ReLU on hidden layers; then the outputs become the
-            // next layer's input tile (every read of hs is behind the barrier above).
-            finish_row(s, l, r0, rg, cg, 0u, nout, boff, last, acc0);
-            if (TR > 1u) { finish_row(s, l, r0, rg, cg, 1u, nout, boff, last, acc1); }
-            if (TR > 2u) { finish_row(s, l, r0, rg, cg, 2u, nout, boff, last, acc2); }
-            if (TR > 3u) { finish_row(s, l, r0, rg, cg, 3u, nout, boff, last, acc3); }
-            if (TR > 4u) { finish_row(s, l, r0, rg, cg, 4u, nout, boff, last, acc4); }
-            if (TR > 5u) { finish_row(s, l, r0, rg, cg, 5u, nout, boff, last, acc5); }
-            if (TR > 6u) { finish_row(s, l, r0, rg, cg, 6u, nout, boff, last, acc6); }
-            if (TR > 7u) { finish_row(s, l, r0, rg, cg, 7u, nout, boff, last, acc7); }
-            workgroupBarrier();
+            workgroupBarrier(); // every read of hs is done before the epilogue overwrites it
+            // Epilogue: bias after the sum, ReLU on hidden layers; the outputs become the next
+            // layer's input tile.
+            finish_row(s, l, r0, rg, cg, 0u, nout, boff, last, acc.a0);
+            if (TR > 1u) { finish_row(s, l, r0, rg, cg, 1u, nout, boff, last, acc.a1); }
+            if (TR > 2u) { finish_row(s, l, r0, rg, cg, 2u, nout, boff, last, acc.a2); }
+            if (TR > 3u) { finish_row(s, l, r0, rg, cg, 3u, nout, boff, last, acc.a3); }
+            if (TR > 4u) { finish_row(s, l, r0, rg, cg, 4u, nout, boff, last, acc.a4); }
+            if (TR > 5u) { finish_row(s, l, r0, rg, cg, 5u, nout, boff, last, acc.a5); }
+            if (TR > 6u) { finish_row(s, l, r0, rg, cg, 6u, nout, boff, last, acc.a6); }
+            if (TR > 7u) { finish_row(s, l, r0, rg, cg, 7u, nout, boff, last, acc.a7); }
         }
         off = boff + nout;
     }

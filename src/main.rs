@@ -283,6 +283,8 @@ fn resolve_backend(choice: BackendChoice, adapter: Option<&str>) -> Resolved {
     let opts = |require_hardware| asac_gpu::gpu::GpuOptions {
         adapter: adapter.map(str::to_string),
         require_hardware,
+        // Our own shaders, index-checked by the test suite (which compiles them with all checks).
+        shader_checks: asac_gpu::gpu::ShaderChecks::Off,
         ..Default::default()
     };
     match choice {

@@ -20,3 +20,34 @@ mod simple_kernels {
         None => return,
     });
 }
+
+/// Every tiling of the fused MLP kernel (row tile × staged k depth) against the chain of layer
+/// forwards, and in the K-set targets, bitwise: they all sum k in the same order. A tiling that
+/// does not fit this device's workgroup memory is reported and skipped.
+#[test]
+fn fused_mlp_every_tiling() {
+    use asac_gpu::backend::MlpLayout;
+    use asac_gpu::backend::testsuite;
+    use asac_gpu::backend::wgpu::{MLP_BKS, MLP_ROWS};
+    let wide = MlpLayout::new(vec![11, 256, 256, 1]);
+    let narrow = MlpLayout::new(vec![14, 64, 40, 1]);
+    for r in MLP_ROWS {
+        for bk in MLP_BKS {
+            let Some(b) = WgpuBackend::for_tests(WgpuOptions { mlp_tile: Some((r, bk)), ..WgpuOptions::default() })
+            else {
+                return;
+            };
+            // Shapes of the suite whose tiling does not fit fall back to the chain; say so.
+            if b.fused_mlp_tile(&narrow, 40, 1) != Some((r, bk)) {
+                eprintln!("SKIP: fused MLP tiling R={r} BK={bk} does not fit this device's workgroup memory");
+                continue;
+            }
+            if b.fused_mlp_tile(&wide, 40, 1) != Some((r, bk)) {
+                eprintln!("fused MLP tiling R={r} BK={bk}: checked at hidden widths ≤ 64 only (256 does not fit)");
+            }
+            testsuite::mlp_forward_tapes(&b);
+            testsuite::averaged_value_target(&b);
+            testsuite::averaged_twin_q_target(&b);
+        }
+    }
+}

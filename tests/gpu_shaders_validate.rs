@@ -69,6 +69,8 @@ fn specialisations_validate() {
     }
     cases.push(("mlp.wgsl", vec![("R", u(32)), ("HMAX", u(320)), ("BK", u(16))]));
     cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64))]));
+    cases.push(("mlp.wgsl", vec![("R", u(4)), ("HMAX", u(256)), ("BK", u(32))]));
+    cases.push(("mlp.wgsl", vec![("R", u(32)), ("HMAX", u(128)), ("BK", u(8))]));
     for (name, spec) in cases {
         let src = shaders::compose(name, &spec).unwrap();
         validate(&format!("{name} {spec:?}"), &src);

@@ -80,3 +80,40 @@ fn fused_kernels_match_unfused() {
         }
     }
 }
+
+/// Shaders compiled without runtime checks (`ShaderChecks::Off`, what the CLI uses) give the same
+/// learner state, bitwise, as the fully checked ones the rest of the suite runs: no kernel reads
+/// or writes out of bounds (a checked access would be clamped and change the result).
+#[test]
+fn unchecked_shaders_give_the_same_bits() {
+    use asac_gpu::gpu::{GpuContext, GpuOptions, ShaderChecks};
+    if gpu(true).is_none() {
+        return;
+    }
+    let off = GpuContext::new(&GpuOptions { shader_checks: ShaderChecks::Off, ..GpuOptions::default() }).unwrap();
+    let off = std::sync::Arc::new(off);
+    for (variant, k) in [(Variant::V1, 4), (Variant::V2, 3)] {
+        let cfg = LearnerConfig {
+            variant,
+            k,
+            alpha_mode: AlphaMode::Auto,
+            snapshot_interval: 5,
+            hidden: vec![64, 40],
+            batch_size: 37,
+            replay_capacity: 300,
+            ..LearnerConfig::default()
+        };
+        let run = |b: WgpuBackend| {
+            let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
+            let r = suite::random_replay(l.backend(), 300, 6, 3, 2);
+            l.update(&r, 40);
+            (l.state_tensors(), l.metrics())
+        };
+        let (a, ma) = run(gpu(true).unwrap());
+        let (b, mb) = run(WgpuBackend::new(off.clone(), WgpuOptions::default()));
+        assert_eq!(ma, mb, "{variant:?} K={k}: metrics");
+        for (x, y) in a.iter().zip(&b) {
+            assert!(x.1 == y.1, "{variant:?} K={k}: {} differs between checked and unchecked shaders", x.0);
+        }
+    }
+}

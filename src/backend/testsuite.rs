@@ -722,6 +722,8 @@ pub fn mlp_forward_tapes<B: Backend>(b: &B) {
         (20, vec![7, 40, 45]),
         (9, vec![5, 16, 8, 16, 6]),
         (17, vec![4, 6]),
+        (40, vec![11, 256, 256, 1]),
+        (21, vec![17, 200, 130, 12]),
     ] {
         let net = MlpLayout::new(sizes.clone());
         let x = buffer_from(b, &rng.vec(rows * net.in_dim(), -1.5, 1.5));

@@ -63,6 +63,52 @@ pub struct GpuOptions {
     pub backends: Option<wgpu::Backends>,
     /// Refuse software adapters (lavapipe/llvmpipe, SwiftShader, WARP).
     pub require_hardware: bool,
+    /// Runtime checks compiled into the shaders (`ASAC_SHADER_CHECKS` overrides).
+    pub shader_checks: ShaderChecks,
+}
+
+/// The runtime checks naga compiles into our shaders. `All` (the library default, and what the
+/// test suite runs): wgpu's ordinary `create_shader_module` — bounds-checked accesses, a counter in
+/// every loop against infinite loops, guarded integer division. `Bounds`: bounds checks only.
+/// `Off`: none of them — for our own shaders, whose loops are bounded by uniform or specialised
+/// sizes, whose divisors are nonzero constants or sizes the host asserts nonzero, and whose
+/// indices the tests check under `All` (an out-of-bounds access would be clamped there and show
+/// as a mismatch against the CPU backend). The CLI runs with `Off`: on an H100 the checks cost
+/// ~40 % of a gradient step (benches/NOTES.md). Results of in-bounds code do not depend on it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ShaderChecks {
+    #[default]
+    All,
+    Bounds,
+    Off,
+}
+
+impl ShaderChecks {
+    /// `ASAC_SHADER_CHECKS=all|bounds|off` if set, else `default`.
+    pub fn from_env_or(default: Self) -> Result<Self> {
+        match std::env::var("ASAC_SHADER_CHECKS") {
+            Err(_) => Ok(default),
+            Ok(v) => match v.as_str() {
+                "all" => Ok(Self::All),
+                "bounds" => Ok(Self::Bounds),
+                "off" => Ok(Self::Off),
+                _ => Err(GpuError::Invalid(format!("ASAC_SHADER_CHECKS={v:?}: expected all, bounds or off"))),
+            },
+        }
+    }
+
+    /// The wgpu setting; `None` for `All` (the ordinary, safe `create_shader_module`).
+    pub fn runtime_checks(self) -> Option<wgpu::ShaderRuntimeChecks> {
+        let mut c = wgpu::ShaderRuntimeChecks::checked();
+        match self {
+            Self::All => return None,
+            Self::Bounds => {}
+            Self::Off => c.bounds_checks = false,
+        }
+        c.force_loop_bounding = false;
+        c.int_div_checks = false;
+        Some(c)
+    }
 }
 
 /// One adapter, for `asac-gpu info` and for choosing.
@@ -175,6 +221,9 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     /// Compiled pipelines of this device.
     pub pipelines: PipelineCache,
+    /// The runtime checks its shaders are compiled with ([`ShaderChecks::All`] for an injected
+    /// device).
+    pub shader_checks: ShaderChecks,
     sink: Arc<Mutex<ErrorSink>>,
 }
 
@@ -229,6 +278,7 @@ impl GpuContext {
         let (device, queue) = pollster::block_on(adapter.request_device(&desc))
             .map_err(|source| GpuError::RequestDevice { adapter: info.name.clone(), source })?;
         let mut ctx = Self::from_device(device, queue, info);
+        ctx.shader_checks = ShaderChecks::from_env_or(opts.shader_checks)?;
         ctx.instance = Some(instance);
         ctx.adapter = Some(adapter);
         Ok(ctx)
@@ -251,7 +301,17 @@ impl GpuContext {
             g.lost.get_or_insert((format!("{reason:?}"), message));
         });
         let limits = device.limits();
-        Self { instance: None, adapter: None, pipelines: PipelineCache::new(), device, queue, info, limits, sink }
+        Self {
+            instance: None,
+            adapter: None,
+            pipelines: PipelineCache::new(),
+            shader_checks: ShaderChecks::All,
+            device,
+            queue,
+            info,
+            limits,
+            sink,
+        }
     }
 
     pub fn summary(&self) -> AdapterSummary {

@@ -11,7 +11,7 @@ pub mod pipelines;
 pub mod rng_fill;
 pub mod shaders;
 
-pub use context::{AdapterSummary, GpuContext, GpuError, GpuOptions, adapters};
+pub use context::{AdapterSummary, GpuContext, GpuError, GpuOptions, ShaderChecks, adapters};
 
 /// Split `groups` workgroups into a dispatch grid within the per-dimension limit
 /// (kernels index linearly as `wid.x + wid.y·nwg.x` and bound-check the tail).

@@ -100,12 +100,16 @@ impl PipelineCache {
             return Ok(m.clone());
         }
         let source = shaders::compose(shader, spec)?;
-        let module = ctx.scoped(&format!("compiling shader {shader} {spec:?}"), || {
-            ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(shader),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            })
-        })?;
+        let desc =
+            wgpu::ShaderModuleDescriptor { label: Some(shader), source: wgpu::ShaderSource::Wgsl(source.into()) };
+        let module =
+            ctx.scoped(&format!("compiling shader {shader} {spec:?}"), || match ctx.shader_checks.runtime_checks() {
+                None => ctx.device.create_shader_module(desc),
+                // SAFETY: every loop in shaders/ is bounded by its uniform or specialised sizes, every
+                // divisor is a nonzero constant or a size the host asserts nonzero, and the indices are
+                // checked by the test suite under `ShaderChecks::All` (see there).
+                Some(checks) => unsafe { ctx.device.create_shader_module_trusted(desc, checks) },
+            })?;
         self.modules.lock().unwrap_or_else(|p| p.into_inner()).insert(key, module.clone());
         Ok(module)
     }

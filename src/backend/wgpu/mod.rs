@@ -80,18 +80,21 @@ pub struct WgpuOptions {
     /// simple single-purpose dispatches it replaces (the reference the fused kernels are tested
     /// against).
     pub fuse: bool,
+    /// The fused MLP kernel's `(rows per workgroup, staged k depth)`; `None` chooses by shape
+    /// and device (tests run every tiling: all sum k in the same order).
+    pub mlp_tile: Option<(u32, u32)>,
 }
 
 impl Default for WgpuOptions {
     fn default() -> Self {
-        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true }
+        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true, mlp_tile: None }
     }
 }
 
 impl WgpuOptions {
     /// The simple reference kernels everywhere: naive dense, sequential reductions, no fusion.
     pub fn simple() -> Self {
-        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false }
+        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false, mlp_tile: None }
     }
 }
 
@@ -189,12 +192,14 @@ const AUTO_TILES: [Tiling; 4] = [
 const AUTO_TARGET_WG: u32 = 128;
 
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
-/// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_MLP_ROWS=8|16|32`,
-/// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused MLP kernel).
+/// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_MLP_ROWS=4|8|16|32`,
+/// `ASAC_MLP_BK=8|16|32`, `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
+/// MLP kernel).
 #[derive(Clone, Copy, Debug, Default)]
 struct Tune {
     dense_tile: Option<u32>,
     mlp_rows: Option<u32>,
+    mlp_bk: Option<u32>,
     no_fused_mlp: bool,
 }
 
@@ -204,6 +209,7 @@ impl Tune {
         Self {
             dense_tile: num("ASAC_DENSE_TILE"),
             mlp_rows: num("ASAC_MLP_ROWS"),
+            mlp_bk: num("ASAC_MLP_BK"),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
         }
     }
@@ -248,6 +254,12 @@ const MLP_MAX_LAYERS: usize = 7;
 const MLP_TAPE_LAYERS: usize = 4;
 const MLP_PARAM_BINDINGS: usize = 4;
 const MLP_OUT_BINDINGS: usize = 8;
+/// Row tiles the fused MLP is built for, largest first (`R`, a multiple of 4 up to 32), and its
+/// staged k depths (`BK`; 32 / BK pads the weight tile's rows so the transposing stores spread
+/// over the banks), with the default depth.
+pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
+pub const MLP_BKS: [u32; 3] = [8, 16, 32];
+const MLP_DEFAULT_BK: u32 = 16;
 
 /// Panic with a GPU error (the trait has no error channel).
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
@@ -924,11 +936,18 @@ impl WgpuBackend {
         if hmax > 256 {
             return None; // the kernel's register tile holds 4 column groups of 64 (TC ≤ 4)
         }
-        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * hmax + bk * r) <= l.max_compute_workgroup_storage_size;
-        let bk = 8;
+        // Workgroup memory: the activation tile and the padded weight tile (mlp.wgsl).
+        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * (hmax + 32 / bk)) <= l.max_compute_workgroup_storage_size;
         let maxd = l.max_compute_workgroups_per_dimension as usize;
-        let cands: Vec<u32> =
-            [32u32, 16, 8].into_iter().filter(|&r| fits(r, bk) && rows.div_ceil(r as usize) <= maxd).collect();
+        let ok = |r: u32, bk: u32| fits(r, bk) && rows.div_ceil(r as usize) <= maxd;
+        if let Some((r, bk)) = self.opts.mlp_tile {
+            return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
+        }
+        let bk = match self.tune.mlp_bk.filter(|b| MLP_BKS.contains(b)) {
+            Some(b) => b,
+            None => MLP_DEFAULT_BK,
+        };
+        let cands: Vec<u32> = MLP_ROWS.into_iter().filter(|&r| ok(r, bk)).collect();
         // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
         // re-reads per row), else the smallest (more parallelism).
         let r = match self.tune.mlp_rows.filter(|r| cands.contains(r)) {
@@ -940,6 +959,12 @@ impl WgpuBackend {
                 .or_else(|| cands.last().copied())?,
         };
         Some(MlpPlan { r, hmax, bk })
+    }
+
+    /// The fused MLP tiling `(rows per workgroup, staged k depth)` used for `net` on `rows` rows
+    /// × `sets` parameter sets, or `None` when those forwards record the per-layer chain.
+    pub fn fused_mlp_tile(&self, net: &MlpLayout, rows: usize, sets: usize) -> Option<(u32, u32)> {
+        self.mlp_plan(net, rows, sets).map(|p| (p.r, p.bk))
     }
 
     /// Record the fused MLP forward (`mlp.wgsl`) of `net` for every set in `sets` (`(buffer,
@@ -1081,7 +1106,10 @@ impl Backend for WgpuBackend {
     type Idx = GpuIdx;
 
     fn name(&self) -> String {
-        format!("wgpu ({})", self.ctx.summary())
+        match self.ctx.shader_checks {
+            crate::gpu::ShaderChecks::All => format!("wgpu ({})", self.ctx.summary()),
+            c => format!("wgpu ({}; shader checks {c:?})", self.ctx.summary()),
+        }
     }
 
     fn alloc(&self, len: usize) -> GpuBuf {
