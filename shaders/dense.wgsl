@@ -103,6 +103,9 @@ fn ld_bias(i: u32) -> f32 { if (member == 1u) { return bias1[i]; } return bias[i
 fn ld_mask(i: u32) -> f32 { if (member == 1u) { return mask1[i]; } return mask[i]; }
 fn ld_c(i: u32) -> f32 { if (member == 1u) { return c1[i]; } return c[i]; }
 fn wr_c(i: u32, v: f32) { if (member == 1u) { c1[i] = v; } else { c[i] = v; } }
+fn a_src1(i: u32) -> f32 { if (i == NONE) { return 0.0; } return a1[i]; }
+fn b_src1(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return b1[i]; }
+fn w_src1(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return bias1[i]; }
 // #else
 fn ld_a(i: u32) -> f32 { return a[i]; }
 fn rd_b(i: u32) -> f32 { return b[i]; }
@@ -110,7 +113,37 @@ fn ld_bias(i: u32) -> f32 { return bias[i]; }
 fn ld_mask(i: u32) -> f32 { return mask[i]; }
 fn ld_c(i: u32) -> f32 { return c[i]; }
 fn wr_c(i: u32, v: f32) { c[i] = v; }
+fn a_src1(i: u32) -> f32 { return a_src0(i); } // never called without PAIR
+fn b_src1(i: u32) -> f32 { return b_src0(i); }
+fn w_src1(i: u32) -> f32 { return w_src0(i); }
 // #endif
+
+// Tile staging loads by element index: NONE (outside the matrix) reads 0, ONES (the virtual ones
+// column of B) reads 1. One function per binding, so that a vec4 of loads is straight-line code
+// with the member / job branch taken once per four loads (ld_a4, ld_b4).
+const NONE: u32 = 0xffffffffu;
+const ONES: u32 = 0xfffffffeu;
+fn a_src0(i: u32) -> f32 { if (i == NONE) { return 0.0; } return a[i]; }
+fn b_src0(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return b[i]; }
+fn w_src0(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return bias[i]; }
+
+fn ld_a4(i: vec4<u32>) -> vec4<f32> {
+    if (PAIR == 1u && member == 1u) {
+        return vec4<f32>(a_src1(i.x), a_src1(i.y), a_src1(i.z), a_src1(i.w));
+    }
+    return vec4<f32>(a_src0(i.x), a_src0(i.y), a_src0(i.z), a_src0(i.w));
+}
+
+// B of the job: job 1 of a dual dispatch reads B = W from the bias binding.
+fn ld_b4(i: vec4<u32>) -> vec4<f32> {
+    let m1 = PAIR == 1u && member == 1u;
+    if (DUAL == 1u && job == 1u) {
+        if (m1) { return vec4<f32>(w_src1(i.x), w_src1(i.y), w_src1(i.z), w_src1(i.w)); }
+        return vec4<f32>(w_src0(i.x), w_src0(i.y), w_src0(i.z), w_src0(i.w));
+    }
+    if (m1) { return vec4<f32>(b_src1(i.x), b_src1(i.y), b_src1(i.z), b_src1(i.w)); }
+    return vec4<f32>(b_src0(i.x), b_src0(i.y), b_src0(i.z), b_src0(i.w));
+}
 
 // #if DUAL
 @group(0) @binding(11) var<storage, read_write> c2: array<f32>;
@@ -300,6 +333,78 @@ fn finish_row(m0: u32, n0: u32, ty: u32, tx: u32, i: u32, v: vec4<f32>) {
     }
 }
 
+// Staging, software-pipelined: each invocation loads its share of the next k tile (A element
+// lid + NT·i for i < NA, B element lid + NT·i for i < NB; NA, NB ≤ 4, Tiling::check) from global
+// memory into registers while the current tile is multiplied, then stores it to workgroup memory
+// after a barrier. Tile position e of A is (mm, kk) with kk fastest when A is read k-contiguous
+// (coalesced either way), stored at a_tile[kk·BM + mm]; likewise for B.
+const NA: u32 = (BM * BK + NT - 1u) / NT;
+const NB: u32 = (BN * BK + NT - 1u) / NT;
+
+fn a_pos(e: u32) -> vec2<u32> {
+    if (a_kc()) { return vec2<u32>(e / BK, e % BK); }
+    return vec2<u32>(e % BM, e / BM);
+}
+
+fn b_pos(e: u32) -> vec2<u32> {
+    if (b_kc()) { return vec2<u32>(e / BK, e % BK); }
+    return vec2<u32>(e % BN, e / BN);
+}
+
+// The element index of A(m0 + mm, k0 + kk) for share element i (NONE outside the matrix or the
+// tile), and of B (ONES for the virtual ones column).
+fn a_idx(m0: u32, k0: u32, lid: u32, i: u32) -> u32 {
+    let e = lid + NT * i;
+    let q = a_pos(e);
+    let gm = m0 + q.x;
+    let gk = k0 + q.y;
+    if (i < NA && e < BM * BK && gm < p.m && gk < p.k) {
+        return p.a_off + gm * p.a_sm + gk * p.a_sk;
+    }
+    return NONE;
+}
+
+fn b_idx(n0: u32, k0: u32, lid: u32, i: u32) -> u32 {
+    let e = lid + NT * i;
+    let q = b_pos(e);
+    let gn = n0 + q.x;
+    let gk = k0 + q.y;
+    if (i < NB && e < BN * BK && gn < p.n && gk < p.k) {
+        if (is_ones(gn)) {
+            return ONES;
+        }
+        return p.b_off + gn * p.b_sn + gk * p.b_sk;
+    }
+    return NONE;
+}
+
+fn put_tiles(lid: u32, va: vec4<f32>, vb: vec4<f32>) {
+    for (var i = 0u; i < NA; i = i + 1u) {
+        let e = lid + NT * i;
+        if (e < BM * BK) {
+            let q = a_pos(e);
+            a_tile[q.y * BM + q.x] = va[i];
+        }
+    }
+    for (var i = 0u; i < NB; i = i + 1u) {
+        let e = lid + NT * i;
+        if (e < BN * BK) {
+            let q = b_pos(e);
+            b_tile[q.y * BN + q.x] = vb[i];
+        }
+    }
+}
+
+fn fetch_a(m0: u32, k0: u32, lid: u32) -> vec4<f32> {
+    return ld_a4(vec4<u32>(a_idx(m0, k0, lid, 0u), a_idx(m0, k0, lid, 1u), a_idx(m0, k0, lid, 2u),
+                           a_idx(m0, k0, lid, 3u)));
+}
+
+fn fetch_b(n0: u32, k0: u32, lid: u32) -> vec4<f32> {
+    return ld_b4(vec4<u32>(b_idx(n0, k0, lid, 0u), b_idx(n0, k0, lid, 1u), b_idx(n0, k0, lid, 2u),
+                           b_idx(n0, k0, lid, 3u)));
+}
+
 @compute @workgroup_size(TX, TY)
 fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_id) lid3: vec3<u32>,
@@ -323,34 +428,19 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     var acc6 = vec4<f32>(0.0);
     var acc7 = vec4<f32>(0.0);
     let num_k_tiles = (k_of(wid.x) + BK - 1u) / BK;
+    var va = fetch_a(m0, 0u, lid);
+    var vb = fetch_b(n0, 0u, lid);
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
-        let k0 = t * BK;
-        // Stage A(m0.., k0..) and B(n0.., k0..) (zero outside the matrices).
-        for (var e = lid; e < BM * BK; e = e + NT) {
-            var mm: u32;
-            var kk: u32;
-            if (a_kc()) { mm = e / BK; kk = e % BK; } else { kk = e / BM; mm = e % BM; }
-            let gm = m0 + mm;
-            let gk = k0 + kk;
-            var v = 0.0;
-            if (gm < p.m && gk < p.k) {
-                v = ld_a(p.a_off + gm * p.a_sm + gk * p.a_sk);
-            }
-            a_tile[kk * BM + mm] = v;
+        if (t > 0u) {
+            workgroupBarrier(); // every read of the previous tile is done
         }
-        for (var e = lid; e < BN * BK; e = e + NT) {
-            var nn: u32;
-            var kk: u32;
-            if (b_kc()) { nn = e / BK; kk = e % BK; } else { kk = e / BN; nn = e % BN; }
-            let gn = n0 + nn;
-            let gk = k0 + kk;
-            var v = 0.0;
-            if (gn < p.n && gk < p.k) {
-                v = load_b(gn, gk);
-            }
-            b_tile[kk * BN + nn] = v;
-        }
+        put_tiles(lid, va, vb);
         workgroupBarrier();
+        if (t + 1u < num_k_tiles) {
+            // The next tile's loads are in flight during this tile's multiply-adds.
+            va = fetch_a(m0, (t + 1u) * BK, lid);
+            vb = fetch_b(n0, (t + 1u) * BK, lid);
+        }
         for (var kk = 0u; kk < BK; kk = kk + 1u) {
             // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.
             let bv = b_vec(kk, tx);
@@ -364,7 +454,6 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             if (TM > 6u) { acc6 = acc6 + a_tile[ab + 6u * TY] * bv; }
             if (TM > 7u) { acc7 = acc7 + a_tile[ab + 7u * TY] * bv; }
         }
-        workgroupBarrier();
     }
     finish_row(m0, n0, ty, tx, 0u, acc0);
     if (TM > 1u) { finish_row(m0, n0, ty, tx, 1u, acc1); }

@@ -16,7 +16,8 @@
 //   0 "sets": only the last layer, set s → o0[out_off + (s·rows + r)·width + j] (the averaged
 //     targets then combine the K values per row in set order, see elementwise.wgsl)
 //   1 "tape": every layer l of set s → buffer o[s·n_layers + l] at [r·width_l + j] (s < 2,
-//     n_layers ≤ 4): the activations a backward pass needs.
+//     n_layers ≤ 4): the activations a backward pass needs. Set 1's last layer may be wider or
+//     narrower (u.last1): two networks that share input and hidden shapes, such as V and π.
 //
 // Shapes: hidden widths (and a last layer wider than THIN) at most HMAX; any input width (the
 // input is streamed BK columns at a time). Threads: NT = 256, viewed as 64 column groups × 4 row
@@ -34,6 +35,7 @@ const R: u32 = 16u;      // @spec rows per workgroup (a multiple of 4)
 const HMAX: u32 = 256u;  // @spec widest hidden layer (a multiple of 64)
 const BK: u32 = 8u;      // @spec k depth of a staged weight tile (8, 16 or 32)
 const THIN: u32 = 32u;   // @spec last layers up to this width: one invocation per output
+const NP: u32 = 4u;      // @spec parameter bindings in use (1: every set reads p0, no switch per load)
 const TC: u32 = HMAX / 64u;
 const TR: u32 = R / 4u;
 const WS: u32 = HMAX + 32u / BK; // padded row stride of the staged weight tile
@@ -46,7 +48,7 @@ struct MlpParams {
     n_sets: u32,
     mode: u32,
     out_off: u32,
-    _pad0: u32,
+    last1: u32, // tape mode: set 1's last-layer width when it differs (0: sizes[n_layers])
     _pad1: u32,
     _pad2: u32,
     sizes: array<vec4<u32>, 2>, // sizes[0 ..= n_layers]
@@ -91,6 +93,15 @@ fn size_of(i: u32) -> u32 {
     return u.sizes[i / 4u][i % 4u];
 }
 
+// Output width of layer l of set s: set 1 of a tape may have its own last width (the value and
+// policy networks share the input and hidden layers, not the head).
+fn out_w(s: u32, l: u32) -> u32 {
+    if (s == 1u && u.last1 != 0u && l + 1u == u.n_layers) {
+        return u.last1;
+    }
+    return size_of(l + 1u);
+}
+
 fn sel_of(s: u32) -> u32 {
     let w = s / 16u;
     return (u.sel[w / 4u][w % 4u] >> (2u * (s % 16u))) & 3u;
@@ -101,6 +112,9 @@ fn off_of(s: u32) -> u32 {
 }
 
 fn load_p(sel: u32, i: u32) -> f32 {
+    if (NP == 1u) {
+        return p0[i];
+    }
     switch sel {
         case 0u: { return p0[i]; }
         case 1u: { return p1[i]; }
@@ -134,20 +148,41 @@ fn emit(s: u32, l: u32, row: u32, j: u32, width: u32, v: f32) {
 }
 
 // Weight i of this thread's share of the tile at k0: W[o, k0 + kk] with o = e / BK, kk = e % BK,
-// e = lid + NT·i (k-contiguous across lanes); 0 outside the layer.
-fn w_at(sel: u32, off: u32, kin: u32, nout: u32, k0: u32, lid: u32, i: u32) -> f32 {
+// e = lid + NT·i (k-contiguous across lanes); its element index, or NONE outside the layer.
+const NONE: u32 = 0xffffffffu;
+
+fn w_idx(off: u32, kin: u32, nout: u32, k0: u32, lid: u32, i: u32) -> u32 {
     let e = lid + NT * i;
     let o = e / BK;
     let kk = e % BK;
     if (i < NPF && o < nout && k0 + kk < kin) {
-        return load_p(sel, off + o * kin + k0 + kk);
+        return off + o * kin + k0 + kk;
     }
-    return 0.0;
+    return NONE;
+}
+
+fn ld0(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p0[i]; }
+fn ld1(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p1[i]; }
+fn ld2(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p2[i]; }
+fn ld3(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p3[i]; }
+
+// Four weights of binding `sel`: one branch on the binding per four loads (straight-line loads
+// inside), none at all when the dispatch binds one parameter buffer (NP = 1).
+fn ld4(sel: u32, i: vec4<u32>) -> vec4<f32> {
+    if (NP == 1u || sel == 0u) {
+        return vec4<f32>(ld0(i.x), ld0(i.y), ld0(i.z), ld0(i.w));
+    }
+    switch sel {
+        case 1u: { return vec4<f32>(ld1(i.x), ld1(i.y), ld1(i.z), ld1(i.w)); }
+        case 2u: { return vec4<f32>(ld2(i.x), ld2(i.y), ld2(i.z), ld2(i.w)); }
+        default: { return vec4<f32>(ld3(i.x), ld3(i.y), ld3(i.z), ld3(i.w)); }
+    }
 }
 
 fn w4_at(sel: u32, off: u32, kin: u32, nout: u32, k0: u32, lid: u32, q: u32) -> vec4<f32> {
-    return vec4<f32>(w_at(sel, off, kin, nout, k0, lid, 4u * q), w_at(sel, off, kin, nout, k0, lid, 4u * q + 1u),
-                     w_at(sel, off, kin, nout, k0, lid, 4u * q + 2u), w_at(sel, off, kin, nout, k0, lid, 4u * q + 3u));
+    let i = vec4<u32>(w_idx(off, kin, nout, k0, lid, 4u * q), w_idx(off, kin, nout, k0, lid, 4u * q + 1u),
+                      w_idx(off, kin, nout, k0, lid, 4u * q + 2u), w_idx(off, kin, nout, k0, lid, 4u * q + 3u));
+    return ld4(sel, i);
 }
 
 // Input element i of this thread's share of the layer-0 tile at k0: x[r0 + r, k0 + kk] with
@@ -294,7 +329,7 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
     var off = off_of(s); // W_l of the current layer
     for (var l = 0u; l < nl; l = l + 1u) {
         let kin = size_of(l);
-        let nout = size_of(l + 1u);
+        let nout = out_w(s, l);
         let last = l + 1u == nl;
         let boff = off + nout * kin;
         if (last && nout <= THIN) {

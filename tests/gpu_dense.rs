@@ -65,6 +65,8 @@ const TILINGS: &[Tiling] = &[
     Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
     Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4 },
     Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
+    Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 },
+    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
     Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
     Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
 ];

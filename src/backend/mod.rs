@@ -497,6 +497,22 @@ pub trait Backend {
         }
     }
 
+    /// [`Backend::mlp_forward`] of two networks with the same input and hidden layers but heads
+    /// of any widths (the value network and the policy) on a shared input: `outs[m]` from
+    /// `params[m]` with `nets[m]`. Bitwise two `mlp_forward` calls (the default).
+    fn mlp_forward_two(
+        &self,
+        nets: [&MlpLayout; 2],
+        params: [&Self::Buf; 2],
+        x: &Self::Buf,
+        rows: usize,
+        outs: [&mut [Self::Buf]; 2],
+    ) {
+        let [o0, o1] = outs;
+        self.mlp_forward(nets[0], params[0], x, rows, o0);
+        self.mlp_forward(nets[1], params[1], x, rows, o1);
+    }
+
     /// A hidden layer's whole backward: [`Backend::linear_backward_params`] into `grads`, then
     /// [`Backend::linear_backward_data`] with the ReLU mask of the layer's input `x` into `dx`
     /// (the layer input was a ReLU output). Both read `dy`; a GPU backend records them as one

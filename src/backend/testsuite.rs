@@ -750,6 +750,25 @@ pub fn mlp_forward_tapes<B: Backend>(b: &B) {
             let got: Vec<Vec<f32>> = o.iter().map(|o| b.download(o)).collect();
             assert_eq!(got, want[m], "mlp_forward_pair member {m} {sizes:?} rows {rows}");
         }
+        // Two networks that differ in the head's width only (V and π): each its own chain.
+        let mut sizes2 = sizes.clone();
+        *sizes2.last_mut().unwrap() += 3;
+        let net2 = MlpLayout::new(sizes2.clone());
+        let p2 = buffer_from(b, &net2.init_params(77, draws::NET_PI));
+        let alloc2 =
+            || -> Vec<B::Buf> { net2.layers().map(|l| buffer_from(b, &vec![3.0; rows * l.out_dim + 1])).collect() };
+        let mut want2 = alloc2();
+        b.mlp_forward(&net2, &p2, &x, rows, &mut want2);
+        let want2: Vec<Vec<f32>> = want2.iter().map(|o| b.download(o)).collect();
+        for (nets, ps, first_is_2) in [([&net, &net2], [&p[0], &p2], false), ([&net2, &net], [&p2, &p[0]], true)] {
+            let (mut t0, mut t1) = if first_is_2 { (alloc2(), alloc()) } else { (alloc(), alloc2()) };
+            b.mlp_forward_two(nets, ps, &x, rows, [&mut t0, &mut t1]);
+            let (g0, g1): (Vec<Vec<f32>>, Vec<Vec<f32>>) =
+                (t0.iter().map(|o| b.download(o)).collect(), t1.iter().map(|o| b.download(o)).collect());
+            let (w0, w1) = if first_is_2 { (&want2, &want[0]) } else { (&want[0], &want2) };
+            assert_eq!(&g0, w0, "mlp_forward_two member 0 {sizes:?} / {sizes2:?} rows {rows}");
+            assert_eq!(&g1, w1, "mlp_forward_two member 1 {sizes:?} / {sizes2:?} rows {rows}");
+        }
     }
 }
 

@@ -63,7 +63,10 @@ impl Tiling {
             && t.threads() <= limits.max_compute_invocations_per_workgroup
             && t.bn / t.tn <= limits.max_compute_workgroup_size_x
             && t.bm / t.tm <= limits.max_compute_workgroup_size_y
-            && 4 * t.bk * (t.bm + t.bn) <= limits.max_compute_workgroup_storage_size;
+            && 4 * t.bk * (t.bm + t.bn) <= limits.max_compute_workgroup_storage_size
+            // Each invocation stages at most four elements of each tile (one vec4 in flight).
+            && t.bm * t.bk <= 4 * t.threads()
+            && t.bn * t.bk <= 4 * t.threads();
         if ok {
             Ok(())
         } else {

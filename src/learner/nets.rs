@@ -141,6 +141,20 @@ pub fn forward_pair<B: Backend>(b: &B, layout: &MlpLayout, params: [&B::Buf; 2],
     b.mlp_forward_pair(layout, params, x, t0.rows, [&mut t0.outs, &mut t1.outs]);
 }
 
+/// Forward tapes of two networks that share the input and hidden shapes (V and π on s), as one
+/// backend op ([`Backend::mlp_forward_two`]).
+pub fn forward_two<B: Backend>(
+    b: &B,
+    layouts: [&MlpLayout; 2],
+    params: [&B::Buf; 2],
+    x: &B::Buf,
+    t: [&mut Tape<B>; 2],
+) {
+    let [t0, t1] = t;
+    assert_eq!(t0.rows, t1.rows, "tapes of different batch sizes");
+    b.mlp_forward_two(layouts, params, x, t0.rows, [&mut t0.outs, &mut t1.outs]);
+}
+
 /// The twin critics' backward through the paired ops, from `dy[m]` through the last
 /// [`forward_pair`] on `x`: parameter gradients into `grads[m]` if given and, if `dx_sum =
 /// (col_off, cols, out)` is given, the SUM of both networks' input gradients restricted to those

@@ -20,7 +20,7 @@
 //! `y = r + γ(1−d)·[(1/K)·Σₖ minᵢ Q̄ₖ,ᵢ(s', a') − α log π(a'|s')]`, `θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ`.
 
 use super::config::{AlphaMode, LearnerConfig, SnapshotSource, Variant};
-use super::nets::{Tape, backward_pair, forward_pair};
+use super::nets::{Tape, backward_pair, forward_pair, forward_two};
 use super::replay::Replay;
 use super::{Learner, slot};
 use crate::backend::{AdamStep, Backend, GatherInto, MlpLayout, NoiseAt};
@@ -205,14 +205,23 @@ impl<B: Backend> Learner<B> {
         let qp = [&self.q1.params, &self.q2.params];
 
         // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã). ---
-        w.pi_s.forward(b, &self.pi.layout, &self.pi.params, &w.s);
+        // (SAC-v1: V_ψ(s) in the same op; it needs nothing computed since the minibatch.)
+        match &self.v {
+            Some(v) => forward_two(
+                b,
+                [&self.pi.layout, &v.layout],
+                [&self.pi.params, &v.params],
+                &w.s,
+                [&mut w.pi_s, &mut w.v_s],
+            ),
+            None => w.pi_s.forward(b, &self.pi.layout, &self.pi.params, &w.s),
+        }
         let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
         b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, (&mut w.spa, o + na, o));
         forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 
         // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])². ---
         if let Some(v) = &mut self.v {
-            w.v_s.forward(b, &v.layout, &v.params, &w.s);
             let soft = (w.q1_spa.out(), w.q2_spa.out(), &w.logp, &self.alpha);
             b.value_loss_grad(n, w.v_s.out(), soft, &mut w.vt, &mut w.dv, &mut self.metrics, slot::V_LOSS);
             w.v_s.backward(b, &v.layout, &v.params, &w.s, &w.dv, Some(&mut v.grads), None);

@@ -55,8 +55,12 @@ use crate::rng::streams;
 
 /// Size of one uniform slot (≥ every params struct, a multiple of the offset alignment).
 const SLOT: u64 = 256;
-/// Slots in the uniform arena (1 MiB).
-const SLOTS: u64 = 4096;
+/// Slots in the uniform arena (64 KiB): recorded work is submitted (without waiting) whenever
+/// they are used up, so that the GPU starts on the first gradient steps of an update while the
+/// host still records the later ones (one submit per `update` — the arena had 4096 slots —
+/// left the GPU idle for the whole recording: ~18 % of a training vector step with 64 envs).
+/// Nothing is read back: there is still no host sync inside an update.
+const SLOTS: u64 = 256;
 
 /// Which dense kernel the backend records.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -190,6 +194,12 @@ const AUTO_TILES: [Tiling; 4] = [
 ];
 /// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
 const AUTO_TARGET_WG: u32 = 128;
+/// The tiling of thin products (an output dimension below 16, k ≥ [`THIN_MIN_K`]: weight
+/// gradients of the input layers and of the heads, the action gradient): one output per
+/// invocation, but k staged 64 deep through workgroup memory by the whole workgroup instead of
+/// one dependent global load chain per output (the naive kernel).
+const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
+const THIN_MIN_K: usize = 32;
 
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_MLP_ROWS=4|8|16|32`,
@@ -598,7 +608,11 @@ impl WgpuBackend {
             DenseChoice::Tiled(t) => DenseKernel::Tiled(t),
             DenseChoice::Auto => {
                 if g.m < 16 || g.n < 16 {
-                    return DenseKernel::Naive;
+                    return if (g.k as usize) < THIN_MIN_K {
+                        DenseKernel::Naive
+                    } else {
+                        DenseKernel::Tiled(THIN_TILE)
+                    };
                 }
                 if let Some(t) = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
                     return DenseKernel::Tiled(*t);
@@ -761,6 +775,10 @@ impl WgpuBackend {
             (DenseKernel::Naive, DenseKernel::Naive) => (16, 16, DenseKernel::Naive),
             (DenseKernel::Naive, DenseKernel::Tiled(_)) if short(&g1) => (16, 16, DenseKernel::Naive),
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(&g0) => (16, 16, DenseKernel::Naive),
+            // A thin job (the head's weight gradient) sets the tiling of both.
+            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == THIN_TILE || u == THIN_TILE => {
+                (THIN_TILE.bm, THIN_TILE.bn, DenseKernel::Tiled(THIN_TILE))
+            }
             (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
                 let wg = |t: &Tiling| {
                     (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
@@ -982,19 +1000,27 @@ impl WgpuBackend {
         rows: usize,
         mode: u32,
         outs: &[&Raw],
+        last1: Option<usize>,
     ) -> bool {
         let nl = net.n_layers();
         let np = net.n_params();
+        // Set 1 of a tape with its own head width (`last1`) has that head's parameter count.
+        let kl = net.sizes[nl - 1];
+        let np1 = last1.map_or(np, |w| np - net.out_dim() * (kl + 1) + w * (kl + 1));
         assert!(x.len >= rows * net.in_dim(), "fused MLP: input out of bounds");
-        for &(p, off) in sets {
-            assert!(off + np <= p.len, "fused MLP: parameter set out of bounds");
+        for (i, &(p, off)) in sets.iter().enumerate() {
+            assert!(off + if i == 1 { np1 } else { np } <= p.len, "fused MLP: parameter set out of bounds");
         }
         if mode == 0 {
             assert!(outs.len() == 1 && outs[0].len >= sets.len() * rows * net.out_dim(), "fused MLP: output");
         } else {
             assert!(sets.len() <= 2 && nl <= MLP_TAPE_LAYERS && outs.len() == sets.len() * nl, "fused MLP: tape");
             for (i, o) in outs.iter().enumerate() {
-                assert!(o.len >= rows * net.sizes[i % nl + 1], "fused MLP: tape output {i} out of bounds");
+                let width = match last1 {
+                    Some(w) if i == 2 * nl - 1 => w,
+                    _ => net.sizes[i % nl + 1],
+                };
+                assert!(o.len >= rows * width, "fused MLP: tape output {i} out of bounds");
             }
         }
         for (c, chunk) in sets.chunks(MLP_MAX_SETS).enumerate() {
@@ -1021,7 +1047,7 @@ impl WgpuBackend {
                 chunk.len() as u32,
                 mode,
                 u32_of(c * MLP_MAX_SETS * rows * net.out_dim(), "output offset"),
-                0,
+                last1.map_or(0, |w| u32_of(w, "last width")),
                 0,
                 0,
             ];
@@ -1049,6 +1075,7 @@ impl WgpuBackend {
                     ("HMAX", plan.hmax.into()),
                     ("BK", plan.bk.into()),
                     ("THIN", (MLP_THIN as u32).into()),
+                    ("NP", (distinct.len() as u32).into()),
                 ],
                 &words(&w),
                 &refs,
@@ -1514,7 +1541,7 @@ impl Backend for WgpuBackend {
             && let Some(plan) = self.mlp_plan(net, rows, 1)
         {
             let o: Vec<&Raw> = outs.iter().map(|b| &b.raw).collect();
-            if self.mlp_fused(net, plan, &[(&params.raw, 0)], &x.raw, rows, 1, &o) {
+            if self.mlp_fused(net, plan, &[(&params.raw, 0)], &x.raw, rows, 1, &o, None) {
                 return;
             }
         }
@@ -1539,7 +1566,7 @@ impl Backend for WgpuBackend {
             && let Some(plan) = self.mlp_plan(net, rows, 2)
         {
             let o: Vec<&Raw> = o0.iter().chain(o1.iter()).map(|b| &b.raw).collect();
-            if self.mlp_fused(net, plan, &[(&params[0].raw, 0), (&params[1].raw, 0)], &x.raw, rows, 1, &o) {
+            if self.mlp_fused(net, plan, &[(&params[0].raw, 0), (&params[1].raw, 0)], &x.raw, rows, 1, &o, None) {
                 return;
             }
         }
@@ -1549,6 +1576,36 @@ impl Backend for WgpuBackend {
             let input = if l == 0 { [x, x] } else { [&d0[l - 1], &d1[l - 1]] };
             self.linear_forward_pair(net.layer(l), params, input, rows, net.act(l), [&mut r0[0], &mut r1[0]]);
         }
+    }
+
+    fn mlp_forward_two(
+        &self,
+        nets: [&MlpLayout; 2],
+        params: [&GpuBuf; 2],
+        x: &GpuBuf,
+        rows: usize,
+        outs: [&mut [GpuBuf]; 2],
+    ) {
+        let [o0, o1] = outs;
+        let nl = nets[0].n_layers();
+        // One dispatch when the networks differ at most in the last layer's width; the plan
+        // (widest layer) comes from the network with the wider head.
+        let shared = nets[1].n_layers() == nl && nets[0].sizes[..nl] == nets[1].sizes[..nl];
+        let wide = if nets[1].out_dim() > nets[0].out_dim() { nets[1] } else { nets[0] };
+        if shared
+            && nl <= MLP_TAPE_LAYERS
+            && o0.len() == nl
+            && o1.len() == nl
+            && let Some(plan) = self.mlp_plan(wide, rows, 2)
+        {
+            let o: Vec<&Raw> = o0.iter().chain(o1.iter()).map(|b| &b.raw).collect();
+            let sets = [(&params[0].raw, 0), (&params[1].raw, 0)];
+            if self.mlp_fused(nets[0], plan, &sets, &x.raw, rows, 1, &o, Some(nets[1].out_dim())) {
+                return;
+            }
+        }
+        self.mlp_forward(nets[0], params[0], x, rows, o0);
+        self.mlp_forward(nets[1], params[1], x, rows, o1);
     }
 
     fn linear_backward(
@@ -1972,7 +2029,7 @@ impl Backend for WgpuBackend {
             // All K forwards in one dispatch, then the per-row mean in set order.
             let part = self.scratch(5, sets.len() * rows);
             let raws: Vec<(&Raw, usize)> = sets.iter().map(|&(p, off)| (&p.raw, off)).collect();
-            if self.mlp_fused(net, plan, &raws, &s2.raw, rows, 0, &[&part]) {
+            if self.mlp_fused(net, plan, &raws, &s2.raw, rows, 0, &[&part], None) {
                 self.ew(
                     "value_target_sets",
                     rows,
@@ -2028,7 +2085,7 @@ impl Backend for WgpuBackend {
             let part = self.scratch(5, 2 * sets.len() * rows);
             let raws: Vec<(&Raw, usize)> =
                 sets.iter().flat_map(|[(p1, o1), (p2, o2)]| [(&p1.raw, *o1), (&p2.raw, *o2)]).collect();
-            if self.mlp_fused(net, plan, &raws, &s2a2.raw, rows, 0, &[&part]) {
+            if self.mlp_fused(net, plan, &raws, &s2a2.raw, rows, 0, &[&part], None) {
                 self.ew(
                     "twin_target_sets",
                     rows,
