@@ -22,7 +22,7 @@
 // Paired variant (PAIR = 1, the twin critics as one ensemble dispatch): grid z selects member
 // 0 or 1; member 1 reads a1, b1, bias1, mask1 and writes c1 (bindings 6–10) with the same shape
 // and offsets, so each member's outputs are exactly those of a single dispatch on its buffers.
-// With SUM = 1 as well (dense_naive only, grid z = 1) every output is the sum of both members'
+// With SUM = 1 as well (dense_naive, or dense_tiled with TM = TN = 1; grid z = 1) every output is the sum of both members'
 // products, acc₀ + acc₁ (each summed in k order), stored to c — the summed input gradient of
 // the pair; flags must be 0 and alpha 1 then.
 //
@@ -428,6 +428,17 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     var acc6 = vec4<f32>(0.0);
     var acc7 = vec4<f32>(0.0);
     let num_k_tiles = (k_of(wid.x) + BK - 1u) / BK;
+    // SUM (with PAIR; TM = TN = 1, Tiling checked by the host): two passes, member 0 then
+    // member 1, each its own accumulator; the output is acc₀ + acc₁ as in dense_naive.
+    var sum0 = vec4<f32>(0.0);
+    for (var mb = 0u; mb < select(1u, 2u, SUM == 1u); mb = mb + 1u) {
+    if (SUM == 1u) {
+        member = mb;
+        acc0 = vec4<f32>(0.0);
+        if (mb > 0u) {
+            workgroupBarrier(); // member 0's last tile is read by everyone
+        }
+    }
     var va = fetch_a(m0, 0u, lid);
     var vb = fetch_b(n0, 0u, lid);
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
@@ -454,6 +465,14 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             if (TM > 6u) { acc6 = acc6 + a_tile[ab + 6u * TY] * bv; }
             if (TM > 7u) { acc7 = acc7 + a_tile[ab + 7u * TY] * bv; }
         }
+    }
+    if (SUM == 1u && mb == 0u) {
+        sum0 = acc0;
+    }
+    }
+    if (SUM == 1u) {
+        member = 0u;
+        acc0 = sum0 + acc0;
     }
     finish_row(m0, n0, ty, tx, 0u, acc0);
     if (TM > 1u) { finish_row(m0, n0, ty, tx, 1u, acc1); }

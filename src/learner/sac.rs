@@ -123,8 +123,9 @@ impl<B: Backend> Learner<B> {
             "update: replay dims differ from the learner's"
         );
         B::compute_scope(|| {
-            for _ in 0..n_steps {
-                self.compute_gradients(replay);
+            for i in 0..n_steps {
+                // The statistics (means) are only read after an update: the last step's are enough.
+                self.compute_gradients(replay, i + 1 == n_steps);
                 self.apply_gradients();
             }
         });
@@ -152,7 +153,9 @@ impl<B: Backend> Learner<B> {
 
     /// Everything of step `self.step` up to (not including) the parameter updates: the
     /// gradients of every network are left in their `grads` buffers, the losses in `metrics`.
-    pub(crate) fn compute_gradients(&mut self, replay: &Replay<B>) {
+    /// One step's gradients (and its losses into the metrics); with `stats`, also the batch means
+    /// of Q, the target and log π (`stats/q_mean`, …), which only the last step of an update needs.
+    pub(crate) fn compute_gradients(&mut self, replay: &Replay<B>, stats: bool) {
         let t = u32::try_from(self.step).expect("more than 2³² gradient steps");
         self.gather_batch(replay, t);
         let (n, o, na) = (self.cfg.batch_size, self.obs_dim, self.act_dim);
@@ -267,8 +270,10 @@ impl<B: Backend> Learner<B> {
             );
         }
 
-        let means = [(w.q1_sa.out(), slot::Q_MEAN), (&w.y, slot::TARGET_MEAN), (&w.logp, slot::LOGP_MEAN)];
-        b.means(n, &means, &mut self.metrics);
+        if stats {
+            let means = [(w.q1_sa.out(), slot::Q_MEAN), (&w.y, slot::TARGET_MEAN), (&w.logp, slot::LOGP_MEAN)];
+            b.means(n, &means, &mut self.metrics);
+        }
     }
 
     /// Adam on every network (and log α), the Polyak update, the snapshot push; `step += 1`.

@@ -531,7 +531,7 @@ pub fn gradients_match_finite_differences<B: Backend>(make: impl Fn() -> B) {
             *x += 0.05 * noise.uniform(-1.0, 1.0) as f32;
         }
         l.b.upload(&mut l.q2.params, 0, &q2);
-        l.compute_gradients(&replay);
+        l.compute_gradients(&replay, true);
         let b = l.backend();
         let dl = |x: &B::Buf| to64(&b.download(x));
         let w = &l.work;

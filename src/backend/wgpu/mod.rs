@@ -693,7 +693,13 @@ impl WgpuBackend {
         if g.m == 0 || g.n == 0 {
             return;
         }
-        let kernel = if sum { DenseKernel::Naive } else { self.dense_kernel(&g, 2) };
+        // The summed pair (the action gradient, thin) runs on the thin tiling when it would, else
+        // naive: the tiled kernel sums members only with one output per invocation.
+        let kernel = match (sum, self.dense_kernel(&g, 2)) {
+            (true, DenseKernel::Tiled(t)) if t == THIN_TILE => DenseKernel::Tiled(t),
+            (true, _) => DenseKernel::Naive,
+            (false, k) => k,
+        };
         let plan = DensePlan::new(&self.ctx.limits, kernel, act, &g).unwrap_or_else(|e| gpu_fail("dense plan", e));
         let mut spec = plan.spec.clone();
         spec.push(("PAIR", 1u32.into()));
