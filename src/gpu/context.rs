@@ -86,14 +86,19 @@ pub enum ShaderChecks {
 impl ShaderChecks {
     /// `ASAC_SHADER_CHECKS=all|bounds|off` if set, else `default`.
     pub fn from_env_or(default: Self) -> Result<Self> {
-        match std::env::var("ASAC_SHADER_CHECKS") {
-            Err(_) => Ok(default),
-            Ok(v) => match v.as_str() {
-                "all" => Ok(Self::All),
-                "bounds" => Ok(Self::Bounds),
-                "off" => Ok(Self::Off),
-                _ => Err(GpuError::Invalid(format!("ASAC_SHADER_CHECKS={v:?}: expected all, bounds or off"))),
-            },
+        Self::parse(std::env::var("ASAC_SHADER_CHECKS").ok().as_deref(), default)
+    }
+
+    /// The value of `ASAC_SHADER_CHECKS` (`None`: unset, `default`).
+    pub fn parse(v: Option<&str>, default: Self) -> Result<Self> {
+        match v {
+            None => Ok(default),
+            Some("all") => Ok(Self::All),
+            Some("bounds") => Ok(Self::Bounds),
+            Some("off") => Ok(Self::Off),
+            Some(v) => Err(GpuError::Invalid(format!(
+                "ASAC_SHADER_CHECKS={v:?} is not a setting: use all, bounds or off (or leave it unset)"
+            ))),
         }
     }
 
@@ -485,4 +490,26 @@ pub fn test_context() -> Option<&'static GpuContext> {
         println!("SKIP: no wgpu adapter (install mesa-vulkan-drivers for lavapipe)");
     }
     ctx.as_ref()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ShaderChecks;
+
+    #[test]
+    fn shader_checks_setting() {
+        assert_eq!(ShaderChecks::parse(None, ShaderChecks::Off).unwrap(), ShaderChecks::Off);
+        assert_eq!(ShaderChecks::parse(Some("all"), ShaderChecks::Off).unwrap(), ShaderChecks::All);
+        assert_eq!(ShaderChecks::parse(Some("bounds"), ShaderChecks::All).unwrap(), ShaderChecks::Bounds);
+        assert_eq!(ShaderChecks::parse(Some("off"), ShaderChecks::All).unwrap(), ShaderChecks::Off);
+        let e = ShaderChecks::parse(Some("none"), ShaderChecks::All).unwrap_err().to_string();
+        assert!(e.contains("ASAC_SHADER_CHECKS=\"none\"") && e.contains("all, bounds or off"), "{e}");
+        // All is wgpu's ordinary checked module; the others turn loop bounding and division
+        // guards off, and Off also the bounds checks.
+        assert!(ShaderChecks::All.runtime_checks().is_none());
+        let b = ShaderChecks::Bounds.runtime_checks().unwrap();
+        assert!(b.bounds_checks && !b.force_loop_bounding && !b.int_div_checks);
+        let o = ShaderChecks::Off.runtime_checks().unwrap();
+        assert!(!o.bounds_checks && !o.force_loop_bounding && !o.int_div_checks);
+    }
 }
