@@ -8,47 +8,27 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::Scratch;
+use common::{Scratch, set, tiny_args};
 
 const BIN: &str = env!("CARGO_BIN_EXE_asac-gpu");
 
 fn train(s: &Scratch, backend: &str, out: &str) -> String {
-    let args = [
-        "train",
-        "--env",
-        "InvertedPendulum-v5",
-        "--hidden",
-        "32,32",
-        "--batch-size",
-        "32",
-        "--k",
-        "3",
-        "--snapshot-interval",
-        "20",
-        "--total-steps",
-        "200",
-        "--warmup-steps",
-        "50",
-        "--eval-episodes",
-        "2",
-        "--eval-every",
-        "0",
-        "--log-every",
-        "10",
-        "--checkpoint-every",
-        "0",
-        "--replay-capacity",
-        "1000",
-        "--seed",
-        "3",
-        "--backend",
-        backend,
-        "--out",
-        out,
-    ];
-    let o = Command::new(BIN).current_dir(&s.0).args(args).output().unwrap();
+    let d = s.join(out);
+    let mut args = tiny_args(&d);
+    for (flag, value) in [
+        ("--backend", backend),
+        ("--k", "3"),
+        ("--snapshot-interval", "20"),
+        ("--total-steps", "200"),
+        ("--warmup-steps", "50"),
+        ("--log-every", "10"),
+        ("--seed", "3"),
+    ] {
+        set(&mut args, flag, value);
+    }
+    let o = Command::new(BIN).current_dir(&s.0).args(&args).output().unwrap();
     assert!(o.status.success(), "train --backend {backend} failed: {}", String::from_utf8_lossy(&o.stderr));
-    std::fs::read_to_string(s.0.join(out).join("scalars.jsonl")).unwrap()
+    std::fs::read_to_string(d.join("scalars.jsonl")).unwrap()
 }
 
 /// `(step, name, value)` of every line of a `scalars.jsonl`.

@@ -12,54 +12,11 @@ use asac_gpu::checkpoint;
 const BIN: &str = env!("CARGO_BIN_EXE_asac-gpu");
 
 mod common;
-use common::Scratch;
+use common::{Scratch, set, tiny_args};
 
 /// The binary with `args`, run in the scratch dir (MuJoCo may write MUJOCO_LOG.TXT there).
 fn run<S: AsRef<std::ffi::OsStr>>(s: &Scratch, args: &[S]) -> Output {
     Command::new(BIN).current_dir(&s.0).args(args).output().unwrap()
-}
-
-fn tiny_args(out: &Path) -> Vec<String> {
-    [
-        "train",
-        "--env",
-        "InvertedPendulum-v5",
-        "--hidden",
-        "32,32",
-        "--batch-size",
-        "32",
-        "--total-steps",
-        "400",
-        "--warmup-steps",
-        "200",
-        "--eval-episodes",
-        "2",
-        "--eval-every",
-        "0",
-        "--log-every",
-        "100",
-        "--checkpoint-every",
-        "0",
-        "--replay-capacity",
-        "1000",
-        "--backend",
-        "cpu",
-        "--threads",
-        "1",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([out.display().to_string()])
-    .collect()
-}
-
-/// `args` with `flag` set to `value` (replacing its value there, if any), as `flag=value`.
-fn set(args: &mut Vec<String>, flag: &str, value: &str) {
-    if let Some(i) = args.iter().position(|a| a == flag) {
-        args.drain(i..i + 2);
-    }
-    args.push(format!("{flag}={value}"));
 }
 
 /// A finished tiny run in `s/<name>`.
