@@ -38,10 +38,16 @@ impl std::ops::DerefMut for CpuBuf {
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct CpuIdx(pub Vec<u32>);
 
-/// The CPU backend. Holds only scratch memory for the fused multi-layer ops.
+/// The CPU backend. Stateless (scratch memory for the fused multi-layer ops is per thread), so
+/// that the two members of a paired op can run on the two threads.
 #[derive(Debug, Default)]
 pub struct CpuBackend {
-    scratch: RefCell<Vec<f32>>,
+    _private: (),
+}
+
+thread_local! {
+    /// Scratch memory of the fused multi-layer ops, one per thread that computes.
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 impl CpuBackend {
@@ -130,6 +136,23 @@ fn split2(rows: usize, work: usize, min_work: usize) -> Option<(usize, MutexGuar
         return None;
     }
     Some(((rows / 2).next_multiple_of(8), partner()?))
+}
+
+/// Runs the two independent halves of a paired op (the twin critics, V next to π) at once, `b`
+/// on the partner, when their work is at least `min_work` and the partner is free; else `a`
+/// then `b` here. While they run the partner is taken, so every op inside computes on its
+/// thread alone: whole products, which are bitwise their row-split halves
+/// (`gemm_row_split_is_bitwise`), so the bits are those of the single-threaded run. One join per
+/// pair instead of one per product halves the hand-offs, and the elementwise passes and thin
+/// products of both members overlap too.
+fn both(work: usize, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+    match if work >= PAR_MIN_ELEMS { partner() } else { None } {
+        Some(p) => p.join(a, b),
+        None => {
+            a();
+            b();
+        }
+    }
 }
 
 /// The process's partner thread (`None` with one thread).
@@ -454,11 +477,13 @@ fn param_set(p: &CpuBuf, off: usize, np: usize) -> &[f32] {
 
 impl CpuBackend {
     fn with_scratch<R>(&self, len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-        let mut s = self.scratch.borrow_mut();
-        if s.len() < len {
-            s.resize(len, 0.0);
-        }
-        f(&mut s[..len])
+        SCRATCH.with(|s| {
+            let mut s = s.borrow_mut();
+            if s.len() < len {
+                s.resize(len, 0.0);
+            }
+            f(&mut s[..len])
+        })
     }
 }
 
@@ -663,6 +688,101 @@ impl Backend for CpuBackend {
         } else {
             bias_grad(gb, dy, no, 0);
         }
+    }
+
+    fn mlp_forward_pair(
+        &self,
+        net: &MlpLayout,
+        params: [&CpuBuf; 2],
+        x: &CpuBuf,
+        rows: usize,
+        outs: [&mut [CpuBuf]; 2],
+    ) {
+        self.mlp_forward_two([net, net], params, x, rows, outs);
+    }
+
+    fn mlp_forward_two(
+        &self,
+        nets: [&MlpLayout; 2],
+        params: [&CpuBuf; 2],
+        x: &CpuBuf,
+        rows: usize,
+        outs: [&mut [CpuBuf]; 2],
+    ) {
+        let [o0, o1] = outs;
+        both(
+            rows * nets[0].n_params().min(nets[1].n_params()),
+            || self.mlp_forward(nets[0], params[0], x, rows, o0),
+            || self.mlp_forward(nets[1], params[1], x, rows, o1),
+        );
+    }
+
+    fn linear_forward_pair(
+        &self,
+        layer: Layer,
+        params: [&CpuBuf; 2],
+        x: [&CpuBuf; 2],
+        rows: usize,
+        act: Act,
+        y: [&mut CpuBuf; 2],
+    ) {
+        let [y0, y1] = y;
+        both(
+            rows * layer.n_params(),
+            || self.linear_forward(layer, params[0], x[0], rows, act, y0),
+            || self.linear_forward(layer, params[1], x[1], rows, act, y1),
+        );
+    }
+
+    fn linear_backward_pair(
+        &self,
+        layer: Layer,
+        params: [&CpuBuf; 2],
+        x: [&CpuBuf; 2],
+        dy: [&CpuBuf; 2],
+        rows: usize,
+        grads: [&mut CpuBuf; 2],
+        dx: [&mut CpuBuf; 2],
+    ) {
+        let ([g0, g1], [dx0, dx1]) = (grads, dx);
+        both(
+            rows * layer.n_params(),
+            || self.linear_backward(layer, params[0], x[0], dy[0], rows, g0, dx0),
+            || self.linear_backward(layer, params[1], x[1], dy[1], rows, g1, dx1),
+        );
+    }
+
+    fn linear_backward_data_pair(
+        &self,
+        layer: Layer,
+        params: [&CpuBuf; 2],
+        dy: [&CpuBuf; 2],
+        rows: usize,
+        relu_input: Option<[&CpuBuf; 2]>,
+        dx: [&mut CpuBuf; 2],
+    ) {
+        let [dx0, dx1] = dx;
+        both(
+            rows * layer.n_params(),
+            || self.linear_backward_data(layer, params[0], dy[0], rows, relu_input.map(|r| r[0]), dx0),
+            || self.linear_backward_data(layer, params[1], dy[1], rows, relu_input.map(|r| r[1]), dx1),
+        );
+    }
+
+    fn linear_backward_params_pair(
+        &self,
+        layer: Layer,
+        x: [&CpuBuf; 2],
+        dy: [&CpuBuf; 2],
+        rows: usize,
+        grads: [&mut CpuBuf; 2],
+    ) {
+        let [g0, g1] = grads;
+        both(
+            rows * layer.n_params(),
+            || self.linear_backward_params(layer, x[0], dy[0], rows, g0),
+            || self.linear_backward_params(layer, x[1], dy[1], rows, g1),
+        );
     }
 
     fn tanh_gaussian_sample(

@@ -599,7 +599,8 @@ pub trait Backend {
     /// `col_off .. col_off + cols`: `out[r·cols + j] = dx₀[r, col_off + j] + dx₁[r, col_off + j]`
     /// with `dx_m = dy[m] · W_m` (no ReLU mask: the layer's input is the network input). This is
     /// how the policy gradient reaches ã through both critics. Bitwise the two
-    /// [`Backend::linear_backward_data`] calls, [`Backend::add_assign`] (`dx₀ += dx₁`) and
+    /// [`Backend::linear_backward_data`] calls (as a [`Backend::linear_backward_data_pair`]),
+    /// [`Backend::add_assign`] (`dx₀ += dx₁`) and
     /// [`Backend::copy_cols`] that the default records.
     #[allow(clippy::too_many_arguments)]
     fn linear_backward_data_pair_sum(
@@ -615,8 +616,7 @@ pub trait Backend {
         assert!(col_off + cols <= layer.in_dim, "linear_backward_data_pair_sum: columns out of range");
         let n = rows * layer.in_dim;
         let (mut dx0, mut dx1) = (self.alloc(n), self.alloc(n));
-        self.linear_backward_data(layer, params[0], dy[0], rows, None, &mut dx0);
-        self.linear_backward_data(layer, params[1], dy[1], rows, None, &mut dx1);
+        self.linear_backward_data_pair(layer, params, dy, rows, None, [&mut dx0, &mut dx1]);
         self.add_assign(n, &mut dx0, &dx1);
         self.copy_cols(rows, cols, &dx0, layer.in_dim, col_off, out, cols, 0);
     }
