@@ -2,7 +2,8 @@
 # The GPU measurement of benches/NOTES.md and the README (run 2026-12-13 on an H100 80GB HBM3,
 # device tool, ~2 minutes): GPU tests with the parity messages, the wgpu update throughput of
 # this build against a previous one (asac-gpu-base) and the batch/K sweep, a per-kernel profile,
-# end-to-end Hopper-v5 with 64 envs, then the jitted-JAX anchor in the same call.
+# the dispatch floor (tiny networks), end-to-end Hopper-v5 with 64 envs, then the jitted-JAX
+# anchor in the same call, at its default precision (TF32) and in float32.
 #
 # Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
 #   cargo build --release && strip -o .device/h100/asac-gpu target/release/asac-gpu
@@ -31,9 +32,13 @@ bu $B bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,10
 bu $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
 bu $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
 bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 10 --algo sac-v2
+echo "FLOOR (the same dispatches on 32-wide networks: launch cost, almost no arithmetic)"
+bu $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32 --k 1,10
 echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -28
 } > $OUT/wgpu.txt 2>&1
 timeout 80 $N train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64 2>&1 | grep -v -i warn | tail -4 > $OUT/train_h64.txt
 cp /tmp/h64/perf.csv $OUT/train_h64_perf.csv
 timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax.txt
+# The anchor's products in true float32 (its default on this card is TF32 on the tensor cores).
+JAX_DEFAULT_MATMUL_PRECISION=highest timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax_f32.txt
 cat $OUT/*.txt | tail -150
