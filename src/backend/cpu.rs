@@ -1,7 +1,9 @@
 //! The plain-Rust CPU backend: the readable oracle of every [`Backend`] op.
 //!
-//! Single-threaded and deterministic: every result is a pure function of the inputs (no thread
-//! count, no timing, no allocation address enters any sum). The large GEMMs go to
+//! Deterministic: every result is a pure function of the inputs (no thread count, no timing, no
+//! allocation address enters any sum). With two cores a partner thread takes half of each large
+//! product or elementwise pass, or one member of a paired op (`split2`, `both`); either way each
+//! element is summed exactly as on one thread. The large GEMMs go to
 //! `matrixmultiply::sgemm` (packed micro-kernels, runtime SIMD detection, reduction order fixed
 //! by the shapes); thin products where one dimension is tiny (a value head with one output, the
 //! input layer's data gradient) use straightforward loops instead, because a packed micro-kernel
@@ -139,8 +141,8 @@ fn split2(rows: usize, work: usize, min_work: usize) -> Option<(usize, MutexGuar
 }
 
 /// Runs the two independent halves of a paired op (the twin critics, V next to π) at once, `b`
-/// on the partner, when their work is at least `min_work` and the partner is free; else `a`
-/// then `b` here. While they run the partner is taken, so every op inside computes on its
+/// on the partner, when `work` (the pair's size) is at least [`PAR_MIN_ELEMS`] and the partner
+/// is free; else `a` then `b` here. While they run the partner is taken, so every op inside computes on its
 /// thread alone: whole products, which are bitwise their row-split halves
 /// (`gemm_row_split_is_bitwise`), so the bits are those of the single-threaded run. One join per
 /// pair instead of one per product halves the hand-offs, and the elementwise passes and thin
@@ -714,23 +716,6 @@ impl Backend for CpuBackend {
             rows * nets[0].n_params().min(nets[1].n_params()),
             || self.mlp_forward(nets[0], params[0], x, rows, o0),
             || self.mlp_forward(nets[1], params[1], x, rows, o1),
-        );
-    }
-
-    fn linear_forward_pair(
-        &self,
-        layer: Layer,
-        params: [&CpuBuf; 2],
-        x: [&CpuBuf; 2],
-        rows: usize,
-        act: Act,
-        y: [&mut CpuBuf; 2],
-    ) {
-        let [y0, y1] = y;
-        both(
-            rows * layer.n_params(),
-            || self.linear_forward(layer, params[0], x[0], rows, act, y0),
-            || self.linear_forward(layer, params[1], x[1], rows, act, y1),
         );
     }
 
