@@ -21,11 +21,14 @@
 //
 // Shapes: hidden widths (and a last layer wider than THIN) at most HMAX; any input width (the
 // input is streamed BK columns at a time). Threads: NT = 256, viewed as 64 column groups × 4 row
-// groups; thread (cg, rg) owns rows rg + 4i (i < TR) and columns cg + 64j (j < TC) of a layer's
-// output, accumulating them in registers while BK-deep weight tiles are staged through workgroup
-// memory. Staging is software-pipelined: each thread loads its share of tile t + 1 from global
-// memory into registers before it multiplies tile t, so the load latency hides behind the
-// arithmetic; the weight tile's rows are padded (WS) so the transposing stores hit distinct banks.
+// groups; thread (cg, rg) owns rows rg + 4i (i < TR) and the TC adjacent columns TC·cg + j
+// (j < TC; HMAX is 64, 128 or 256) of a layer's output, accumulating them in registers while
+// BK-deep weight tiles are staged through workgroup memory, which it reads as one vec4 per k.
+// Staging is software-pipelined: each thread loads its share of tile t + 1 from global memory
+// into registers before it multiplies tile t, so the load latency hides behind the arithmetic; a
+// tile wholly inside a hidden layer (the common case) is fetched without per-element bounds
+// arithmetic. The weight tile's rows are padded by one vec4 (WS4) to spread the transposing
+// stores over the banks.
 // On layer 0 the input tile is staged into the first BK columns of the activation tile hs (which
 // holds nothing yet). A last layer of at most THIN outputs (a value head, a policy head) uses one
 // invocation per (row, output) instead.
@@ -36,9 +39,9 @@ const HMAX: u32 = 256u;  // @spec widest hidden layer (a multiple of 64)
 const BK: u32 = 8u;      // @spec k depth of a staged weight tile (8, 16 or 32)
 const THIN: u32 = 32u;   // @spec last layers up to this width: one invocation per output
 const NP: u32 = 4u;      // @spec parameter bindings in use (1: every set reads p0, no switch per load)
-const TC: u32 = HMAX / 64u;
+const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
-const WS: u32 = HMAX + 32u / BK; // padded row stride of the staged weight tile
+const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
 const NPF: u32 = HMAX * BK / NT; // weights each thread stages per tile (≤ 32: 8 vec4)
 const NPX: u32 = (R * BK + NT - 1u) / NT; // input elements each thread stages per tile (≤ 4)
 
@@ -72,7 +75,7 @@ struct MlpParams {
 @group(0) @binding(13) var<storage, read_write> o7: array<f32>;
 
 var<workgroup> hs: array<f32, R * HMAX>; // the current layer's input activations [row][col]
-var<workgroup> ws: array<f32, BK * WS>;  // a weight tile [kk][out], rows padded to WS
+var<workgroup> ws: array<vec4<f32>, BK * WS4>; // a weight tile [kk][out], out o in ws[kk·WS4 + o/4][o%4]
 
 // The register tile: row rg + 4i in a_i, lane j = column cg + 64j. Named vec4s, never an indexed
 // array (a driver that does not unroll keeps indexed arrays in local memory; see dense.wgsl).
@@ -215,12 +218,58 @@ fn fetch(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid:
     return st;
 }
 
+// Element i of the share is W[o, k0 + kk] with e = lid + NT·i, o = e / BK = lid / BK + (NT/BK)·i
+// and kk = e % BK = lid % BK (NT is a multiple of 4·BK): its place in ws is a fixed vec4 component
+// of the thread plus (NT / 4BK)·i vec4s.
+// Four weights of binding `sel` at indices inside the buffer (no bounds select).
+fn ld4u(sel: u32, i: vec4<u32>) -> vec4<f32> {
+    if (NP == 1u || sel == 0u) {
+        return vec4<f32>(p0[i.x], p0[i.y], p0[i.z], p0[i.w]);
+    }
+    switch sel {
+        case 1u: { return vec4<f32>(p1[i.x], p1[i.y], p1[i.z], p1[i.w]); }
+        case 2u: { return vec4<f32>(p2[i.x], p2[i.y], p2[i.z], p2[i.w]); }
+        default: { return vec4<f32>(p3[i.x], p3[i.y], p3[i.z], p3[i.w]); }
+    }
+}
+
+fn w4_fast(sel: u32, base: u32, step: u32, q: u32) -> vec4<f32> {
+    let i0 = base + step * (4u * q);
+    return ld4u(sel, vec4<u32>(i0, i0 + step, i0 + 2u * step, i0 + 3u * step));
+}
+
+// `fetch` of a tile wholly inside a hidden layer (nout = HMAX, k0 + BK ≤ kin): the same values,
+// weight i at base + i·(NT/BK)·kin with base = off + (lid/BK)·kin + lid%BK + k0.
+fn fetch_fast(sel: u32, off: u32, kin: u32, k0: u32, lid: u32) -> Stage {
+    var st: Stage;
+    let base = off + (lid / BK) * kin + lid % BK + k0;
+    let step = (NT / BK) * kin;
+    st.w0 = w4_fast(sel, base, step, 0u);
+    if (NPF > 4u) { st.w1 = w4_fast(sel, base, step, 1u); }
+    if (NPF > 8u) { st.w2 = w4_fast(sel, base, step, 2u); }
+    if (NPF > 12u) { st.w3 = w4_fast(sel, base, step, 3u); }
+    if (NPF > 16u) { st.w4 = w4_fast(sel, base, step, 4u); }
+    if (NPF > 20u) { st.w5 = w4_fast(sel, base, step, 5u); }
+    if (NPF > 24u) { st.w6 = w4_fast(sel, base, step, 6u); }
+    if (NPF > 28u) { st.w7 = w4_fast(sel, base, step, 7u); }
+    return st;
+}
+
+fn fetch_tile(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
+    if (l > 0u && nout == HMAX && k0 + BK <= kin) {
+        return fetch_fast(sel, off, kin, k0, lid);
+    }
+    return fetch(l, sel, off, kin, nout, k0, r0, lid);
+}
+
 fn put_w4(lid: u32, q: u32, v: vec4<f32>) {
+    let o0 = lid / BK;
+    let base = (lid % BK) * WS4 + o0 / 4u;
+    let comp = o0 % 4u;
     for (var c = 0u; c < 4u; c = c + 1u) {
         let i = 4u * q + c;
         if (i < NPF) {
-            let e = lid + NT * i;
-            ws[(e % BK) * WS + e / BK] = v[c];
+            ws[base + (NT / (4u * BK)) * i][comp] = v[c];
         }
     }
 }
@@ -247,11 +296,16 @@ fn put(l: u32, lid: u32, st: Stage) {
 
 // acc += one k step: input column kb + kk of the tile's rows times staged weight row kk.
 fn mac(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
-    let wb = kk * WS + cg;
-    var wv = vec4<f32>(ws[wb], 0.0, 0.0, 0.0);
-    if (TC > 1u) { wv.y = ws[wb + 64u]; }
-    if (TC > 2u) { wv.z = ws[wb + 128u]; }
-    if (TC > 3u) { wv.w = ws[wb + 192u]; }
+    // This thread's TC columns TC·cg + j of staged row kk, in lanes j.
+    var wv: vec4<f32>;
+    if (TC == 4u) {
+        wv = ws[kk * WS4 + cg];
+    } else if (TC == 2u) {
+        let q = ws[kk * WS4 + cg / 2u];
+        wv = select(q.zwxy, q, cg % 2u == 0u);
+    } else {
+        wv = vec4<f32>(ws[kk * WS4 + cg / 4u][cg % 4u], 0.0, 0.0, 0.0);
+    }
     let hb = rg * HMAX + kb + kk;
     (*acc).a0 = (*acc).a0 + hs[hb] * wv;
     if (TR > 1u) { (*acc).a1 = (*acc).a1 + hs[hb + 4u * HMAX] * wv; }
@@ -269,7 +323,7 @@ fn finish_row(s: u32, l: u32, r0: u32, rg: u32, cg: u32, i: u32, nout: u32, boff
     let r = rg + 4u * i;
     let sel = sel_of(s);
     for (var j = 0u; j < TC; j = j + 1u) {
-        let o = cg + 64u * j;
+        let o = TC * cg + j;
         if (o < nout) {
             var v = acc[j] + load_p(sel, boff + o);
             if (!last) {
@@ -286,6 +340,11 @@ fn finish_row(s: u32, l: u32, r0: u32, rg: u32, cg: u32, i: u32, nout: u32, boff
 // A thin last layer, one invocation per (row, output): a plain dot product in k order, eight
 // loads issued before their eight (dependent) adds. Reads the activations in hs and W (row-major
 // [j][k]) staged in ws when `staged`, from global memory otherwise.
+// The staged head weights as a flat array (thin_dot).
+fn wsf(i: u32) -> f32 {
+    return ws[i / 4u][i % 4u];
+}
+
 fn thin_dot(l: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u32, staged: bool) -> f32 {
     var acc = 0.0;
     if (l == 0u) {
@@ -301,13 +360,13 @@ fn thin_dot(l: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u32, stage
         for (; k + 8u <= kin; k = k + 8u) {
             let h0 = hs[hb + k]; let h1 = hs[hb + k + 1u]; let h2 = hs[hb + k + 2u]; let h3 = hs[hb + k + 3u];
             let h4 = hs[hb + k + 4u]; let h5 = hs[hb + k + 5u]; let h6 = hs[hb + k + 6u]; let h7 = hs[hb + k + 7u];
-            let w0 = ws[wb + k]; let w1 = ws[wb + k + 1u]; let w2 = ws[wb + k + 2u]; let w3 = ws[wb + k + 3u];
-            let w4 = ws[wb + k + 4u]; let w5 = ws[wb + k + 5u]; let w6 = ws[wb + k + 6u]; let w7 = ws[wb + k + 7u];
+            let w0 = wsf(wb + k); let w1 = wsf(wb + k + 1u); let w2 = wsf(wb + k + 2u); let w3 = wsf(wb + k + 3u);
+            let w4 = wsf(wb + k + 4u); let w5 = wsf(wb + k + 5u); let w6 = wsf(wb + k + 6u); let w7 = wsf(wb + k + 7u);
             acc = acc + h0 * w0; acc = acc + h1 * w1; acc = acc + h2 * w2; acc = acc + h3 * w3;
             acc = acc + h4 * w4; acc = acc + h5 * w5; acc = acc + h6 * w6; acc = acc + h7 * w7;
         }
         for (; k < kin; k = k + 1u) {
-            acc = acc + hs[hb + k] * ws[wb + k];
+            acc = acc + hs[hb + k] * wsf(wb + k);
         }
     } else {
         for (; k < kin; k = k + 1u) {
@@ -334,10 +393,10 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
         let boff = off + nout * kin;
         if (last && nout <= THIN) {
             // Every read of ws by the previous layer is behind the barrier before its epilogue.
-            let staged = l > 0u && nout * kin <= BK * WS;
+            let staged = l > 0u && nout * kin <= 4u * BK * WS4;
             if (staged) {
                 for (var e = lid; e < nout * kin; e = e + NT) {
-                    ws[e] = load_p(sel, off + e);
+                    ws[e / 4u][e % 4u] = load_p(sel, off + e);
                 }
             }
             workgroupBarrier(); // the staged head and the previous layer's epilogue in hs
@@ -352,13 +411,13 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
             var acc: Acc;
             acc.a0 = vec4<f32>(0.0); acc.a1 = vec4<f32>(0.0); acc.a2 = vec4<f32>(0.0); acc.a3 = vec4<f32>(0.0);
             acc.a4 = vec4<f32>(0.0); acc.a5 = vec4<f32>(0.0); acc.a6 = vec4<f32>(0.0); acc.a7 = vec4<f32>(0.0);
-            var st = fetch(l, sel, off, kin, nout, 0u, r0, lid);
+            var st = fetch_tile(l, sel, off, kin, nout, 0u, r0, lid);
             for (var k0 = 0u; k0 < kin; k0 = k0 + BK) {
                 workgroupBarrier(); // every read of the previous tile (and layer) is done
                 put(l, lid, st);
                 workgroupBarrier();
                 if (k0 + BK < kin) {
-                    st = fetch(l, sel, off, kin, nout, k0 + BK, r0, lid); // in flight during the FMAs
+                    st = fetch_tile(l, sel, off, kin, nout, k0 + BK, r0, lid); // in flight during the FMAs
                 }
                 let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
                 if (k0 + BK <= kin) {

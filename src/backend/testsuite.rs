@@ -712,11 +712,15 @@ pub fn paired_dense_ops<B: Backend>(b: &B) {
 
 /// [`Backend::mlp_forward`] / [`Backend::mlp_forward_pair`] are bitwise the chain of
 /// [`Backend::linear_forward`] calls, for value, critic and policy shapes (thin and wide heads,
-/// one to four layers, partial row tiles).
+/// one to four layers, partial row tiles; on the fused GPU kernel every column-group width: one,
+/// two and four columns per thread, and full-width hidden layers, whose tiles skip the bounds
+/// arithmetic).
 pub fn mlp_forward_tapes<B: Backend>(b: &B) {
     let mut rng = TestRng::new(23);
     for (rows, sizes) in [
         (5usize, vec![3usize, 16, 16, 1]),
+        (13, vec![5, 64, 64, 2]),
+        (19, vec![6, 128, 128, 96, 3]),
         (70, vec![14, 64, 40, 1]),
         (33, vec![9, 24, 30, 12]),
         (20, vec![7, 40, 45]),

@@ -956,12 +956,14 @@ impl WgpuBackend {
         if net.out_dim() > MLP_THIN {
             widest = widest.max(net.out_dim());
         }
-        let hmax = u32_of(widest.next_multiple_of(64), "hmax");
+        // 64, 128 or 256: each of the 64 column groups owns 1, 2 or 4 adjacent columns (TC), read
+        // from the staged tile as one vec4.
+        let hmax = u32_of(widest.max(64).next_power_of_two(), "hmax");
         if hmax > 256 {
-            return None; // the kernel's register tile holds 4 column groups of 64 (TC ≤ 4)
+            return None; // the kernel's register tile holds at most 4 columns per thread (TC ≤ 4)
         }
-        // Workgroup memory: the activation tile and the padded weight tile (mlp.wgsl).
-        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * (hmax + 32 / bk)) <= l.max_compute_workgroup_storage_size;
+        // Workgroup memory: the activation tile and the weight tile, rows padded by one vec4 (mlp.wgsl).
+        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * (hmax + 4)) <= l.max_compute_workgroup_storage_size;
         let maxd = l.max_compute_workgroups_per_dimension as usize;
         let ok = |r: u32, bk: u32| fits(r, bk) && rows.div_ceil(r as usize) <= maxd;
         if let Some((r, bk)) = self.opts.mlp_tile {
