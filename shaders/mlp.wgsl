@@ -221,21 +221,9 @@ fn fetch(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid:
 // Element i of the share is W[o, k0 + kk] with e = lid + NT·i, o = e / BK = lid / BK + (NT/BK)·i
 // and kk = e % BK = lid % BK (NT is a multiple of 4·BK): its place in ws is a fixed vec4 component
 // of the thread plus (NT / 4BK)·i vec4s.
-// Four weights of binding `sel` at indices inside the buffer (no bounds select).
-fn ld4u(sel: u32, i: vec4<u32>) -> vec4<f32> {
-    if (NP == 1u || sel == 0u) {
-        return vec4<f32>(p0[i.x], p0[i.y], p0[i.z], p0[i.w]);
-    }
-    switch sel {
-        case 1u: { return vec4<f32>(p1[i.x], p1[i.y], p1[i.z], p1[i.w]); }
-        case 2u: { return vec4<f32>(p2[i.x], p2[i.y], p2[i.z], p2[i.w]); }
-        default: { return vec4<f32>(p3[i.x], p3[i.y], p3[i.z], p3[i.w]); }
-    }
-}
-
 fn w4_fast(sel: u32, base: u32, step: u32, q: u32) -> vec4<f32> {
     let i0 = base + step * (4u * q);
-    return ld4u(sel, vec4<u32>(i0, i0 + step, i0 + 2u * step, i0 + 3u * step));
+    return ld4(sel, vec4<u32>(i0, i0 + step, i0 + 2u * step, i0 + 3u * step));
 }
 
 // `fetch` of a tile wholly inside a hidden layer (nout = HMAX, k0 + BK ≤ kin): the same values,
