@@ -426,6 +426,9 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                     a.driver_info,
                     if a.software { " | software" } else { "" }
                 );
+                if let Some(caps) = &a.caps {
+                    println!("    {caps}");
+                }
             }
             Ok(())
         }

@@ -127,6 +127,9 @@ pub struct AdapterSummary {
     pub vendor: u32,
     pub device: u32,
     pub software: bool,
+    /// The compute capabilities that bear on kernel speed (subgroups, cooperative matrices,
+    /// storage bindings per stage, workgroup memory), when listed from an adapter.
+    pub caps: Option<String>,
 }
 
 impl AdapterSummary {
@@ -140,7 +143,32 @@ impl AdapterSummary {
             vendor: info.vendor,
             device: info.device,
             software: info_is_software(info),
+            caps: None,
         }
+    }
+
+    /// The summary with the adapter's speed-relevant capabilities (`caps`).
+    pub fn from_adapter(adapter: &wgpu::Adapter) -> Self {
+        let (f, l) = (adapter.features(), adapter.limits());
+        let coop: Vec<String> = adapter
+            .cooperative_matrix_properties()
+            .iter()
+            .map(|p| format!("{}x{}x{} {:?}->{:?}", p.m_size, p.n_size, p.k_size, p.ab_type, p.cr_type))
+            .collect();
+        let caps = format!(
+            "subgroups: {}; cooperative matrices (wgpu {}): {}; storage buffers per stage: {}; \
+             workgroup memory: {} B",
+            if f.contains(wgpu::Features::SUBGROUP) { "yes" } else { "no" },
+            if f.contains(wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX) {
+                "feature offered"
+            } else {
+                "feature not offered"
+            },
+            if coop.is_empty() { "none".to_string() } else { coop.join(", ") },
+            l.max_storage_buffers_per_shader_stage,
+            l.max_compute_workgroup_storage_size,
+        );
+        Self { caps: Some(caps), ..Self::from_info(&adapter.get_info()) }
     }
 }
 
@@ -203,10 +231,9 @@ pub fn adapters(backends: Option<wgpu::Backends>) -> Vec<AdapterSummary> {
     let opts = GpuOptions { backends, ..Default::default() };
     let backends = default_backends(&opts);
     let instance = new_instance(backends);
-    let mut list: Vec<wgpu::AdapterInfo> =
-        pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| a.get_info()).collect();
-    list.sort_by_key(|i| std::cmp::Reverse(rank(i)));
-    list.iter().map(AdapterSummary::from_info).collect()
+    let mut list = pollster::block_on(instance.enumerate_adapters(backends));
+    list.sort_by_key(|a| std::cmp::Reverse(rank(&a.get_info())));
+    list.iter().map(AdapterSummary::from_adapter).collect()
 }
 
 #[derive(Default)]
