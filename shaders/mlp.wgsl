@@ -1,23 +1,26 @@
 // Fused MLP forward: every layer of an MLP in ONE dispatch, a tile of R rows kept in workgroup
-// memory from layer to layer (the FullyFusedMLP idea of tiny-cuda-nn), for one or several
-// parameter sets at once. Workgroup (x, y) evaluates rows [x·R, x·R + R) with parameter set y.
+// memory from layer to layer (the FullyFusedMLP idea of tiny-cuda-nn), for several parameter sets
+// — of up to four independent networks ("jobs") — at once. Workgroup (x, y) evaluates rows
+// [x·R, x·R + R) with parameter set y. Independent forwards of a gradient step share one dispatch
+// (the backend merges them), so the GPU runs them side by side instead of one after another.
 //
-// Semantics, per set s and row r < rows: h_0 = x[r], h_{l+1} = act_l(h_l · W_lᵀ + b_l), ReLU on
-// hidden layers, identity on the last; (W_l, b_l) in the flat layout of src/backend/mod.rs
+// Semantics, per set s (of job j) and row r < rows: h_0 = x_j[r], h_{l+1} = act_l(h_l · W_lᵀ + b_l),
+// ReLU on hidden layers, identity on the last; (W_l, b_l) in the flat layout of src/backend/mod.rs
 // starting at the set's element offset in its parameter binding. Every output is ONE accumulator
 // summing k = 0, 1, … in index order from 0, with the bias added after the sum: the order of
 // dense.wgsl's kernels, so the result equals a chain of dense dispatches (bitwise wherever the
-// compiler contracts a·b + c the same way in both).
+// compiler contracts a·b + c the same way in both), whatever the tiling and whatever else shares
+// the dispatch.
 //
-// Parameters: set s reads binding p{sel(s)} (p0..p3) at element offset offs[s] — so K sets held
+// Jobs share the number of layers and the hidden widths; each has its own input binding (x0..x2)
+// and input width, its last-layer width and its output mode:
+//   0 "sets": only the last layer, set s → o_b[out_off + (i·rows + r)·width + j], i = s − the job's
+//     first set, b its output binding (the averaged targets then combine the K values per row in
+//     set order, see elementwise.wgsl)
+//   1 "tape": every layer l of set s → o_{b + i·n_layers + l} at [r·width_l + j]: the activations
+//     a backward pass needs.
+// Parameters: set s reads binding p{sel(s)} (p0..p7) at element offset offs[s] — so K sets held
 // contiguously (the snapshot ring) plus the current target in its own buffer take two bindings.
-//
-// Outputs (u.mode):
-//   0 "sets": only the last layer, set s → o0[out_off + (s·rows + r)·width + j] (the averaged
-//     targets then combine the K values per row in set order, see elementwise.wgsl)
-//   1 "tape": every layer l of set s → buffer o[s·n_layers + l] at [r·width_l + j] (s < 2,
-//     n_layers ≤ 4): the activations a backward pass needs. Set 1's last layer may be wider or
-//     narrower (u.last1): two networks that share input and hidden shapes, such as V and π.
 //
 // Shapes: hidden widths (and a last layer wider than THIN) at most HMAX; any input width (the
 // input is streamed BK columns at a time). Threads: NT = 256, viewed as 64 column groups × 4 row
@@ -38,41 +41,59 @@ const R: u32 = 16u;      // @spec rows per workgroup (a multiple of 4)
 const HMAX: u32 = 256u;  // @spec widest hidden layer (a multiple of 64)
 const BK: u32 = 8u;      // @spec k depth of a staged weight tile (8, 16 or 32)
 const THIN: u32 = 32u;   // @spec last layers up to this width: one invocation per output
-const NP: u32 = 4u;      // @spec parameter bindings in use (1: every set reads p0, no switch per load)
+const NP: u32 = 8u;      // @spec parameter bindings in use (1: every set reads p0, no switch per load)
+const NO: u32 = 16u;     // @spec output bindings in use (8: only o0..o7 are stored to; or 16)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
 const NPF: u32 = HMAX * BK / NT; // weights each thread stages per tile (≤ 32: 8 vec4)
 const NPX: u32 = (R * BK + NT - 1u) / NT; // input elements each thread stages per tile (≤ 4)
 
+// One network of the dispatch.
+struct Job {
+    a: vec4<u32>, // x: input binding (0..2), y: mode, z: first output binding, w: first set
+    b: vec4<u32>, // x: input width, y: last-layer width, z: mode 0's element offset, w: unused
+}
+
 struct MlpParams {
     rows: u32,
     n_layers: u32,
     n_sets: u32,
-    mode: u32,
-    out_off: u32,
-    last1: u32, // tape mode: set 1's last-layer width when it differs (0: sizes[n_layers])
-    _pad1: u32,
-    _pad2: u32,
-    sizes: array<vec4<u32>, 2>, // sizes[0 ..= n_layers]
-    sel: array<vec4<u32>, 2>,   // 2 bits per set, 16 sets per word: which of p0..p3
+    n_jobs: u32,
+    sizes: array<vec4<u32>, 2>, // hidden widths: sizes[l] for 0 < l < n_layers (the ends are per job)
+    jobs: array<Job, 4>,
+    set_info: array<vec4<u32>, 3>, // a byte per set (4 per word): bits 0-2 its binding, 3-4 its job
     offs: array<vec4<u32>, 10>, // element offset of each set's parameters (≤ 40 sets)
 }
 
 @group(0) @binding(0) var<uniform> u: MlpParams;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> p0: array<f32>;
-@group(0) @binding(3) var<storage, read> p1: array<f32>;
-@group(0) @binding(4) var<storage, read> p2: array<f32>;
-@group(0) @binding(5) var<storage, read> p3: array<f32>;
-@group(0) @binding(6) var<storage, read_write> o0: array<f32>;
-@group(0) @binding(7) var<storage, read_write> o1: array<f32>;
-@group(0) @binding(8) var<storage, read_write> o2: array<f32>;
-@group(0) @binding(9) var<storage, read_write> o3: array<f32>;
-@group(0) @binding(10) var<storage, read_write> o4: array<f32>;
-@group(0) @binding(11) var<storage, read_write> o5: array<f32>;
-@group(0) @binding(12) var<storage, read_write> o6: array<f32>;
-@group(0) @binding(13) var<storage, read_write> o7: array<f32>;
+@group(0) @binding(1) var<storage, read> x0: array<f32>;
+@group(0) @binding(2) var<storage, read> x1: array<f32>;
+@group(0) @binding(3) var<storage, read> x2: array<f32>;
+@group(0) @binding(4) var<storage, read> p0: array<f32>;
+@group(0) @binding(5) var<storage, read> p1: array<f32>;
+@group(0) @binding(6) var<storage, read> p2: array<f32>;
+@group(0) @binding(7) var<storage, read> p3: array<f32>;
+@group(0) @binding(8) var<storage, read> p4: array<f32>;
+@group(0) @binding(9) var<storage, read> p5: array<f32>;
+@group(0) @binding(10) var<storage, read> p6: array<f32>;
+@group(0) @binding(11) var<storage, read> p7: array<f32>;
+@group(0) @binding(12) var<storage, read_write> o0: array<f32>;
+@group(0) @binding(13) var<storage, read_write> o1: array<f32>;
+@group(0) @binding(14) var<storage, read_write> o2: array<f32>;
+@group(0) @binding(15) var<storage, read_write> o3: array<f32>;
+@group(0) @binding(16) var<storage, read_write> o4: array<f32>;
+@group(0) @binding(17) var<storage, read_write> o5: array<f32>;
+@group(0) @binding(18) var<storage, read_write> o6: array<f32>;
+@group(0) @binding(19) var<storage, read_write> o7: array<f32>;
+@group(0) @binding(20) var<storage, read_write> o8: array<f32>;
+@group(0) @binding(21) var<storage, read_write> o9: array<f32>;
+@group(0) @binding(22) var<storage, read_write> o10: array<f32>;
+@group(0) @binding(23) var<storage, read_write> o11: array<f32>;
+@group(0) @binding(24) var<storage, read_write> o12: array<f32>;
+@group(0) @binding(25) var<storage, read_write> o13: array<f32>;
+@group(0) @binding(26) var<storage, read_write> o14: array<f32>;
+@group(0) @binding(27) var<storage, read_write> o15: array<f32>;
 
 var<workgroup> hs: array<f32, R * HMAX>; // the current layer's input activations [row][col]
 var<workgroup> ws: array<vec4<f32>, BK * WS4>; // a weight tile [kk][out], out o in ws[kk·WS4 + o/4][o%4]
@@ -92,26 +113,47 @@ struct Stage {
     xv: vec4<f32>,
 }
 
-fn size_of(i: u32) -> u32 {
-    return u.sizes[i / 4u][i % 4u];
-}
-
-// Output width of layer l of set s: set 1 of a tape may have its own last width (the value and
-// policy networks share the input and hidden layers, not the head).
-fn out_w(s: u32, l: u32) -> u32 {
-    if (s == 1u && u.last1 != 0u && l + 1u == u.n_layers) {
-        return u.last1;
-    }
-    return size_of(l + 1u);
+fn info_of(s: u32) -> u32 {
+    let w = s / 4u;
+    return (u.set_info[w / 4u][w % 4u] >> (8u * (s % 4u))) & 0xffu;
 }
 
 fn sel_of(s: u32) -> u32 {
-    let w = s / 16u;
-    return (u.sel[w / 4u][w % 4u] >> (2u * (s % 16u))) & 3u;
+    return info_of(s) & 7u;
+}
+
+fn job_of(s: u32) -> Job {
+    return u.jobs[info_of(s) >> 3u];
 }
 
 fn off_of(s: u32) -> u32 {
     return u.offs[s / 4u][s % 4u];
+}
+
+// Input width of layer l of job `jb`.
+fn in_w(jb: Job, l: u32) -> u32 {
+    if (l == 0u) {
+        return jb.b.x;
+    }
+    return u.sizes[l / 4u][l % 4u];
+}
+
+// Output width of layer l of job `jb`.
+fn out_w(jb: Job, l: u32) -> u32 {
+    if (l + 1u == u.n_layers) {
+        return jb.b.y;
+    }
+    let i = l + 1u;
+    return u.sizes[i / 4u][i % 4u];
+}
+
+// Element i of input binding xb.
+fn load_x(xb: u32, i: u32) -> f32 {
+    switch xb {
+        case 0u: { return x0[i]; }
+        case 1u: { return x1[i]; }
+        default: { return x2[i]; }
+    }
 }
 
 fn load_p(sel: u32, i: u32) -> f32 {
@@ -122,11 +164,28 @@ fn load_p(sel: u32, i: u32) -> f32 {
         case 0u: { return p0[i]; }
         case 1u: { return p1[i]; }
         case 2u: { return p2[i]; }
-        default: { return p3[i]; }
+        case 3u: { return p3[i]; }
+        case 4u: { return p4[i]; }
+        case 5u: { return p5[i]; }
+        case 6u: { return p6[i]; }
+        default: { return p7[i]; }
     }
 }
 
 fn store_o(j: u32, i: u32, v: f32) {
+    if (NO > 8u && j >= 8u) { // (NO is a constant: the compiler drops what no dispatch uses)
+        switch j {
+            case 8u: { o8[i] = v; }
+            case 9u: { o9[i] = v; }
+            case 10u: { o10[i] = v; }
+            case 11u: { o11[i] = v; }
+            case 12u: { o12[i] = v; }
+            case 13u: { o13[i] = v; }
+            case 14u: { o14[i] = v; }
+            default: { o15[i] = v; }
+        }
+        return;
+    }
     switch j {
         case 0u: { o0[i] = v; }
         case 1u: { o1[i] = v; }
@@ -139,14 +198,15 @@ fn store_o(j: u32, i: u32, v: f32) {
     }
 }
 
-// Output (row, j) of layer l (width `width`) of set s, as u.mode says.
-fn emit(s: u32, l: u32, row: u32, j: u32, width: u32, v: f32) {
-    if (u.mode == 0u) {
+// Output (row, j) of layer l (width `width`) of set s of job `jb`, as its mode says.
+fn emit(jb: Job, s: u32, l: u32, row: u32, j: u32, width: u32, v: f32) {
+    let i = s - jb.a.w; // the set's place in its job
+    if (jb.a.y == 0u) {
         if (l + 1u == u.n_layers) {
-            o0[u.out_off + (s * u.rows + row) * width + j] = v;
+            store_o(jb.a.z, jb.b.z + (i * u.rows + row) * width + j, v);
         }
     } else {
-        store_o(s * u.n_layers + l, row * width + j, v);
+        store_o(jb.a.z + i * u.n_layers + l, row * width + j, v);
     }
 }
 
@@ -168,12 +228,24 @@ fn ld0(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p0[i]; }
 fn ld1(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p1[i]; }
 fn ld2(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p2[i]; }
 fn ld3(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p3[i]; }
+fn ld4_(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p4[i]; }
+fn ld5(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p5[i]; }
+fn ld6(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p6[i]; }
+fn ld7(i: u32) -> f32 { if (i == NONE) { return 0.0; } return p7[i]; }
 
 // Four weights of binding `sel`: one branch on the binding per four loads (straight-line loads
 // inside), none at all when the dispatch binds one parameter buffer (NP = 1).
 fn ld4(sel: u32, i: vec4<u32>) -> vec4<f32> {
     if (NP == 1u || sel == 0u) {
         return vec4<f32>(ld0(i.x), ld0(i.y), ld0(i.z), ld0(i.w));
+    }
+    if (NP > 4u && sel >= 4u) { // (NP is a constant: the compiler drops what no dispatch uses)
+        switch sel {
+            case 4u: { return vec4<f32>(ld4_(i.x), ld4_(i.y), ld4_(i.z), ld4_(i.w)); }
+            case 5u: { return vec4<f32>(ld5(i.x), ld5(i.y), ld5(i.z), ld5(i.w)); }
+            case 6u: { return vec4<f32>(ld6(i.x), ld6(i.y), ld6(i.z), ld6(i.w)); }
+            default: { return vec4<f32>(ld7(i.x), ld7(i.y), ld7(i.z), ld7(i.w)); }
+        }
     }
     switch sel {
         case 1u: { return vec4<f32>(ld1(i.x), ld1(i.y), ld1(i.z), ld1(i.w)); }
@@ -190,18 +262,18 @@ fn w4_at(sel: u32, off: u32, kin: u32, nout: u32, k0: u32, lid: u32, q: u32) -> 
 
 // Input element i of this thread's share of the layer-0 tile at k0: x[r0 + r, k0 + kk] with
 // r = e / BK, kk = e % BK, e = lid + NT·i; 0 outside.
-fn x_at(r0: u32, kin: u32, k0: u32, lid: u32, i: u32) -> f32 {
+fn x_at(xb: u32, r0: u32, kin: u32, k0: u32, lid: u32, i: u32) -> f32 {
     let e = lid + NT * i;
     let r = e / BK;
     let kk = e % BK;
     if (i < NPX && r < R && r0 + r < u.rows && k0 + kk < kin) {
-        return x[(r0 + r) * kin + k0 + kk];
+        return load_x(xb, (r0 + r) * kin + k0 + kk);
     }
     return 0.0;
 }
 
 // Load this thread's share of the tile at k0 from global memory (the input too on layer 0).
-fn fetch(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
+fn fetch(l: u32, xb: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
     var st: Stage;
     st.w0 = w4_at(sel, off, kin, nout, k0, lid, 0u);
     if (NPF > 4u) { st.w1 = w4_at(sel, off, kin, nout, k0, lid, 1u); }
@@ -212,8 +284,8 @@ fn fetch(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid:
     if (NPF > 24u) { st.w6 = w4_at(sel, off, kin, nout, k0, lid, 6u); }
     if (NPF > 28u) { st.w7 = w4_at(sel, off, kin, nout, k0, lid, 7u); }
     if (l == 0u) {
-        st.xv = vec4<f32>(x_at(r0, kin, k0, lid, 0u), x_at(r0, kin, k0, lid, 1u), x_at(r0, kin, k0, lid, 2u),
-                          x_at(r0, kin, k0, lid, 3u));
+        st.xv = vec4<f32>(x_at(xb, r0, kin, k0, lid, 0u), x_at(xb, r0, kin, k0, lid, 1u),
+                          x_at(xb, r0, kin, k0, lid, 2u), x_at(xb, r0, kin, k0, lid, 3u));
     }
     return st;
 }
@@ -243,11 +315,11 @@ fn fetch_fast(sel: u32, off: u32, kin: u32, k0: u32, lid: u32) -> Stage {
     return st;
 }
 
-fn fetch_tile(l: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
+fn fetch_tile(l: u32, xb: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
     if (l > 0u && nout == HMAX && k0 + BK <= kin) {
         return fetch_fast(sel, off, kin, k0, lid);
     }
-    return fetch(l, sel, off, kin, nout, k0, r0, lid);
+    return fetch(l, xb, sel, off, kin, nout, k0, r0, lid);
 }
 
 fn put_w4(lid: u32, q: u32, v: vec4<f32>) {
@@ -305,22 +377,33 @@ fn mac(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
     if (TR > 7u) { (*acc).a7 = (*acc).a7 + hs[hb + 28u * HMAX] * wv; }
 }
 
-// Row rg + 4i of a layer's output tile: bias, ReLU on hidden layers, into hs and out.
-fn finish_row(s: u32, l: u32, r0: u32, rg: u32, cg: u32, i: u32, nout: u32, boff: u32, last: bool,
-              acc: vec4<f32>) {
+// Row rg + 4i of a layer's output tile: bias, then ReLU on hidden layers, into hs (where the next
+// layer reads it and `emit_tile` stores it).
+fn finish_row(sel: u32, rg: u32, cg: u32, i: u32, nout: u32, boff: u32, last: bool, acc: vec4<f32>) {
     let r = rg + 4u * i;
-    let sel = sel_of(s);
     for (var j = 0u; j < TC; j = j + 1u) {
         let o = TC * cg + j;
         if (o < nout) {
             var v = acc[j] + load_p(sel, boff + o);
             if (!last) {
                 v = max(v, 0.0);
-                hs[r * HMAX + o] = v;
             }
-            if (r0 + r < u.rows) {
-                emit(s, l, r0 + r, o, nout, v);
-            }
+            hs[r * HMAX + o] = v;
+        }
+    }
+}
+
+// Store layer l's output tile (in hs, behind a barrier) as the job's mode says; consecutive
+// invocations store consecutive columns.
+fn emit_tile(jb: Job, s: u32, l: u32, r0: u32, nout: u32, lid: u32) {
+    if (jb.a.y == 0u && l + 1u < u.n_layers) {
+        return; // "sets" keeps only the last layer
+    }
+    for (var e = lid; e < R * nout; e = e + NT) {
+        let r = e / nout;
+        let o = e % nout;
+        if (r0 + r < u.rows) {
+            emit(jb, s, l, r0 + r, o, nout, hs[r * HMAX + o]);
         }
     }
 }
@@ -333,11 +416,11 @@ fn wsf(i: u32) -> f32 {
     return ws[i / 4u][i % 4u];
 }
 
-fn thin_dot(l: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u32, staged: bool) -> f32 {
+fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u32, staged: bool) -> f32 {
     var acc = 0.0;
     if (l == 0u) {
         for (var k = 0u; k < kin; k = k + 1u) {
-            acc = acc + x[(r0 + r) * kin + k] * load_p(sel, off + j * kin + k);
+            acc = acc + load_x(xb, (r0 + r) * kin + k) * load_p(sel, off + j * kin + k);
         }
         return acc;
     }
@@ -370,13 +453,15 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
     let r0 = wid.x * R;
     let s = wid.y;
     let sel = sel_of(s);
+    let jb = job_of(s);
+    let xb = jb.a.x;
     let cg = lid % 64u;
     let rg = lid / 64u;
     let nl = u.n_layers;
     var off = off_of(s); // W_l of the current layer
     for (var l = 0u; l < nl; l = l + 1u) {
-        let kin = size_of(l);
-        let nout = out_w(s, l);
+        let kin = in_w(jb, l);
+        let nout = out_w(jb, l);
         let last = l + 1u == nl;
         let boff = off + nout * kin;
         if (last && nout <= THIN) {
@@ -392,20 +477,20 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                 let r = e / nout;
                 let j = e % nout;
                 if (r0 + r < u.rows) {
-                    emit(s, l, r0 + r, j, nout, thin_dot(l, sel, off, kin, r0, r, j, staged) + load_p(sel, boff + j));
+                    emit(jb, s, l, r0 + r, j, nout, thin_dot(l, xb, sel, off, kin, r0, r, j, staged) + load_p(sel, boff + j));
                 }
             }
         } else {
             var acc: Acc;
             acc.a0 = vec4<f32>(0.0); acc.a1 = vec4<f32>(0.0); acc.a2 = vec4<f32>(0.0); acc.a3 = vec4<f32>(0.0);
             acc.a4 = vec4<f32>(0.0); acc.a5 = vec4<f32>(0.0); acc.a6 = vec4<f32>(0.0); acc.a7 = vec4<f32>(0.0);
-            var st = fetch_tile(l, sel, off, kin, nout, 0u, r0, lid);
+            var st = fetch_tile(l, xb, sel, off, kin, nout, 0u, r0, lid);
             for (var k0 = 0u; k0 < kin; k0 = k0 + BK) {
                 workgroupBarrier(); // every read of the previous tile (and layer) is done
                 put(l, lid, st);
                 workgroupBarrier();
                 if (k0 + BK < kin) {
-                    st = fetch_tile(l, sel, off, kin, nout, k0 + BK, r0, lid); // in flight during the FMAs
+                    st = fetch_tile(l, xb, sel, off, kin, nout, k0 + BK, r0, lid); // in flight during the FMAs
                 }
                 let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
                 if (k0 + BK <= kin) {
@@ -420,15 +505,17 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
             }
             workgroupBarrier(); // every read of hs is done before the epilogue overwrites it
             // Epilogue: bias after the sum, ReLU on hidden layers; the outputs become the next
-            // layer's input tile.
-            finish_row(s, l, r0, rg, cg, 0u, nout, boff, last, acc.a0);
-            if (TR > 1u) { finish_row(s, l, r0, rg, cg, 1u, nout, boff, last, acc.a1); }
-            if (TR > 2u) { finish_row(s, l, r0, rg, cg, 2u, nout, boff, last, acc.a2); }
-            if (TR > 3u) { finish_row(s, l, r0, rg, cg, 3u, nout, boff, last, acc.a3); }
-            if (TR > 4u) { finish_row(s, l, r0, rg, cg, 4u, nout, boff, last, acc.a4); }
-            if (TR > 5u) { finish_row(s, l, r0, rg, cg, 5u, nout, boff, last, acc.a5); }
-            if (TR > 6u) { finish_row(s, l, r0, rg, cg, 6u, nout, boff, last, acc.a6); }
-            if (TR > 7u) { finish_row(s, l, r0, rg, cg, 7u, nout, boff, last, acc.a7); }
+            // layer's input tile, and are stored from there.
+            finish_row(sel, rg, cg, 0u, nout, boff, last, acc.a0);
+            if (TR > 1u) { finish_row(sel, rg, cg, 1u, nout, boff, last, acc.a1); }
+            if (TR > 2u) { finish_row(sel, rg, cg, 2u, nout, boff, last, acc.a2); }
+            if (TR > 3u) { finish_row(sel, rg, cg, 3u, nout, boff, last, acc.a3); }
+            if (TR > 4u) { finish_row(sel, rg, cg, 4u, nout, boff, last, acc.a4); }
+            if (TR > 5u) { finish_row(sel, rg, cg, 5u, nout, boff, last, acc.a5); }
+            if (TR > 6u) { finish_row(sel, rg, cg, 6u, nout, boff, last, acc.a6); }
+            if (TR > 7u) { finish_row(sel, rg, cg, 7u, nout, boff, last, acc.a7); }
+            workgroupBarrier(); // the tile is complete in hs
+            emit_tile(jb, s, l, r0, nout, lid);
         }
         off = boff + nout;
     }

@@ -51,3 +51,26 @@ fn fused_mlp_every_tiling() {
         }
     }
 }
+
+/// The forwards of `mlp_forwards_in_sequence` merge where they may: the policy/value pair alone
+/// (the next forward reads its policy head), then that forward, the critic pair and the K target
+/// sets in one dispatch — two fewer than with merging off — with the same values (and those of
+/// the run with a flush after every op, which the body checks).
+#[test]
+fn fused_mlp_forwards_merge() {
+    use asac_gpu::backend::Backend;
+    use asac_gpu::backend::testsuite;
+    let mut counts = vec![];
+    let mut outs = vec![];
+    for merge in [true, false] {
+        let Some(b) = WgpuBackend::for_tests(WgpuOptions { merge, ..WgpuOptions::default() }) else {
+            return;
+        };
+        let d0 = b.dispatch_count().unwrap();
+        outs.push(testsuite::mlp_forwards_in_sequence(&b));
+        counts.push(b.dispatch_count().unwrap() - d0);
+    }
+    assert_eq!(outs[0], outs[1], "merged forwards differ from unmerged ones");
+    // Both runs of the test body (back to back, then with a flush after every op) are counted.
+    assert_eq!(counts[1] - counts[0], 2, "dispatches with merging {} vs without {}", counts[0], counts[1]);
+}

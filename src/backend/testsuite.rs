@@ -28,7 +28,8 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target,
-            paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, layer_backward_fused,
+            paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
+            layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
             sample_and_gather, sample_policy_into, means, value_loss_grad);
     };
@@ -774,6 +775,64 @@ pub fn mlp_forward_tapes<B: Backend>(b: &B) {
             assert_eq!(&g1, w1, "mlp_forward_two member 1 {sizes:?} / {sizes2:?} rows {rows}");
         }
     }
+}
+
+/// A gradient step's first forwards recorded back to back with nothing read in between — the
+/// policy and value heads on s, a forward that reads the policy head, a critic pair on (s, a),
+/// the K value target sets on s' — bitwise what each gives recorded alone (a [`Backend::flush`]
+/// after every op). A GPU backend may run independent ones as one dispatch (the wgpu backend
+/// does); the one that reads the policy head must still see it complete.
+/// Returns the outputs, for backends that also check how they were recorded.
+pub fn mlp_forwards_in_sequence<B: Backend>(b: &B) -> Vec<Vec<f32>> {
+    let mut rng = TestRng::new(31);
+    let (rows, obs, act) = (37usize, 11usize, 3usize);
+    let hidden = [64usize, 40];
+    let q = MlpLayout::with_hidden(obs + act, &hidden, 1);
+    let pi = MlpLayout::with_hidden(obs, &hidden, 2 * act);
+    let v = MlpLayout::with_hidden(obs, &hidden, 1);
+    let after = MlpLayout::with_hidden(2 * act, &hidden, 2); // reads π's head
+    let (s, sa, s2) = (
+        buffer_from(b, &rng.vec(rows * obs, -1.5, 1.5)),
+        buffer_from(b, &rng.vec(rows * (obs + act), -1.5, 1.5)),
+        buffer_from(b, &rng.vec(rows * obs, -1.5, 1.5)),
+    );
+    let r = buffer_from(b, &rng.vec(rows, -1.0, 1.0));
+    let d = buffer_from(b, &(0..rows).map(|i| (i % 4 == 0) as u32 as f32).collect::<Vec<_>>());
+    let pq = [buffer_from(b, &q.init_params(1, draws::NET_Q1)), buffer_from(b, &q.init_params(1, draws::NET_Q2))];
+    let (ppi, pv) =
+        (buffer_from(b, &pi.init_params(1, draws::NET_PI)), buffer_from(b, &v.init_params(1, draws::NET_V)));
+    let pafter = buffer_from(b, &after.init_params(2, draws::NET_PI));
+    // K = 3 target sets as the learner holds them: the current target alone, two snapshots in one
+    // ring buffer.
+    let vt = buffer_from(b, &v.init_params(3, draws::NET_V));
+    let ring = buffer_from(b, &[v.init_params(4, draws::NET_V), v.init_params(5, draws::NET_V)].concat());
+    let sets = [(&vt, 0), (&ring, 0), (&ring, v.n_params())];
+    let alloc = |net: &MlpLayout| -> Vec<B::Buf> {
+        net.layers().map(|l| buffer_from(b, &vec![3.0; rows * l.out_dim + 1])).collect()
+    };
+    let run = |alone: bool| -> Vec<Vec<f32>> {
+        let gap = || {
+            if alone {
+                b.flush();
+            }
+        };
+        let (mut q0, mut q1, mut tpi, mut tv, mut ta) = (alloc(&q), alloc(&q), alloc(&pi), alloc(&v), alloc(&after));
+        let mut y = buffer_from(b, &vec![3.0; rows]);
+        b.mlp_forward_two([&pi, &v], [&ppi, &pv], &s, rows, [&mut tpi, &mut tv]);
+        gap();
+        b.mlp_forward(&after, &pafter, &tpi[pi.n_layers() - 1], rows, &mut ta);
+        gap();
+        b.mlp_forward_pair(&q, [&pq[0], &pq[1]], &sa, rows, [&mut q0, &mut q1]);
+        gap();
+        b.averaged_value_target(&v, &sets, &s2, &r, &d, 0.99, rows, &mut y);
+        let mut out: Vec<Vec<f32>> =
+            [&q0, &q1, &tpi, &tv, &ta].iter().flat_map(|t| t.iter().map(|o| b.download(o))).collect();
+        out.push(b.download(&y));
+        out
+    };
+    let together = run(false);
+    assert_eq!(together, run(true), "forwards recorded back to back differ from each recorded alone");
+    together
 }
 
 /// [`Backend::linear_backward`] / [`Backend::linear_backward_pair`] are bitwise the parameter

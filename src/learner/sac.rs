@@ -163,10 +163,28 @@ impl<B: Backend> Learner<B> {
         let b = &self.b;
         let w = &mut self.work;
 
+        // --- Every forward that needs only the minibatch, one after another: independent ops,
+        // which a GPU backend runs as one dispatch (the K target sets of `averaged_target` join
+        // them). Q_θᵢ(s, a) for the critics; π(·|s) and (SAC-v1) V_ψ(s); SAC-v2: π(·|s'). ---
+        if self.cfg.variant == Variant::V2 {
+            w.pi_s2.forward(b, &self.pi.layout, &self.pi.params, &w.s2);
+        }
+        let qp = [&self.q1.params, &self.q2.params];
+        forward_pair(b, &self.q1.layout, qp, &w.sa, [&mut w.q1_sa, &mut w.q2_sa]);
+        match &self.v {
+            Some(v) => forward_two(
+                b,
+                [&self.pi.layout, &v.layout],
+                [&self.pi.params, &v.params],
+                &w.s,
+                [&mut w.pi_s, &mut w.v_s],
+            ),
+            None => w.pi_s.forward(b, &self.pi.layout, &self.pi.params, &w.s),
+        }
+
         // --- The bootstrap target y, averaged over the K parameter sets. ---
         if self.cfg.variant == Variant::V2 {
             // a' ~ π(·|s'), noise slot 1; s2a2 = concat(s', a').
-            w.pi_s2.forward(b, &self.pi.layout, &self.pi.params, &w.s2);
             let noise =
                 NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: (n * na) as u32 };
             let into = (&mut w.s2a2, o + na, o);
@@ -186,7 +204,6 @@ impl<B: Backend> Learner<B> {
 
         // --- Critics: J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)², the twins as one paired ensemble. ---
         let (q1, q2) = (&mut self.q1, &mut self.q2);
-        forward_pair(b, &q1.layout, [&q1.params, &q2.params], &w.sa, [&mut w.q1_sa, &mut w.q2_sa]);
         b.half_mse_grad_pair(
             n,
             [w.q1_sa.out(), w.q2_sa.out()],
@@ -208,17 +225,6 @@ impl<B: Backend> Learner<B> {
         let qp = [&self.q1.params, &self.q2.params];
 
         // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã). ---
-        // (SAC-v1: V_ψ(s) in the same op; it needs nothing computed since the minibatch.)
-        match &self.v {
-            Some(v) => forward_two(
-                b,
-                [&self.pi.layout, &v.layout],
-                [&self.pi.params, &v.params],
-                &w.s,
-                [&mut w.pi_s, &mut w.v_s],
-            ),
-            None => w.pi_s.forward(b, &self.pi.layout, &self.pi.params, &w.s),
-        }
         let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
         b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, (&mut w.spa, o + na, o));
         forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);

@@ -22,7 +22,8 @@
 //! With [`WgpuOptions::fuse`] (the default) the multi-op trait methods record fused kernels: the
 //! K-set targets and the tape forwards run `mlp.wgsl` (every layer of an MLP in one dispatch, a
 //! row tile resident in workgroup memory, all K parameter sets of the averaged target in one
-//! grid); the twin critics run as paired dispatches (`dense.wgsl` `PAIR`); a hidden layer's weight
+//! grid; independent forwards recorded one after another share one dispatch, see `mlp.rs`); the
+//! twin critics run as paired dispatches (`dense.wgsl` `PAIR`); a hidden layer's weight
 //! and data gradient are one dispatch (`DUAL`), the bias gradient a ones column of the weight
 //! gradient; Adam for every network with the Polyak update is `adam.wgsl`; the minibatch is
 //! `gather.wgsl`; the policy sample draws its noise inline. Each keeps the summation order of the
@@ -53,8 +54,12 @@ use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
 
+mod mlp;
+pub use mlp::{MLP_BKS, MLP_ROWS};
+use mlp::{MLP_TAPE_LAYERS, MlpJob, MlpOut};
+
 /// Size of one uniform slot (≥ every params struct, a multiple of the offset alignment).
-const SLOT: u64 = 256;
+const SLOT: u64 = 512;
 /// Slots in the uniform arena (64 KiB): recorded work is submitted (without waiting) whenever
 /// they are used up, so that the GPU starts on the first gradient steps of an update while the
 /// host still records the later ones (one submit per `update` — the arena had 4096 slots —
@@ -87,18 +92,21 @@ pub struct WgpuOptions {
     /// The fused MLP kernel's `(rows per workgroup, staged k depth)`; `None` chooses by shape
     /// and device (tests run every tiling: all sum k in the same order).
     pub mlp_tile: Option<(u32, u32)>,
+    /// Let independent fused MLP forwards recorded one after another share one dispatch (the
+    /// K target sets, the critics and the policy and value networks of a step; see `mlp.rs`).
+    pub merge: bool,
 }
 
 impl Default for WgpuOptions {
     fn default() -> Self {
-        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true, mlp_tile: None }
+        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true, mlp_tile: None, merge: true }
     }
 }
 
 impl WgpuOptions {
     /// The simple reference kernels everywhere: naive dense, sequential reductions, no fusion.
     pub fn simple() -> Self {
-        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false, mlp_tile: None }
+        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false, mlp_tile: None, merge: false }
     }
 }
 
@@ -182,6 +190,8 @@ pub struct WgpuBackend {
     /// One-element buffers bound to the unused read-write slots of multi-buffer kernels (each
     /// slot its own buffer, so no buffer is bound writable twice).
     dummies: RefCell<Vec<GpuBuf>>,
+    /// Fused MLP forwards held back so that the next independent one can join their dispatch.
+    pending: RefCell<Vec<MlpJob>>,
 }
 
 /// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256, 256 and 128
@@ -204,13 +214,14 @@ const THIN_MIN_K: usize = 32;
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_MLP_ROWS=4|8|16|32`,
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
-/// MLP kernel).
+/// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared).
 #[derive(Clone, Copy, Debug, Default)]
 struct Tune {
     dense_tile: Option<u32>,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     no_fused_mlp: bool,
+    no_mlp_merge: bool,
 }
 
 impl Tune {
@@ -221,6 +232,7 @@ impl Tune {
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
+            no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
         }
     }
 }
@@ -243,33 +255,6 @@ struct Profiler {
 
 /// Queries per submission when profiling (one opening timestamp + one per dispatch).
 const PROFILE_QUERIES: u32 = 4096;
-
-/// How the fused MLP kernel (`mlp.wgsl`) is specialised for one network on this device.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-struct MlpPlan {
-    /// Rows per workgroup.
-    r: u32,
-    /// Widest hidden layer supported (multiple of 64).
-    hmax: u32,
-    /// Staged weight-tile depth.
-    bk: u32,
-}
-
-/// `mlp.wgsl`'s limits: threads per workgroup, last-layer width of the per-output path, sets per
-/// dispatch, layers in the uniform block / in tape mode, read and write bindings.
-const MLP_NT: u32 = 256;
-const MLP_THIN: usize = 32;
-const MLP_MAX_SETS: usize = 40;
-const MLP_MAX_LAYERS: usize = 7;
-const MLP_TAPE_LAYERS: usize = 4;
-const MLP_PARAM_BINDINGS: usize = 4;
-const MLP_OUT_BINDINGS: usize = 8;
-/// Row tiles the fused MLP is built for, largest first (`R`, a multiple of 4 up to 32), and its
-/// staged k depths (`BK`; 32 / BK pads the weight tile's rows so the transposing stores spread
-/// over the banks), with the default depth.
-pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
-pub const MLP_BKS: [u32; 3] = [8, 16, 32];
-const MLP_DEFAULT_BK: u32 = 16;
 
 /// Panic with a GPU error (the trait has no error channel).
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
@@ -368,6 +353,7 @@ impl WgpuBackend {
             tune: Tune::from_env(),
             scratch: RefCell::new(Vec::new()),
             dummies: RefCell::new(Vec::new()),
+            pending: RefCell::new(Vec::new()),
         }
     }
 
@@ -406,6 +392,7 @@ impl WgpuBackend {
 
     /// Submit what is recorded (no wait).
     fn submit(&self) {
+        self.flush_mlp();
         let mut rec = self.rec.borrow_mut();
         drop(rec.pass.take());
         let mut profiled = 0;
@@ -475,8 +462,7 @@ impl WgpuBackend {
     }
 
     /// Record one dispatch of `shader:entry` (specialised by `spec`) with `params` in its uniform
-    /// slot (binding 0) and `bufs` at their bindings.
-    #[allow(clippy::too_many_arguments)]
+    /// slot (binding 0) and `bufs` at their bindings, after the held-back fused forwards.
     fn dispatch(
         &self,
         shader: &'static str,
@@ -486,6 +472,7 @@ impl WgpuBackend {
         bufs: &[(u32, Access, &Raw)],
         groups: (u32, u32, u32),
     ) {
+        self.flush_mlp();
         if groups.0 == 0 || groups.1 == 0 || groups.2 == 0 {
             return;
         }
@@ -935,162 +922,6 @@ impl WgpuBackend {
             d.push(self.new_buf(1));
         }
         d[i].raw.clone()
-    }
-
-    /// The fused-MLP specialisation for `net` evaluated on `rows` rows × `sets` parameter sets,
-    /// or `None` when fusion is off or the network does not fit this device (then the callers
-    /// record the per-layer chain).
-    fn mlp_plan(&self, net: &MlpLayout, rows: usize, sets: usize) -> Option<MlpPlan> {
-        if !self.opts.fuse || self.tune.no_fused_mlp || net.n_layers() > MLP_MAX_LAYERS || rows == 0 || sets == 0 {
-            return None;
-        }
-        let l = &self.ctx.limits;
-        if (l.max_storage_buffers_per_shader_stage as usize) < 1 + MLP_PARAM_BINDINGS + MLP_OUT_BINDINGS
-            || l.max_compute_invocations_per_workgroup < MLP_NT
-            || l.max_compute_workgroup_size_x < MLP_NT
-        {
-            return None;
-        }
-        let nl = net.n_layers();
-        let mut widest = net.sizes[1..nl].iter().copied().max().unwrap_or(1);
-        if net.out_dim() > MLP_THIN {
-            widest = widest.max(net.out_dim());
-        }
-        // 64, 128 or 256: each of the 64 column groups owns 1, 2 or 4 adjacent columns (TC), read
-        // from the staged tile as one vec4.
-        let hmax = u32_of(widest.max(64).next_power_of_two(), "hmax");
-        if hmax > 256 {
-            return None; // the kernel's register tile holds at most 4 columns per thread (TC ≤ 4)
-        }
-        // Workgroup memory: the activation tile and the weight tile, rows padded by one vec4 (mlp.wgsl).
-        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * (hmax + 4)) <= l.max_compute_workgroup_storage_size;
-        let maxd = l.max_compute_workgroups_per_dimension as usize;
-        let ok = |r: u32, bk: u32| fits(r, bk) && rows.div_ceil(r as usize) <= maxd;
-        if let Some((r, bk)) = self.opts.mlp_tile {
-            return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
-        }
-        let bk = match self.tune.mlp_bk.filter(|b| MLP_BKS.contains(b)) {
-            Some(b) => b,
-            None => MLP_DEFAULT_BK,
-        };
-        let cands: Vec<u32> = MLP_ROWS.into_iter().filter(|&r| ok(r, bk)).collect();
-        // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
-        // re-reads per row), else the smallest (more parallelism).
-        let r = match self.tune.mlp_rows.filter(|r| cands.contains(r)) {
-            Some(r) => r,
-            None => cands
-                .iter()
-                .copied()
-                .find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128)
-                .or_else(|| cands.last().copied())?,
-        };
-        Some(MlpPlan { r, hmax, bk })
-    }
-
-    /// The fused MLP tiling `(rows per workgroup, staged k depth)` used for `net` on `rows` rows
-    /// × `sets` parameter sets, or `None` when those forwards record the per-layer chain.
-    pub fn fused_mlp_tile(&self, net: &MlpLayout, rows: usize, sets: usize) -> Option<(u32, u32)> {
-        self.mlp_plan(net, rows, sets).map(|p| (p.r, p.bk))
-    }
-
-    /// Record the fused MLP forward (`mlp.wgsl`) of `net` for every set in `sets` (`(buffer,
-    /// offset)`) on `x` (`rows × in`). Mode 0: the last layer of set s into
-    /// `outs[0][(s·rows + r)·out + j]`; mode 1 (≤ 2 sets): layer l of set s into
-    /// `outs[s·n_layers + l]`. Returns `false` (recording nothing) when the sets use more
-    /// distinct buffers than the kernel binds.
-    #[allow(clippy::too_many_arguments)]
-    fn mlp_fused(
-        &self,
-        net: &MlpLayout,
-        plan: MlpPlan,
-        sets: &[(&Raw, usize)],
-        x: &Raw,
-        rows: usize,
-        mode: u32,
-        outs: &[&Raw],
-        last1: Option<usize>,
-    ) -> bool {
-        let nl = net.n_layers();
-        let np = net.n_params();
-        // Set 1 of a tape with its own head width (`last1`) has that head's parameter count.
-        let kl = net.sizes[nl - 1];
-        let np1 = last1.map_or(np, |w| np - net.out_dim() * (kl + 1) + w * (kl + 1));
-        assert!(x.len >= rows * net.in_dim(), "fused MLP: input out of bounds");
-        for (i, &(p, off)) in sets.iter().enumerate() {
-            assert!(off + if i == 1 { np1 } else { np } <= p.len, "fused MLP: parameter set out of bounds");
-        }
-        if mode == 0 {
-            assert!(outs.len() == 1 && outs[0].len >= sets.len() * rows * net.out_dim(), "fused MLP: output");
-        } else {
-            assert!(sets.len() <= 2 && nl <= MLP_TAPE_LAYERS && outs.len() == sets.len() * nl, "fused MLP: tape");
-            for (i, o) in outs.iter().enumerate() {
-                let width = match last1 {
-                    Some(w) if i == 2 * nl - 1 => w,
-                    _ => net.sizes[i % nl + 1],
-                };
-                assert!(o.len >= rows * width, "fused MLP: tape output {i} out of bounds");
-            }
-        }
-        for (c, chunk) in sets.chunks(MLP_MAX_SETS).enumerate() {
-            let mut distinct: Vec<&Raw> = vec![];
-            let mut sel = [0u32; 8];
-            let mut offs = [0u32; MLP_MAX_SETS];
-            for (i, &(p, off)) in chunk.iter().enumerate() {
-                let b = match distinct.iter().position(|d| d.id == p.id) {
-                    Some(b) => b,
-                    None => {
-                        if distinct.len() == MLP_PARAM_BINDINGS {
-                            return false;
-                        }
-                        distinct.push(p);
-                        distinct.len() - 1
-                    }
-                };
-                sel[i / 16] |= (b as u32) << (2 * (i % 16));
-                offs[i] = u32_of(off, "parameter offset");
-            }
-            let mut w = vec![
-                u32_of(rows, "rows"),
-                nl as u32,
-                chunk.len() as u32,
-                mode,
-                u32_of(c * MLP_MAX_SETS * rows * net.out_dim(), "output offset"),
-                last1.map_or(0, |w| u32_of(w, "last width")),
-                0,
-                0,
-            ];
-            let mut sizes = [0u32; 8];
-            for (i, &sz) in net.sizes.iter().enumerate() {
-                sizes[i] = u32_of(sz, "layer size");
-            }
-            w.extend_from_slice(&sizes);
-            w.extend_from_slice(&sel);
-            w.extend_from_slice(&offs);
-            let mut bufs: Vec<(u32, Access, Raw)> = vec![(1, Access::Read, x.clone())];
-            for b in 0..MLP_PARAM_BINDINGS {
-                bufs.push((2 + b as u32, Access::Read, distinct.get(b).copied().unwrap_or(distinct[0]).clone()));
-            }
-            for o in 0..MLP_OUT_BINDINGS {
-                let r = outs.get(o).map(|r| (*r).clone()).unwrap_or_else(|| self.dummy(o));
-                bufs.push((6 + o as u32, Access::ReadWrite, r));
-            }
-            let refs: Vec<(u32, Access, &Raw)> = bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect();
-            self.dispatch(
-                "mlp.wgsl",
-                "mlp_forward",
-                &[
-                    ("R", plan.r.into()),
-                    ("HMAX", plan.hmax.into()),
-                    ("BK", plan.bk.into()),
-                    ("THIN", (MLP_THIN as u32).into()),
-                    ("NP", (distinct.len() as u32).into()),
-                ],
-                &words(&w),
-                &refs,
-                (u32_of(rows.div_ceil(plan.r as usize), "workgroups"), chunk.len() as u32, 1),
-            );
-        }
-        true
     }
 
     /// MLP forward of `net` with the parameters at `p[p_off..]` on `x` (`rows × in`) into `out`
@@ -1545,13 +1376,11 @@ impl Backend for WgpuBackend {
 
     fn mlp_forward(&self, net: &MlpLayout, params: &GpuBuf, x: &GpuBuf, rows: usize, outs: &mut [GpuBuf]) {
         assert_eq!(outs.len(), net.n_layers(), "mlp_forward: one output per layer");
+        let o: Vec<&Raw> = outs.iter().map(|b| &b.raw).collect();
         if net.n_layers() <= MLP_TAPE_LAYERS
-            && let Some(plan) = self.mlp_plan(net, rows, 1)
+            && self.mlp_call(vec![MlpJob::new(net, &[(&params.raw, 0)], &x.raw, rows, MlpOut::Tape, &o)])
         {
-            let o: Vec<&Raw> = outs.iter().map(|b| &b.raw).collect();
-            if self.mlp_fused(net, plan, &[(&params.raw, 0)], &x.raw, rows, 1, &o, None) {
-                return;
-            }
+            return;
         }
         for l in 0..net.n_layers() {
             let (done, rest) = outs.split_at_mut(l);
@@ -1570,13 +1399,12 @@ impl Backend for WgpuBackend {
     ) {
         let [o0, o1] = outs;
         assert!(o0.len() == net.n_layers() && o1.len() == net.n_layers(), "mlp_forward_pair: one output per layer");
+        let o: Vec<&Raw> = o0.iter().chain(o1.iter()).map(|b| &b.raw).collect();
+        let sets = [(&params[0].raw, 0), (&params[1].raw, 0)];
         if net.n_layers() <= MLP_TAPE_LAYERS
-            && let Some(plan) = self.mlp_plan(net, rows, 2)
+            && self.mlp_call(vec![MlpJob::new(net, &sets, &x.raw, rows, MlpOut::Tape, &o)])
         {
-            let o: Vec<&Raw> = o0.iter().chain(o1.iter()).map(|b| &b.raw).collect();
-            if self.mlp_fused(net, plan, &[(&params[0].raw, 0), (&params[1].raw, 0)], &x.raw, rows, 1, &o, None) {
-                return;
-            }
+            return;
         }
         for l in 0..net.n_layers() {
             let (d0, r0) = o0.split_at_mut(l);
@@ -1595,22 +1423,17 @@ impl Backend for WgpuBackend {
         outs: [&mut [GpuBuf]; 2],
     ) {
         let [o0, o1] = outs;
-        let nl = nets[0].n_layers();
-        // One dispatch when the networks differ at most in the last layer's width; the plan
-        // (widest layer) comes from the network with the wider head.
-        let shared = nets[1].n_layers() == nl && nets[0].sizes[..nl] == nets[1].sizes[..nl];
-        let wide = if nets[1].out_dim() > nets[0].out_dim() { nets[1] } else { nets[0] };
-        if shared
-            && nl <= MLP_TAPE_LAYERS
-            && o0.len() == nl
-            && o1.len() == nl
-            && let Some(plan) = self.mlp_plan(wide, rows, 2)
-        {
-            let o: Vec<&Raw> = o0.iter().chain(o1.iter()).map(|b| &b.raw).collect();
-            let sets = [(&params[0].raw, 0), (&params[1].raw, 0)];
-            if self.mlp_fused(nets[0], plan, &sets, &x.raw, rows, 1, &o, Some(nets[1].out_dim())) {
-                return;
-            }
+        // One dispatch (two jobs) when the networks share the number of layers and the hidden
+        // widths; they differ in the input or head.
+        let tape = |net: &MlpLayout, p: &GpuBuf, o: &[GpuBuf]| {
+            let o: Vec<&Raw> = o.iter().map(|b| &b.raw).collect();
+            MlpJob::new(net, &[(&p.raw, 0)], &x.raw, rows, MlpOut::Tape, &o)
+        };
+        let shapes_ok = nets.iter().all(|n| n.n_layers() <= MLP_TAPE_LAYERS)
+            && o0.len() == nets[0].n_layers()
+            && o1.len() == nets[1].n_layers();
+        if shapes_ok && self.mlp_call(vec![tape(nets[0], params[0], o0), tape(nets[1], params[1], o1)]) {
+            return;
         }
         self.mlp_forward(nets[0], params[0], x, rows, o0);
         self.mlp_forward(nets[1], params[1], x, rows, o1);
@@ -2033,11 +1856,11 @@ impl Backend for WgpuBackend {
         assert!(!sets.is_empty(), "averaged_value_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a value network has one output");
         assert!(rows <= r.raw.len && rows <= d.raw.len && rows <= y.raw.len, "averaged_value_target: rows");
-        if let Some(plan) = self.mlp_plan(net, rows, sets.len()) {
+        {
             // All K forwards in one dispatch, then the per-row mean in set order.
             let part = self.scratch(5, sets.len() * rows);
             let raws: Vec<(&Raw, usize)> = sets.iter().map(|&(p, off)| (&p.raw, off)).collect();
-            if self.mlp_fused(net, plan, &raws, &s2.raw, rows, 0, &[&part], None) {
+            if self.mlp_sets(net, &raws, &s2.raw, rows, &part) {
                 self.ew(
                     "value_target_sets",
                     rows,
@@ -2087,13 +1910,13 @@ impl Backend for WgpuBackend {
         assert!(!sets.is_empty(), "averaged_twin_q_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a Q network has one output");
         assert!(rows <= r.raw.len && rows <= d.raw.len && rows <= y.raw.len && rows <= logp2.raw.len);
-        if let Some(plan) = self.mlp_plan(net, rows, 2 * sets.len()) {
+        {
             // Both members of all K sets in one dispatch (set-major: 2s + m), then min, mean
             // and the entropy term per row.
             let part = self.scratch(5, 2 * sets.len() * rows);
             let raws: Vec<(&Raw, usize)> =
                 sets.iter().flat_map(|[(p1, o1), (p2, o2)]| [(&p1.raw, *o1), (&p2.raw, *o2)]).collect();
-            if self.mlp_fused(net, plan, &raws, &s2a2.raw, rows, 0, &[&part], None) {
+            if self.mlp_sets(net, &raws, &s2a2.raw, rows, &part) {
                 self.ew(
                     "twin_target_sets",
                     rows,

@@ -1,0 +1,358 @@
+//! The fused MLP forward (`shaders/mlp.wgsl`): its tiling plan, and the merging of independent
+//! forwards into one dispatch.
+//!
+//! A fused forward is a list of *jobs*: one network with its parameter sets, input and outputs.
+//! Jobs are not dispatched at once. They wait in `pending`, and the jobs of the next fused forward
+//! join them when the group still fits the kernel — same rows, number of layers and hidden widths;
+//! at most [`MLP_JOBS`] jobs, [`MLP_MAX_SETS`] sets and the kernel's input, parameter and output
+//! bindings — and when neither side reads or writes what the other writes. Any other op (and every
+//! submit) records the group first, so the ops keep the trait's sequential semantics.
+//!
+//! Why: at a minibatch of 256 one forward fills only a fraction of a big GPU (a workgroup per SM
+//! or fewer), and wgpu puts a barrier between successive dispatches, so the independent forwards
+//! of a gradient step — the K target sets on s', the critics on (s, a), the policy and value on s —
+//! ran one after another. In one dispatch they run side by side. The results do not depend on the
+//! grouping or on the row tile: every output is one accumulator in k order, whatever shares the
+//! dispatch (tests compare merged and separate forwards bitwise).
+
+use super::{Access, MlpLayout, Raw, WgpuBackend, u32_of, words};
+
+/// `mlp.wgsl`'s limits: threads per workgroup, last-layer width of the per-output path, sets and
+/// jobs per dispatch, layers in the uniform block / in tape mode, and its bindings.
+const MLP_NT: u32 = 256;
+const MLP_THIN: usize = 32;
+const MLP_MAX_SETS: usize = 40;
+const MLP_JOBS: usize = 4;
+const MLP_MAX_LAYERS: usize = 7;
+pub(super) const MLP_TAPE_LAYERS: usize = 4;
+const MLP_INPUTS: usize = 3;
+const MLP_PARAM_BINDINGS: usize = 8;
+const MLP_OUT_BINDINGS: usize = 16;
+/// Bindings 1.. of the inputs, parameters and outputs (binding 0 is the uniform slot).
+const X_AT: u32 = 1;
+const P_AT: u32 = X_AT + MLP_INPUTS as u32;
+const O_AT: u32 = P_AT + MLP_PARAM_BINDINGS as u32;
+/// Row tiles the fused MLP is built for, largest first (`R`, a multiple of 4 up to 32), and its
+/// staged k depths (`BK`), with the default depth.
+pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
+pub const MLP_BKS: [u32; 3] = [8, 16, 32];
+const MLP_DEFAULT_BK: u32 = 16;
+
+/// How the fused MLP kernel is specialised for one dispatch on this device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct MlpPlan {
+    /// Rows per workgroup.
+    pub r: u32,
+    /// Widest hidden layer supported (64, 128 or 256).
+    pub hmax: u32,
+    /// Staged weight-tile depth.
+    pub bk: u32,
+}
+
+/// What a job writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum MlpOut {
+    /// Only the last layer: set i's row r, output j at `offset + (i·rows + r)·out + j` of the one
+    /// output buffer (the K-set targets).
+    Sets { offset: usize },
+    /// Every layer: layer l of set i into output buffer `i·n_layers + l` (the tapes a backward
+    /// pass reads).
+    Tape,
+}
+
+/// One network of a fused forward.
+#[derive(Clone, Debug)]
+pub(super) struct MlpJob {
+    /// `[in, hidden…, out]`.
+    sizes: Vec<usize>,
+    sets: Vec<(Raw, usize)>,
+    x: Raw,
+    rows: usize,
+    out: MlpOut,
+    outs: Vec<Raw>,
+}
+
+impl MlpJob {
+    /// `net` with each of `sets` (`(buffer, element offset)`) on `x` (`rows × in`), writing `outs`
+    /// as `out` says.
+    pub fn new(net: &MlpLayout, sets: &[(&Raw, usize)], x: &Raw, rows: usize, out: MlpOut, outs: &[&Raw]) -> Self {
+        let nl = net.n_layers();
+        assert!(x.len >= rows * net.in_dim(), "fused MLP: input out of bounds");
+        for &(p, off) in sets {
+            assert!(off + net.n_params() <= p.len, "fused MLP: parameter set out of bounds");
+        }
+        match out {
+            MlpOut::Sets { offset } => assert!(
+                outs.len() == 1 && outs[0].len >= offset + sets.len() * rows * net.out_dim(),
+                "fused MLP: output out of bounds"
+            ),
+            MlpOut::Tape => {
+                assert_eq!(outs.len(), sets.len() * nl, "fused MLP: one tape output per set and layer");
+                for (i, o) in outs.iter().enumerate() {
+                    assert!(o.len >= rows * net.sizes[i % nl + 1], "fused MLP: tape output {i} out of bounds");
+                }
+            }
+        }
+        Self {
+            sizes: net.sizes.clone(),
+            sets: sets.iter().map(|&(p, off)| (p.clone(), off)).collect(),
+            x: x.clone(),
+            rows,
+            out,
+            outs: outs.iter().map(|&o| o.clone()).collect(),
+        }
+    }
+
+    fn n_layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    fn reads(&self) -> impl Iterator<Item = u64> + '_ {
+        std::iter::once(self.x.id).chain(self.sets.iter().map(|(p, _)| p.id))
+    }
+
+    fn writes(&self) -> impl Iterator<Item = u64> + '_ {
+        self.outs.iter().map(|o| o.id)
+    }
+}
+
+/// Whether the jobs of `a` and `b` may run in either order (or at once): neither reads what the
+/// other writes, and they write different buffers.
+fn independent(a: &[MlpJob], b: &[MlpJob]) -> bool {
+    let wa: Vec<u64> = a.iter().flat_map(MlpJob::writes).collect();
+    let wb: Vec<u64> = b.iter().flat_map(MlpJob::writes).collect();
+    let clear = |jobs: &[MlpJob], w: &[u64]| jobs.iter().flat_map(MlpJob::reads).all(|id| !w.contains(&id));
+    clear(b, &wa) && clear(a, &wb) && wa.iter().all(|id| !wb.contains(id))
+}
+
+/// The index of `r` in `list` (by buffer identity), appended when new.
+fn slot_of<'a>(list: &mut Vec<&'a Raw>, r: &'a Raw) -> usize {
+    match list.iter().position(|d| d.id == r.id) {
+        Some(i) => i,
+        None => {
+            list.push(r);
+            list.len() - 1
+        }
+    }
+}
+
+impl WgpuBackend {
+    /// The plan for a dispatch whose widest layer is `widest` wide (hidden layers, and heads
+    /// wider than the per-output path), `n_layers` deep, on `rows` rows × `sets` sets; `None`
+    /// when fusion is off or the kernel does not fit this device.
+    fn plan_for(&self, widest: usize, n_layers: usize, rows: usize, sets: usize) -> Option<MlpPlan> {
+        if !self.opts.fuse || self.tune.no_fused_mlp || n_layers > MLP_MAX_LAYERS || rows == 0 || sets == 0 {
+            return None;
+        }
+        let l = &self.ctx.limits;
+        if (l.max_storage_buffers_per_shader_stage as usize) < MLP_INPUTS + MLP_PARAM_BINDINGS + MLP_OUT_BINDINGS
+            || l.max_compute_invocations_per_workgroup < MLP_NT
+            || l.max_compute_workgroup_size_x < MLP_NT
+        {
+            return None;
+        }
+        let hmax = u32_of(widest.max(64).next_power_of_two(), "hmax");
+        if hmax > 256 {
+            return None; // the kernel's register tile holds 4 adjacent columns per thread (TC ≤ 4)
+        }
+        // Workgroup memory: the activation tile and the weight tile, rows padded by one vec4.
+        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * (hmax + 4)) <= l.max_compute_workgroup_storage_size;
+        let maxd = l.max_compute_workgroups_per_dimension as usize;
+        let ok = |r: u32, bk: u32| fits(r, bk) && rows.div_ceil(r as usize) <= maxd;
+        if let Some((r, bk)) = self.opts.mlp_tile {
+            return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
+        }
+        let bk = self.tune.mlp_bk.filter(|b| MLP_BKS.contains(b)).unwrap_or(MLP_DEFAULT_BK);
+        let cands: Vec<u32> = MLP_ROWS.into_iter().filter(|&r| ok(r, bk)).collect();
+        // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
+        // re-reads per row), else the smallest (more parallelism).
+        let r = match self.tune.mlp_rows.filter(|r| cands.contains(r)) {
+            Some(r) => r,
+            None => cands
+                .iter()
+                .copied()
+                .find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128)
+                .or_else(|| cands.last().copied())?,
+        };
+        Some(MlpPlan { r, hmax, bk })
+    }
+
+    /// The widest layer of `sizes` the kernel tiles (hidden layers; the head when it is wider
+    /// than the per-output path).
+    fn widest(sizes: &[usize]) -> usize {
+        let nl = sizes.len() - 1;
+        let hidden = sizes[1..nl].iter().copied().max().unwrap_or(1);
+        if sizes[nl] > MLP_THIN { hidden.max(sizes[nl]) } else { hidden }
+    }
+
+    /// The fused-MLP plan for `net` evaluated on `rows` rows × `sets` parameter sets, or `None`
+    /// when those forwards record the per-layer chain.
+    pub(super) fn mlp_plan(&self, net: &MlpLayout, rows: usize, sets: usize) -> Option<MlpPlan> {
+        self.plan_for(Self::widest(&net.sizes), net.n_layers(), rows, sets)
+    }
+
+    /// The fused MLP tiling `(rows per workgroup, staged k depth)` used for `net` on `rows` rows
+    /// × `sets` parameter sets (alone in its dispatch), or `None` when those forwards record the
+    /// per-layer chain.
+    pub fn fused_mlp_tile(&self, net: &MlpLayout, rows: usize, sets: usize) -> Option<(u32, u32)> {
+        self.mlp_plan(net, rows, sets).map(|p| (p.r, p.bk))
+    }
+
+    /// The plan of one dispatch running all of `jobs`, or `None` when they cannot share one.
+    fn group_plan<'a>(&self, jobs: impl Iterator<Item = &'a MlpJob> + Clone) -> Option<MlpPlan> {
+        let j0 = jobs.clone().next()?;
+        let nl = j0.n_layers();
+        let (mut n, mut sets, mut outs, mut widest) = (0, 0, 0, 0);
+        let (mut xs, mut ps): (Vec<u64>, Vec<u64>) = (vec![], vec![]);
+        for j in jobs {
+            let same = j.rows == j0.rows && j.n_layers() == nl && j.sizes[1..nl] == j0.sizes[1..nl];
+            if !same || (j.out == MlpOut::Tape && nl > MLP_TAPE_LAYERS) {
+                return None;
+            }
+            n += 1;
+            sets += j.sets.len();
+            outs += j.outs.len();
+            widest = widest.max(Self::widest(&j.sizes));
+            if !xs.contains(&j.x.id) {
+                xs.push(j.x.id);
+            }
+            for (p, _) in &j.sets {
+                if !ps.contains(&p.id) {
+                    ps.push(p.id);
+                }
+            }
+        }
+        let fits = n <= MLP_JOBS
+            && sets <= MLP_MAX_SETS
+            && xs.len() <= MLP_INPUTS
+            && ps.len() <= MLP_PARAM_BINDINGS
+            && outs <= MLP_OUT_BINDINGS;
+        if !fits {
+            return None;
+        }
+        self.plan_for(widest, nl, j0.rows, sets)
+    }
+
+    /// Record the fused forward `jobs` — held back so that the next independent fused forward can
+    /// share its dispatch (see the module header). `false`, recording nothing, when the jobs do
+    /// not fit one dispatch of the kernel (the caller then records the per-layer chain).
+    pub(super) fn mlp_call(&self, jobs: Vec<MlpJob>) -> bool {
+        if self.group_plan(jobs.iter()).is_none() {
+            return false;
+        }
+        let merge = {
+            let p = self.pending.borrow();
+            self.opts.merge
+                && !self.tune.no_mlp_merge
+                && !p.is_empty()
+                && independent(&p, &jobs)
+                && self.group_plan(p.iter().chain(jobs.iter())).is_some()
+        };
+        if !merge {
+            self.flush_mlp();
+        }
+        self.pending.borrow_mut().extend(jobs);
+        true
+    }
+
+    /// The last layer of `net` for every set of `sets` on `x` into `out` (set-major, `MlpOut::Sets`),
+    /// in chunks of at most [`MLP_MAX_SETS`] sets; `false`, recording nothing, when the fused
+    /// kernel does not take them (the sets use more buffers than it binds, say).
+    pub(super) fn mlp_sets(&self, net: &MlpLayout, sets: &[(&Raw, usize)], x: &Raw, rows: usize, out: &Raw) -> bool {
+        let jobs: Vec<MlpJob> = sets
+            .chunks(MLP_MAX_SETS)
+            .enumerate()
+            .map(|(c, chunk)| {
+                let at = MlpOut::Sets { offset: c * MLP_MAX_SETS * rows * net.out_dim() };
+                MlpJob::new(net, chunk, x, rows, at, &[out])
+            })
+            .collect();
+        if jobs.iter().any(|j| self.group_plan(std::iter::once(j)).is_none()) {
+            return false;
+        }
+        for j in jobs {
+            assert!(self.mlp_call(vec![j]), "fused MLP: a checked chunk was refused");
+        }
+        true
+    }
+
+    /// Record the held-back fused forwards, if any (before any other op and every submit; the
+    /// group is taken out first, so its own dispatch finds nothing held back).
+    pub(super) fn flush_mlp(&self) {
+        let jobs = std::mem::take(&mut *self.pending.borrow_mut());
+        if !jobs.is_empty() {
+            self.record_mlp(&jobs);
+        }
+    }
+
+    /// One `mlp.wgsl` dispatch running every job of `jobs` (sets numbered job after job).
+    fn record_mlp(&self, jobs: &[MlpJob]) {
+        let plan = self.group_plan(jobs.iter()).expect("fused MLP: the group was checked when it was formed");
+        let j0 = &jobs[0];
+        let (rows, nl) = (j0.rows, j0.n_layers());
+        let (mut xs, mut ps, mut outs): (Vec<&Raw>, Vec<&Raw>, Vec<&Raw>) = (vec![], vec![], vec![]);
+        let mut job_words = [0u32; 8 * MLP_JOBS];
+        let mut set_info = [0u32; 12];
+        let mut offs = [0u32; MLP_MAX_SETS];
+        let mut s = 0;
+        for (ji, j) in jobs.iter().enumerate() {
+            let (mode, out_off) = match j.out {
+                MlpOut::Sets { offset } => (0, offset),
+                MlpOut::Tape => (1, 0),
+            };
+            job_words[8 * ji..8 * ji + 8].copy_from_slice(&[
+                slot_of(&mut xs, &j.x) as u32,
+                mode,
+                outs.len() as u32,
+                s as u32,
+                u32_of(j.sizes[0], "input width"),
+                u32_of(j.sizes[nl], "output width"),
+                u32_of(out_off, "output offset"),
+                0,
+            ]);
+            outs.extend(j.outs.iter());
+            for (p, off) in &j.sets {
+                let b = slot_of(&mut ps, p) as u32;
+                set_info[s / 4] |= (b | (ji as u32) << 3) << (8 * (s % 4));
+                offs[s] = u32_of(*off, "parameter offset");
+                s += 1;
+            }
+        }
+        let mut w = vec![u32_of(rows, "rows"), nl as u32, s as u32, jobs.len() as u32];
+        let mut sizes = [0u32; 8];
+        for (d, &w) in sizes.iter_mut().zip(&j0.sizes).take(nl).skip(1) {
+            *d = u32_of(w, "layer size"); // the hidden widths (the ends are per job)
+        }
+        w.extend_from_slice(&sizes);
+        w.extend_from_slice(&job_words);
+        w.extend_from_slice(&set_info);
+        w.extend_from_slice(&offs);
+        let mut bufs: Vec<(u32, Access, Raw)> = vec![];
+        for i in 0..MLP_INPUTS {
+            bufs.push((X_AT + i as u32, Access::Read, xs.get(i).copied().unwrap_or(xs[0]).clone()));
+        }
+        for i in 0..MLP_PARAM_BINDINGS {
+            bufs.push((P_AT + i as u32, Access::Read, ps.get(i).copied().unwrap_or(ps[0]).clone()));
+        }
+        for o in 0..MLP_OUT_BINDINGS {
+            let r = outs.get(o).map(|r| (*r).clone()).unwrap_or_else(|| self.dummy(o));
+            bufs.push((O_AT + o as u32, Access::ReadWrite, r));
+        }
+        let refs: Vec<(u32, Access, &Raw)> = bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect();
+        self.dispatch(
+            "mlp.wgsl",
+            "mlp_forward",
+            &[
+                ("R", plan.r.into()),
+                ("HMAX", plan.hmax.into()),
+                ("BK", plan.bk.into()),
+                ("THIN", (MLP_THIN as u32).into()),
+                ("NP", (ps.len() as u32).into()),
+                ("NO", (if outs.len() <= 8 { 8u32 } else { 16 }).into()),
+            ],
+            &words(&w),
+            &refs,
+            (u32_of(rows.div_ceil(plan.r as usize), "workgroups"), s as u32, 1),
+        );
+    }
+}
