@@ -205,6 +205,7 @@ impl TrainArgs {
 const RESUME_FLAGS: &[&str] = &["resume", "total_steps", "threads", "backend", "adapter", "assets"];
 
 #[derive(Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once per process
 enum Cmd {
     /// Train an agent; prints and saves the resolved config, logs, checkpoints.
     Train(TrainArgs),

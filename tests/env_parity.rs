@@ -224,6 +224,7 @@ impl Stats {
     /// Check one value; `at` and `what` (where, which quantity) are only formatted on a mismatch.
     fn check(&mut self, at: &dyn Fn() -> String, what: &dyn Fn() -> String, got: f64, want: f64) -> f64 {
         let e = err(got, want);
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN error must fail the check
         if !(e <= TOL) {
             let msg =
                 format!("{}: {}: native {got:e} vs gymnasium {want:e} (|Δ| {:e})", at(), what(), abs_diff(got, want));
@@ -339,8 +340,8 @@ fn replay(id: &str) {
             let at = || format!("{tag} open-loop step {}", si + 1);
             open.state = open.state.max(max_abs(&env.integration_state(), &s.state));
             let b = t.before(env.data());
-            for k in 0..2 {
-                let e = open.check(&at, &|| format!("pre-step reference position [{k}]"), b[k], s.before[k]);
+            for (k, (&got, &want)) in b.iter().zip(&s.before).enumerate().take(2) {
+                let e = open.check(&at, &|| format!("pre-step reference position [{k}]"), got, want);
                 open.before = open.before.max(e);
             }
             let info = env.step(&s.action, &mut obs);

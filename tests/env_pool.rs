@@ -73,8 +73,8 @@ fn auto_reset_contract() {
     let o = p.obs_dim();
     let mut rng = Philox::new(5, 5);
     let mut terminated_seen = 0;
-    let mut prev_len = vec![0u32; 3];
-    let mut prev_ret = vec![0.0f64; 3];
+    let mut prev_len = [0u32; 3];
+    let mut prev_ret = [0.0f64; 3];
     for _ in 0..2000 {
         // Strong random actions make Hopper fall within a few dozen steps.
         let act = actions(&mut rng, 3, p.act_dim(), 1.0);

@@ -317,7 +317,7 @@ fn non_finite_values_stop_the_run_and_keep_the_checkpoint() {
     let step: u64 = e.split("at env step ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
     let ck = checkpoint::load(&d).unwrap();
     let at = ck.meta["loop"]["env_steps"].as_u64().unwrap();
-    assert!(at % 250 == 0 && at < step && step - at <= 250, "{e} / checkpoint at {at}");
+    assert!(at.is_multiple_of(250) && at < step && step - at <= 250, "{e} / checkpoint at {at}");
     assert!(ck.tensors.iter().all(|t| t.data.iter().all(|x| x.is_finite())), "the kept checkpoint is finite");
 }
 

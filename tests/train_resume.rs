@@ -86,8 +86,8 @@ fn resume(s: &Scratch, dir: &Path, total: Option<u64>) -> Output {
     if let Some(t) = total {
         c.arg("--total-steps").arg(t.to_string());
     }
-    let o = check(c.output().unwrap(), "train --resume");
-    o
+
+    check(c.output().unwrap(), "train --resume")
 }
 
 /// The env step of the checkpoint in `dir`, from the replay file it references
@@ -224,7 +224,7 @@ fn resume_matches_uninterrupted(test: &str, spec: Spec, x: u64, kill_extension: 
     let b = s.join("b");
     // After half the run, so the replay ring (capacity 1500) has wrapped.
     let at = kill_mid_run(&s, &b, &spec.args(&b, t), t / 2, t - 1, true);
-    assert!(at >= c && at < t && at % c == 0);
+    assert!(at >= c && at < t && at.is_multiple_of(c));
     let o = resume(&s, &b, None);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(&format!("at env step {at}")), "{err}");

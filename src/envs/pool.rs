@@ -436,7 +436,7 @@ impl RawPhysics {
         }
         let frame_skip = pool.task.spec().frame_skip;
         let spec = mujoco_rs::prelude::MjtState::mjSTATE_INTEGRATION as u32;
-        let restore = self.t > 0 && self.t % self.every == 0;
+        let restore = self.t > 0 && self.t.is_multiple_of(self.every);
         self.t += 1;
         let chunk = n.div_ceil(pool.threads);
         let starts = &self.starts;

@@ -276,7 +276,7 @@ mod tests {
     fn masked_crc_matches_tensorflow() {
         // Mask definition of tensorflow/core/lib/hash/crc32c.h applied to the check value.
         let c = 0xE306_9283u32;
-        assert_eq!(masked_crc32c(b"123456789"), ((c >> 15) | (c << 17)).wrapping_add(0xa282ead8));
+        assert_eq!(masked_crc32c(b"123456789"), c.rotate_right(15).wrapping_add(0xa282ead8));
     }
 
     #[test]

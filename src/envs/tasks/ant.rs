@@ -36,7 +36,7 @@ const NBODY: usize = 14;
 pub fn is_healthy(qpos: &[f64], qvel: &[f64]) -> bool {
     let finite = qpos.iter().chain(qvel).all(|s| s.is_finite());
     let z = qpos[2];
-    finite && 0.2 <= z && z <= 1.0
+    finite && (0.2..=1.0).contains(&z)
 }
 
 /// `clip(cfrc_ext, −1, 1)` of all 14 bodies, flattened body-major (world row first).

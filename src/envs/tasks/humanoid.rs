@@ -90,10 +90,10 @@ impl Task for Humanoid {
     fn observe(&self, data: &MjData<Arc<MjModel>>, obs: &mut [f64]) {
         obs[..22].copy_from_slice(&data.qpos()[2..24]);
         obs[22..45].copy_from_slice(&data.qvel()[..23]);
-        obs[45..175].copy_from_slice(&data.cinert()[1..14].as_flattened());
-        obs[175..253].copy_from_slice(&data.cvel()[1..14].as_flattened());
+        obs[45..175].copy_from_slice(data.cinert()[1..14].as_flattened());
+        obs[175..253].copy_from_slice(data.cvel()[1..14].as_flattened());
         obs[253..270].copy_from_slice(&data.qfrc_actuator()[6..23]);
-        obs[270..348].copy_from_slice(&data.cfrc_ext()[1..14].as_flattened());
+        obs[270..348].copy_from_slice(data.cfrc_ext()[1..14].as_flattened());
     }
 }
 

@@ -29,6 +29,7 @@ const TIP_SITE: usize = 0;
 
 /// Not terminated: Gymnasium's `terminated = tip_z <= 1` negated (so a NaN height counts as
 /// healthy, as in Gymnasium).
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // the negation is the point: NaN stays healthy
 pub fn is_healthy(tip_z: f64) -> bool {
     !(tip_z <= 1.0)
 }

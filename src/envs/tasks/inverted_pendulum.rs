@@ -25,6 +25,7 @@ const NOISE: f64 = 0.01;
 
 /// Not terminated: every obs element finite and |obs[1]| = |qpos[1]| ≤ 0.2 (Gymnasium's
 /// `terminated = not isfinite(obs).all() or |obs[1]| > 0.2`, negated).
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // Gymnasium's test negated, NaN included
 pub fn is_healthy(obs: &[f64]) -> bool {
     obs.iter().all(|x| x.is_finite()) && !(obs[1].abs() > 0.2)
 }
