@@ -213,3 +213,53 @@ pub fn backward_pair<B: Backend>(
         }
     }
 }
+
+/// The backward of two networks that share the input and hidden shapes (π and V on s), each from
+/// its own output gradient `dy[m]` through the last [`forward_two`] (or two forwards) on `x`:
+/// parameter gradients into `grads[m]`. Layers the two have alike (the hidden layers and the
+/// input layer) go through the paired ops, one op for both; the heads, which differ, one op each.
+/// Bitwise two [`Tape::backward`] calls.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_two<B: Backend>(
+    b: &B,
+    layouts: [&MlpLayout; 2],
+    params: [&B::Buf; 2],
+    x: &B::Buf,
+    dy: [&B::Buf; 2],
+    t: [&mut Tape<B>; 2],
+    grads: [&mut B::Buf; 2],
+) {
+    let [t0, t1] = t;
+    let [g0, g1] = grads;
+    let nl = layouts[0].n_layers();
+    assert_eq!(nl, layouts[1].n_layers(), "backward_two: networks of different depths");
+    assert_eq!(t0.rows, t1.rows, "tapes of different batch sizes");
+    let rows = t0.rows;
+    for l in (0..nl).rev() {
+        let layer = [layouts[0].layer(l), layouts[1].layer(l)];
+        let (lo0, up0) = t0.deltas.split_at_mut(l);
+        let (lo1, up1) = t1.deltas.split_at_mut(l);
+        let delta: [&B::Buf; 2] = if l + 1 == nl { dy } else { [&up0[0], &up1[0]] };
+        let input: [&B::Buf; 2] = if l == 0 { [x, x] } else { [&t0.outs[l - 1], &t1.outs[l - 1]] };
+        match (layer[0] == layer[1], l > 0) {
+            (true, true) => b.linear_backward_pair(
+                layer[0],
+                params,
+                input,
+                delta,
+                rows,
+                [&mut *g0, &mut *g1],
+                [&mut lo0[l - 1], &mut lo1[l - 1]],
+            ),
+            (true, false) => b.linear_backward_params_pair(layer[0], input, delta, rows, [&mut *g0, &mut *g1]),
+            (false, true) => {
+                b.linear_backward(layer[0], params[0], input[0], delta[0], rows, g0, &mut lo0[l - 1]);
+                b.linear_backward(layer[1], params[1], input[1], delta[1], rows, g1, &mut lo1[l - 1]);
+            }
+            (false, false) => {
+                b.linear_backward_params(layer[0], input[0], delta[0], rows, g0);
+                b.linear_backward_params(layer[1], input[1], delta[1], rows, g1);
+            }
+        }
+    }
+}

@@ -20,7 +20,7 @@
 //! `y = r + γ(1−d)·[(1/K)·Σₖ minᵢ Q̄ₖ,ᵢ(s', a') − α log π(a'|s')]`, `θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ`.
 
 use super::config::{AlphaMode, LearnerConfig, SnapshotSource, Variant};
-use super::nets::{Tape, backward_pair, forward_pair, forward_two};
+use super::nets::{Tape, backward_pair, backward_two, forward_pair, forward_two};
 use super::replay::Replay;
 use super::{Learner, slot};
 use crate::backend::{AdamStep, Backend, GatherInto, MlpLayout, NoiseAt};
@@ -229,11 +229,11 @@ impl<B: Backend> Learner<B> {
         b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, (&mut w.spa, o + na, o));
         forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 
-        // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])². ---
-        if let Some(v) = &mut self.v {
+        // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])² (its
+        // backward runs beside π's, below). ---
+        if self.v.is_some() {
             let soft = (w.q1_spa.out(), w.q2_spa.out(), &w.logp, &self.alpha);
             b.value_loss_grad(n, w.v_s.out(), soft, &mut w.vt, &mut w.dv, &mut self.metrics, slot::V_LOSS);
-            w.v_s.backward(b, &v.layout, &v.params, &w.s, &w.dv, Some(&mut v.grads), None);
         }
 
         // --- Policy: J_π(φ) = mean(α log π(ã|s) − min Q(s, ã)), through ã into both Q nets. ---
@@ -261,7 +261,22 @@ impl<B: Backend> Learner<B> {
             Some((o, na, &mut w.g_a)),
         );
         b.tanh_gaussian_backward(n, na, w.pi_s.out(), &w.eps, &w.a_pi, &w.g_a, &w.g_logp, &mut w.d_head);
-        w.pi_s.backward(b, &self.pi.layout, &self.pi.params, &w.s, &w.d_head, Some(&mut self.pi.grads), None);
+        // π's backward, and (SAC-v1) V's beside it: the two share their hidden shapes, so those
+        // layers go through the paired ops.
+        match &mut self.v {
+            Some(v) => backward_two(
+                b,
+                [&self.pi.layout, &v.layout],
+                [&self.pi.params, &v.params],
+                &w.s,
+                [&w.d_head, &w.dv],
+                [&mut w.pi_s, &mut w.v_s],
+                [&mut self.pi.grads, &mut v.grads],
+            ),
+            None => {
+                w.pi_s.backward(b, &self.pi.layout, &self.pi.params, &w.s, &w.d_head, Some(&mut self.pi.grads), None)
+            }
+        }
 
         // --- Temperature: J(α) = mean(−α(log π(ã|s) + H̄)), gradient w.r.t. log α. ---
         if self.cfg.alpha_mode == AlphaMode::Auto {
