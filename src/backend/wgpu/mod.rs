@@ -1019,6 +1019,7 @@ impl Backend for WgpuBackend {
     }
 
     fn dispatch_count(&self) -> Option<u64> {
+        self.flush_mlp(); // held-back forwards count as recorded
         Some(self.total_dispatches.get())
     }
 
