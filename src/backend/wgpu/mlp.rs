@@ -116,6 +116,13 @@ impl MlpJob {
     }
 }
 
+/// Fused forwards held back for one dispatch, with that dispatch's plan.
+#[derive(Debug)]
+pub(super) struct HeldBack {
+    jobs: Vec<MlpJob>,
+    plan: MlpPlan,
+}
+
 /// Whether the jobs of `a` and `b` may run in either order (or at once): neither reads what the
 /// other writes, and they write different buffers.
 fn independent(a: &[MlpJob], b: &[MlpJob]) -> bool {
@@ -237,21 +244,27 @@ impl WgpuBackend {
     /// share its dispatch (see the module header). `false`, recording nothing, when the jobs do
     /// not fit one dispatch of the kernel (the caller then records the per-layer chain).
     pub(super) fn mlp_call(&self, jobs: Vec<MlpJob>) -> bool {
-        if self.group_plan(jobs.iter()).is_none() {
+        let Some(alone) = self.group_plan(jobs.iter()) else {
             return false;
-        }
-        let merge = {
-            let p = self.pending.borrow();
-            self.opts.merge
-                && !self.tune.no_mlp_merge
-                && !p.is_empty()
-                && independent(&p, &jobs)
-                && self.group_plan(p.iter().chain(jobs.iter())).is_some()
         };
-        if !merge {
-            self.flush_mlp();
+        let merged = match self.pending.borrow().as_ref() {
+            Some(g) if self.opts.merge && !self.tune.no_mlp_merge && independent(&g.jobs, &jobs) => {
+                self.group_plan(g.jobs.iter().chain(jobs.iter()))
+            }
+            _ => None,
+        };
+        match merged {
+            Some(plan) => {
+                let mut p = self.pending.borrow_mut();
+                let g = p.as_mut().expect("a merge needs a held-back group");
+                g.jobs.extend(jobs);
+                g.plan = plan;
+            }
+            None => {
+                self.flush_mlp();
+                *self.pending.borrow_mut() = Some(HeldBack { jobs, plan: alone });
+            }
         }
-        self.pending.borrow_mut().extend(jobs);
         true
     }
 
@@ -279,15 +292,15 @@ impl WgpuBackend {
     /// Record the held-back fused forwards, if any (before any other op and every submit; the
     /// group is taken out first, so its own dispatch finds nothing held back).
     pub(super) fn flush_mlp(&self) {
-        let jobs = std::mem::take(&mut *self.pending.borrow_mut());
-        if !jobs.is_empty() {
-            self.record_mlp(&jobs);
+        let held = self.pending.borrow_mut().take();
+        if let Some(HeldBack { jobs, plan }) = held {
+            self.record_mlp(&jobs, plan);
         }
     }
 
-    /// One `mlp.wgsl` dispatch running every job of `jobs` (sets numbered job after job).
-    fn record_mlp(&self, jobs: &[MlpJob]) {
-        let plan = self.group_plan(jobs.iter()).expect("fused MLP: the group was checked when it was formed");
+    /// One `mlp.wgsl` dispatch running every job of `jobs` (sets numbered job after job) as
+    /// `plan` says.
+    fn record_mlp(&self, jobs: &[MlpJob], plan: MlpPlan) {
         let j0 = &jobs[0];
         let (rows, nl) = (j0.rows, j0.n_layers());
         let (mut xs, mut ps, mut outs): (Vec<&Raw>, Vec<&Raw>, Vec<&Raw>) = (vec![], vec![], vec![]);

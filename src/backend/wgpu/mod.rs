@@ -55,12 +55,12 @@ use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
 
 mod mlp;
+use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
-use mlp::{MLP_TAPE_LAYERS, MlpJob, MlpOut};
 
 /// Size of one uniform slot (≥ every params struct, a multiple of the offset alignment).
 const SLOT: u64 = 512;
-/// Slots in the uniform arena (64 KiB): recorded work is submitted (without waiting) whenever
+/// Slots in the uniform arena (128 KiB): recorded work is submitted (without waiting) whenever
 /// they are used up, so that the GPU starts on the first gradient steps of an update while the
 /// host still records the later ones (one submit per `update` — the arena had 4096 slots —
 /// left the GPU idle for the whole recording: ~18 % of a training vector step with 64 envs).
@@ -191,7 +191,7 @@ pub struct WgpuBackend {
     /// slot its own buffer, so no buffer is bound writable twice).
     dummies: RefCell<Vec<GpuBuf>>,
     /// Fused MLP forwards held back so that the next independent one can join their dispatch.
-    pending: RefCell<Vec<MlpJob>>,
+    pending: RefCell<Option<HeldBack>>,
 }
 
 /// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256, 256 and 128
@@ -353,7 +353,7 @@ impl WgpuBackend {
             tune: Tune::from_env(),
             scratch: RefCell::new(Vec::new()),
             dummies: RefCell::new(Vec::new()),
-            pending: RefCell::new(Vec::new()),
+            pending: RefCell::new(None),
         }
     }
 
@@ -1857,25 +1857,23 @@ impl Backend for WgpuBackend {
         assert!(!sets.is_empty(), "averaged_value_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a value network has one output");
         assert!(rows <= r.raw.len && rows <= d.raw.len && rows <= y.raw.len, "averaged_value_target: rows");
-        {
-            // All K forwards in one dispatch, then the per-row mean in set order.
-            let part = self.scratch(5, sets.len() * rows);
-            let raws: Vec<(&Raw, usize)> = sets.iter().map(|&(p, off)| (&p.raw, off)).collect();
-            if self.mlp_sets(net, &raws, &s2.raw, rows, &part) {
-                self.ew(
-                    "value_target_sets",
-                    rows,
-                    sets.len() as u32,
-                    &[gamma, sets.len() as f32],
-                    &[
-                        (1, Access::Read, &r.raw),
-                        (2, Access::Read, &d.raw),
-                        (3, Access::Read, &part),
-                        (6, Access::ReadWrite, &y.raw),
-                    ],
-                );
-                return;
-            }
+        // All K forwards in one dispatch, then the per-row mean in set order.
+        let raws: Vec<(&Raw, usize)> = sets.iter().map(|&(p, off)| (&p.raw, off)).collect();
+        let part = self.scratch(5, sets.len() * rows);
+        if self.mlp_sets(net, &raws, &s2.raw, rows, &part) {
+            self.ew(
+                "value_target_sets",
+                rows,
+                sets.len() as u32,
+                &[gamma, sets.len() as f32],
+                &[
+                    (1, Access::Read, &r.raw),
+                    (2, Access::Read, &d.raw),
+                    (3, Access::Read, &part),
+                    (6, Access::ReadWrite, &y.raw),
+                ],
+            );
+            return;
         }
         let acc = self.scratch(0, rows);
         for (k, &(p, off)) in sets.iter().enumerate() {
@@ -1911,29 +1909,27 @@ impl Backend for WgpuBackend {
         assert!(!sets.is_empty(), "averaged_twin_q_target: no parameter sets");
         assert_eq!(net.out_dim(), 1, "a Q network has one output");
         assert!(rows <= r.raw.len && rows <= d.raw.len && rows <= y.raw.len && rows <= logp2.raw.len);
-        {
-            // Both members of all K sets in one dispatch (set-major: 2s + m), then min, mean
-            // and the entropy term per row.
-            let part = self.scratch(5, 2 * sets.len() * rows);
-            let raws: Vec<(&Raw, usize)> =
-                sets.iter().flat_map(|[(p1, o1), (p2, o2)]| [(&p1.raw, *o1), (&p2.raw, *o2)]).collect();
-            if self.mlp_sets(net, &raws, &s2a2.raw, rows, &part) {
-                self.ew(
-                    "twin_target_sets",
-                    rows,
-                    sets.len() as u32,
-                    &[gamma, sets.len() as f32],
-                    &[
-                        (1, Access::Read, &r.raw),
-                        (2, Access::Read, &d.raw),
-                        (3, Access::Read, &part),
-                        (4, Access::Read, &logp2.raw),
-                        (5, Access::Read, &alpha.raw),
-                        (6, Access::ReadWrite, &y.raw),
-                    ],
-                );
-                return;
-            }
+        // Both members of all K sets in one dispatch (set-major: 2s + m), then min, mean and the
+        // entropy term per row.
+        let raws: Vec<(&Raw, usize)> =
+            sets.iter().flat_map(|[(p1, o1), (p2, o2)]| [(&p1.raw, *o1), (&p2.raw, *o2)]).collect();
+        let part = self.scratch(5, 2 * sets.len() * rows);
+        if self.mlp_sets(net, &raws, &s2a2.raw, rows, &part) {
+            self.ew(
+                "twin_target_sets",
+                rows,
+                sets.len() as u32,
+                &[gamma, sets.len() as f32],
+                &[
+                    (1, Access::Read, &r.raw),
+                    (2, Access::Read, &d.raw),
+                    (3, Access::Read, &part),
+                    (4, Access::Read, &logp2.raw),
+                    (5, Access::Read, &alpha.raw),
+                    (6, Access::ReadWrite, &y.raw),
+                ],
+            );
+            return;
         }
         let acc = self.scratch(0, rows);
         let q1 = self.scratch(1, rows);
