@@ -204,6 +204,9 @@ fn new_instance(backends: wgpu::Backends) -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = backends;
     desc.flags = wgpu::InstanceFlags::from_build_config().with_env();
+    // `WGPU_BACKEND=noop WGPU_NOOP_BACKEND=1`: wgpu's no-op device (nothing executes, buffers
+    // read back zeros), for measuring the host's recording cost alone (benches/NOTES.md).
+    desc.backend_options = wgpu::BackendOptions::from_env_or_default();
     wgpu::Instance::new(desc)
 }
 

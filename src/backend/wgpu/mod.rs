@@ -170,7 +170,42 @@ struct Recorder {
     dispatches: u64,
 }
 
-type BindKey = (Vec<(u32, Access)>, Vec<(u32, u64)>);
+/// A recorded dispatch's pipeline and bind group, cached under everything that selects them:
+/// shader, entry point, specialisation and every binding's (slot, access, buffer id), in the
+/// caller's order. The lookup hashes those in place (no allocation); a hit is checked against
+/// the stored copy, so a hash collision only costs a rebuild.
+struct Bound {
+    shader: &'static str,
+    entry: &'static str,
+    spec: Vec<(String, (u8, u32))>,
+    bufs: Vec<(u32, Access, u64)>,
+    pipeline: Arc<crate::gpu::pipelines::Pipeline>,
+    bind: ::wgpu::BindGroup,
+}
+
+impl Bound {
+    fn hash(shader: &str, entry: &str, spec: &[(&str, SpecValue)], bufs: &[(u32, Access, &Raw)]) -> u64 {
+        use std::hash::{BuildHasher, Hash, Hasher};
+        let mut h = foldhash::fast::FixedState::with_seed(0x5ac).build_hasher();
+        (shader, entry).hash(&mut h);
+        for (n, v) in spec {
+            (n, v.key()).hash(&mut h);
+        }
+        for &(b, a, r) in bufs {
+            (b, a, r.id).hash(&mut h);
+        }
+        h.finish()
+    }
+
+    fn matches(&self, shader: &str, entry: &str, spec: &[(&str, SpecValue)], bufs: &[(u32, Access, &Raw)]) -> bool {
+        self.shader == shader
+            && self.entry == entry
+            && self.spec.len() == spec.len()
+            && self.spec.iter().zip(spec).all(|((n, k), (m, v))| n == m && *k == v.key())
+            && self.bufs.len() == bufs.len()
+            && self.bufs.iter().zip(bufs).all(|(&(b, a, id), &(c, d, r))| b == c && a == d && id == r.id)
+    }
+}
 
 /// The wgpu backend.
 pub struct WgpuBackend {
@@ -178,7 +213,7 @@ pub struct WgpuBackend {
     opts: WgpuOptions,
     arena: ::wgpu::Buffer,
     rec: RefCell<Recorder>,
-    binds: RefCell<HashMap<BindKey, ::wgpu::BindGroup>>,
+    bound: RefCell<HashMap<u64, Bound>>,
     dropped: Arc<Mutex<Vec<u64>>>,
     next_id: Cell<u64>,
     /// Dispatches recorded since the backend was built ([`Backend::dispatch_count`]).
@@ -346,7 +381,7 @@ impl WgpuBackend {
             opts,
             arena,
             rec: RefCell::new(Recorder::default()),
-            binds: RefCell::new(HashMap::new()),
+            bound: RefCell::new(HashMap::new()),
             dropped: Arc::new(Mutex::new(Vec::new())),
             next_id: Cell::new(1),
             total_dispatches: Cell::new(0),
@@ -458,7 +493,54 @@ impl WgpuBackend {
             return;
         }
         let dead: std::collections::HashSet<u64> = dead.into_iter().collect();
-        self.binds.borrow_mut().retain(|(_, bufs), _| !bufs.iter().any(|(_, id)| dead.contains(id)));
+        self.bound.borrow_mut().retain(|_, b| !b.bufs.iter().any(|(_, _, id)| dead.contains(id)));
+    }
+
+    /// Build (or fetch from the pipeline cache) the pipeline of a dispatch and its bind group.
+    fn bind(
+        &self,
+        shader: &'static str,
+        entry: &'static str,
+        spec: &[(&str, SpecValue)],
+        bufs: &[(u32, Access, &Raw)],
+    ) -> Bound {
+        let mut sig: Vec<(u32, Access)> = vec![(0, Access::UniformDynamic)];
+        sig.extend(bufs.iter().map(|&(b, a, _)| (b, a)));
+        sig.sort();
+        let pipeline = self
+            .ctx
+            .pipelines
+            .get_explicit(&self.ctx, shader, entry, spec, &sig)
+            .unwrap_or_else(|e| gpu_fail(&format!("pipeline {shader}:{entry}"), e));
+        let mut entries = vec![::wgpu::BindGroupEntry {
+            binding: 0,
+            resource: ::wgpu::BindingResource::Buffer(::wgpu::BufferBinding {
+                buffer: &self.arena,
+                offset: 0,
+                size: std::num::NonZeroU64::new(SLOT),
+            }),
+        }];
+        entries.extend(
+            bufs.iter().map(|&(b, _, r)| ::wgpu::BindGroupEntry { binding: b, resource: r.buffer.as_entire_binding() }),
+        );
+        let bind = self
+            .ctx
+            .scoped(&format!("bind group for {shader}:{entry}"), || {
+                self.ctx.device.create_bind_group(&::wgpu::BindGroupDescriptor {
+                    label: Some(entry),
+                    layout: &pipeline.layout,
+                    entries: &entries,
+                })
+            })
+            .unwrap_or_else(|e| gpu_fail("bind group", e));
+        Bound {
+            shader,
+            entry,
+            spec: spec.iter().map(|(n, v)| (n.to_string(), v.key())).collect(),
+            bufs: bufs.iter().map(|&(b, a, r)| (b, a, r.id)).collect(),
+            pipeline,
+            bind,
+        }
     }
 
     /// Record one dispatch of `shader:entry` (specialised by `spec`) with `params` in its uniform
@@ -477,47 +559,20 @@ impl WgpuBackend {
             return;
         }
         assert!(params.len() as u64 <= SLOT, "params of {entry} exceed a uniform slot");
-        let mut sig: Vec<(u32, Access)> = vec![(0, Access::UniformDynamic)];
-        sig.extend(bufs.iter().map(|&(b, a, _)| (b, a)));
-        sig.sort();
-        let pipeline = self
-            .ctx
-            .pipelines
-            .get_explicit(&self.ctx, shader, entry, spec, &sig)
-            .unwrap_or_else(|e| gpu_fail(&format!("pipeline {shader}:{entry}"), e));
-        let mut ids: Vec<(u32, u64)> = bufs.iter().map(|&(b, _, r)| (b, r.id)).collect();
-        ids.sort();
-        let key: BindKey = (sig, ids);
-        let bind = {
-            let mut binds = self.binds.borrow_mut();
-            match binds.get(&key) {
-                Some(b) => b.clone(),
-                None => {
-                    let mut entries = vec![::wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: ::wgpu::BindingResource::Buffer(::wgpu::BufferBinding {
-                            buffer: &self.arena,
-                            offset: 0,
-                            size: std::num::NonZeroU64::new(SLOT),
-                        }),
-                    }];
-                    entries.extend(bufs.iter().map(|&(b, _, r)| ::wgpu::BindGroupEntry {
-                        binding: b,
-                        resource: r.buffer.as_entire_binding(),
-                    }));
-                    let bg = self
-                        .ctx
-                        .scoped(&format!("bind group for {shader}:{entry}"), || {
-                            self.ctx.device.create_bind_group(&::wgpu::BindGroupDescriptor {
-                                label: Some(entry),
-                                layout: &pipeline.layout,
-                                entries: &entries,
-                            })
-                        })
-                        .unwrap_or_else(|e| gpu_fail("bind group", e));
-                    binds.insert(key, bg.clone());
-                    bg
-                }
+        let key = Bound::hash(shader, entry, spec, bufs);
+        let hit = self
+            .bound
+            .borrow()
+            .get(&key)
+            .filter(|b| b.matches(shader, entry, spec, bufs))
+            .map(|b| (b.pipeline.clone(), b.bind.clone()));
+        let (pipeline, bind) = match hit {
+            Some(pb) => pb,
+            None => {
+                let bound = self.bind(shader, entry, spec, bufs);
+                let pb = (bound.pipeline.clone(), bound.bind.clone());
+                self.bound.borrow_mut().insert(key, bound);
+                pb
             }
         };
         let full = match &self.prof {
