@@ -334,10 +334,11 @@ fn finish_row(m0: u32, n0: u32, ty: u32, tx: u32, i: u32, v: vec4<f32>) {
 }
 
 // Staging, software-pipelined: each invocation loads its share of the next k tile (A element
-// lid + NT·i for i < NA, B element lid + NT·i for i < NB; NA, NB ≤ 4, Tiling::check) from global
-// memory into registers while the current tile is multiplied, then stores it to workgroup memory
-// after a barrier. Tile position e of A is (mm, kk) with kk fastest when A is read k-contiguous
-// (coalesced either way), stored at a_tile[kk·BM + mm]; likewise for B.
+// lid + NT·i for i < NA, B element lid + NT·i for i < NB; NA, NB ≤ 16, Tiling::check) from global
+// memory into registers (four vec4 per matrix, the unused ones constant-false) while the current
+// tile is multiplied, then stores it to workgroup memory after a barrier. Tile position e of A is
+// (mm, kk) with kk fastest when A is read k-contiguous (coalesced either way), stored at
+// a_tile[kk·BM + mm]; likewise for B.
 const NA: u32 = (BM * BK + NT - 1u) / NT;
 const NB: u32 = (BN * BK + NT - 1u) / NT;
 
@@ -378,31 +379,68 @@ fn b_idx(n0: u32, k0: u32, lid: u32, i: u32) -> u32 {
     return NONE;
 }
 
-fn put_tiles(lid: u32, va: vec4<f32>, vb: vec4<f32>) {
-    for (var i = 0u; i < NA; i = i + 1u) {
+// One invocation's share of a k tile in flight: A elements 4q..4q+3 in aq, B's in bq.
+struct Stage {
+    a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>,
+    b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>,
+}
+
+fn fetch_a(m0: u32, k0: u32, lid: u32, q: u32) -> vec4<f32> {
+    let i = 4u * q;
+    return ld_a4(vec4<u32>(a_idx(m0, k0, lid, i), a_idx(m0, k0, lid, i + 1u), a_idx(m0, k0, lid, i + 2u),
+                           a_idx(m0, k0, lid, i + 3u)));
+}
+
+fn fetch_b(n0: u32, k0: u32, lid: u32, q: u32) -> vec4<f32> {
+    let i = 4u * q;
+    return ld_b4(vec4<u32>(b_idx(n0, k0, lid, i), b_idx(n0, k0, lid, i + 1u), b_idx(n0, k0, lid, i + 2u),
+                           b_idx(n0, k0, lid, i + 3u)));
+}
+
+fn fetch(m0: u32, n0: u32, k0: u32, lid: u32) -> Stage {
+    var s: Stage;
+    s.a0 = fetch_a(m0, k0, lid, 0u);
+    if (NA > 4u) { s.a1 = fetch_a(m0, k0, lid, 1u); }
+    if (NA > 8u) { s.a2 = fetch_a(m0, k0, lid, 2u); }
+    if (NA > 12u) { s.a3 = fetch_a(m0, k0, lid, 3u); }
+    s.b0 = fetch_b(n0, k0, lid, 0u);
+    if (NB > 4u) { s.b1 = fetch_b(n0, k0, lid, 1u); }
+    if (NB > 8u) { s.b2 = fetch_b(n0, k0, lid, 2u); }
+    if (NB > 12u) { s.b3 = fetch_b(n0, k0, lid, 3u); }
+    return s;
+}
+
+fn put_a(lid: u32, q: u32, v: vec4<f32>) {
+    for (var j = 0u; j < 4u; j = j + 1u) {
+        let i = 4u * q + j;
         let e = lid + NT * i;
-        if (e < BM * BK) {
-            let q = a_pos(e);
-            a_tile[q.y * BM + q.x] = va[i];
-        }
-    }
-    for (var i = 0u; i < NB; i = i + 1u) {
-        let e = lid + NT * i;
-        if (e < BN * BK) {
-            let q = b_pos(e);
-            b_tile[q.y * BN + q.x] = vb[i];
+        if (i < NA && e < BM * BK) {
+            let t = a_pos(e);
+            a_tile[t.y * BM + t.x] = v[j];
         }
     }
 }
 
-fn fetch_a(m0: u32, k0: u32, lid: u32) -> vec4<f32> {
-    return ld_a4(vec4<u32>(a_idx(m0, k0, lid, 0u), a_idx(m0, k0, lid, 1u), a_idx(m0, k0, lid, 2u),
-                           a_idx(m0, k0, lid, 3u)));
+fn put_b(lid: u32, q: u32, v: vec4<f32>) {
+    for (var j = 0u; j < 4u; j = j + 1u) {
+        let i = 4u * q + j;
+        let e = lid + NT * i;
+        if (i < NB && e < BN * BK) {
+            let t = b_pos(e);
+            b_tile[t.y * BN + t.x] = v[j];
+        }
+    }
 }
 
-fn fetch_b(n0: u32, k0: u32, lid: u32) -> vec4<f32> {
-    return ld_b4(vec4<u32>(b_idx(n0, k0, lid, 0u), b_idx(n0, k0, lid, 1u), b_idx(n0, k0, lid, 2u),
-                           b_idx(n0, k0, lid, 3u)));
+fn put_tiles(lid: u32, s: Stage) {
+    put_a(lid, 0u, s.a0);
+    if (NA > 4u) { put_a(lid, 1u, s.a1); }
+    if (NA > 8u) { put_a(lid, 2u, s.a2); }
+    if (NA > 12u) { put_a(lid, 3u, s.a3); }
+    put_b(lid, 0u, s.b0);
+    if (NB > 4u) { put_b(lid, 1u, s.b1); }
+    if (NB > 8u) { put_b(lid, 2u, s.b2); }
+    if (NB > 12u) { put_b(lid, 3u, s.b3); }
 }
 
 @compute @workgroup_size(TX, TY)
@@ -439,18 +477,16 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             workgroupBarrier(); // member 0's last tile is read by everyone
         }
     }
-    var va = fetch_a(m0, 0u, lid);
-    var vb = fetch_b(n0, 0u, lid);
+    var st = fetch(m0, n0, 0u, lid);
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
         if (t > 0u) {
             workgroupBarrier(); // every read of the previous tile is done
         }
-        put_tiles(lid, va, vb);
+        put_tiles(lid, st);
         workgroupBarrier();
         if (t + 1u < num_k_tiles) {
             // The next tile's loads are in flight during this tile's multiply-adds.
-            va = fetch_a(m0, (t + 1u) * BK, lid);
-            vb = fetch_b(n0, (t + 1u) * BK, lid);
+            st = fetch(m0, n0, (t + 1u) * BK, lid);
         }
         for (var kk = 0u; kk < BK; kk = kk + 1u) {
             // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.

@@ -69,6 +69,9 @@ const TILINGS: &[Tiling] = &[
     Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
     Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
     Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+    // Deep k tiles: eight and sixteen staged elements per invocation (two and four vec4).
+    Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
+    Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4 },
 ];
 
 fn kernels() -> Vec<DenseKernel> {

@@ -64,9 +64,9 @@ impl Tiling {
             && t.bn / t.tn <= limits.max_compute_workgroup_size_x
             && t.bm / t.tm <= limits.max_compute_workgroup_size_y
             && 4 * t.bk * (t.bm + t.bn) <= limits.max_compute_workgroup_storage_size
-            // Each invocation stages at most four elements of each tile (one vec4 in flight).
-            && t.bm * t.bk <= 4 * t.threads()
-            && t.bn * t.bk <= 4 * t.threads();
+            // Each invocation stages at most sixteen elements of each tile (four vec4 in flight).
+            && t.bm * t.bk <= 16 * t.threads()
+            && t.bn * t.bk <= 16 * t.threads();
         if ok {
             Ok(())
         } else {

@@ -247,12 +247,14 @@ const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
 const THIN_MIN_K: usize = 32;
 
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
-/// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_MLP_ROWS=4|8|16|32`,
+/// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
+/// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
 /// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared).
 #[derive(Clone, Copy, Debug, Default)]
 struct Tune {
     dense_tile: Option<u32>,
+    dense_bk: Option<u32>,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     no_fused_mlp: bool,
@@ -264,6 +266,7 @@ impl Tune {
         let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u32>().ok());
         Self {
             dense_tile: num("ASAC_DENSE_TILE"),
+            dense_bk: num("ASAC_DENSE_BK"),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
@@ -638,6 +641,11 @@ impl WgpuBackend {
         crate::gpu::grid_1d(groups, self.ctx.limits.max_compute_workgroups_per_dimension)
     }
 
+    /// An automatic tiling with the `ASAC_DENSE_BK` depth, if set.
+    fn tuned(&self, t: Tiling) -> Tiling {
+        Tiling { bk: self.tune.dense_bk.unwrap_or(t.bk), ..t }
+    }
+
     /// The dense kernel of a product with `members` grid layers (2 for a paired dispatch).
     /// `Auto`: naive when either output dimension is below 16; else the largest tiling of
     /// [`AUTO_TILES`] that still gives [`AUTO_TARGET_WG`] workgroups (at batch 256 a 64×64 tile
@@ -657,12 +665,12 @@ impl WgpuBackend {
                     };
                 }
                 if let Some(t) = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
-                    return DenseKernel::Tiled(*t);
+                    return DenseKernel::Tiled(self.tuned(*t));
                 }
                 let wg = |t: &Tiling| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members;
                 let t =
                     AUTO_TILES.iter().find(|t| wg(t) >= AUTO_TARGET_WG).unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]);
-                DenseKernel::Tiled(*t)
+                DenseKernel::Tiled(self.tuned(*t))
             }
         }
     }
@@ -832,13 +840,13 @@ impl WgpuBackend {
                     (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
                         * members as u32
                 };
-                let t = match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
+                let t = self.tuned(match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
                     Some(t) => *t,
                     None => *AUTO_TILES
                         .iter()
                         .find(|t| wg(t) >= AUTO_TARGET_WG)
                         .unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]),
-                };
+                });
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
             _ => return false,
