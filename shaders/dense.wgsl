@@ -32,6 +32,10 @@
 // gradient with B read from the `bias` binding (= W), the mask from `mask` (= X) and C stored to
 // c2 (binding 11; member 1's at 12). Each job has its own DenseParams; A_KC = B_KC = 2 reads
 // the load orders from flags bits 4 and 5. Per output, exactly the single dispatch's arithmetic.
+// With BESIDE = 1 as well, a third job (the workgroups from split.w on, split.z per row) is a
+// second data gradient through the same W, the job-1 product of another batch: A from binding 13,
+// the mask from 14, C stored to 15 (member 1's at 16, 17, 18) — the twin critics' backward on
+// (s, a) beside the policy gradient's pass through them on (s, ã).
 //
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
@@ -49,6 +53,7 @@ const NY: u32 = 16u;   // @spec dense_naive workgroup height (m)
 const PAIR: u32 = 0u;  // @spec 1: two members (bindings 6–10, grid z)
 const SUM: u32 = 0u;   // @spec 1 (with PAIR, dense_naive): store the sum of both members
 const DUAL: u32 = 0u;  // @spec 1: two jobs (weight and data gradient of a layer), binding 11 (12)
+const BESIDE: u32 = 0u; // @spec 1 (with DUAL): a third job, a data gradient beside (bindings 13–18)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -73,7 +78,10 @@ struct DenseParams {
 struct DualParams {
     j0: DenseParams,
     j1: DenseParams,
-    split: vec4<u32>, // (workgroups of job 0, tiles per row of job 0, tiles per row of job 1, 0)
+    // (workgroups of job 0, tiles per row of job 0, tiles per row of jobs 1 and 2, first
+    // workgroup of job 2)
+    split: vec4<u32>,
+    j2: DenseParams, // BESIDE only
 }
 @group(0) @binding(0) var<uniform> pu: DualParams;
 var<private> p: DenseParams;
@@ -124,10 +132,14 @@ fn w_src1(i: u32) -> f32 { return w_src0(i); }
 const NONE: u32 = 0xffffffffu;
 const ONES: u32 = 0xfffffffeu;
 fn a_src0(i: u32) -> f32 { if (i == NONE) { return 0.0; } return a[i]; }
+fn a_src2(i: u32) -> f32 { if (i == NONE) { return 0.0; } return ld_a2(i); }
 fn b_src0(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return b[i]; }
 fn w_src0(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return bias[i]; }
 
 fn ld_a4(i: vec4<u32>) -> vec4<f32> {
+    if (BESIDE == 1u && job == 2u) {
+        return vec4<f32>(a_src2(i.x), a_src2(i.y), a_src2(i.z), a_src2(i.w));
+    }
     if (PAIR == 1u && member == 1u) {
         return vec4<f32>(a_src1(i.x), a_src1(i.y), a_src1(i.z), a_src1(i.w));
     }
@@ -137,7 +149,7 @@ fn ld_a4(i: vec4<u32>) -> vec4<f32> {
 // B of the job: job 1 of a dual dispatch reads B = W from the bias binding.
 fn ld_b4(i: vec4<u32>) -> vec4<f32> {
     let m1 = PAIR == 1u && member == 1u;
-    if (DUAL == 1u && job == 1u) {
+    if (DUAL == 1u && job >= 1u) {
         if (m1) { return vec4<f32>(w_src1(i.x), w_src1(i.y), w_src1(i.z), w_src1(i.w)); }
         return vec4<f32>(w_src0(i.x), w_src0(i.y), w_src0(i.z), w_src0(i.w));
     }
@@ -153,9 +165,33 @@ fn wr_c2(i: u32, v: f32) { if (member == 1u) { c21[i] = v; } else { c2[i] = v; }
 // #else
 fn wr_c2(i: u32, v: f32) { c2[i] = v; }
 // #endif
-// Job 1 (the data gradient) reads B = W from the bias binding and stores to c2.
-fn ld_b(i: u32) -> f32 { if (job == 1u) { return ld_bias(i); } return rd_b(i); }
-fn st_c(i: u32, v: f32) { if (job == 1u) { wr_c2(i, v); } else { wr_c(i, v); } }
+// Jobs 1 and 2 (the data gradients) read B = W from the bias binding; job 1 stores to c2, job 2
+// to its own output.
+fn ld_b(i: u32) -> f32 { if (job >= 1u) { return ld_bias(i); } return rd_b(i); }
+fn st_c(i: u32, v: f32) {
+    if (job == 2u) { wr_c3(i, v); } else if (job == 1u) { wr_c2(i, v); } else { wr_c(i, v); }
+}
+// #if BESIDE
+@group(0) @binding(13) var<storage, read> a2: array<f32>;
+@group(0) @binding(14) var<storage, read> mask2: array<f32>;
+@group(0) @binding(15) var<storage, read_write> c3: array<f32>;
+// #if PAIR
+@group(0) @binding(16) var<storage, read> a21: array<f32>;
+@group(0) @binding(17) var<storage, read> mask21: array<f32>;
+@group(0) @binding(18) var<storage, read_write> c31: array<f32>;
+fn ld_a2(i: u32) -> f32 { if (member == 1u) { return a21[i]; } return a2[i]; }
+fn ld_mask2(i: u32) -> f32 { if (member == 1u) { return mask21[i]; } return mask2[i]; }
+fn wr_c3(i: u32, v: f32) { if (member == 1u) { c31[i] = v; } else { c3[i] = v; } }
+// #else
+fn ld_a2(i: u32) -> f32 { return a2[i]; }
+fn ld_mask2(i: u32) -> f32 { return mask2[i]; }
+fn wr_c3(i: u32, v: f32) { c3[i] = v; }
+// #endif
+// #else
+fn ld_a2(i: u32) -> f32 { return ld_a(i); } // never called without BESIDE
+fn ld_mask2(i: u32) -> f32 { return ld_mask(i); }
+fn wr_c3(i: u32, v: f32) { wr_c2(i, v); }
+// #endif
 
 // Select this workgroup's job from its linear index along x: sets p and job, returns the
 // job-local tile coordinates.
@@ -165,6 +201,12 @@ fn pick_job(wx: u32) -> vec2<u32> {
         p = pu.j0;
         return vec2<u32>(wx % pu.split.y, wx / pu.split.y);
     }
+    if (BESIDE == 1u && wx >= pu.split.w) {
+        job = 2u;
+        p = pu.j2;
+        let t = wx - pu.split.w;
+        return vec2<u32>(t % pu.split.z, t / pu.split.z);
+    }
     job = 1u;
     p = pu.j1;
     let t = wx - pu.split.x;
@@ -173,11 +215,16 @@ fn pick_job(wx: u32) -> vec2<u32> {
 
 // The k extent of this workgroup's job, from uniform values only (it bounds a loop with barriers).
 fn k_of(wx: u32) -> u32 {
+    if (BESIDE == 1u && wx >= pu.split.w) {
+        return pu.j2.k;
+    }
     return select(pu.j1.k, pu.j0.k, wx < pu.split.x);
 }
 // #else
 fn ld_b(i: u32) -> f32 { return rd_b(i); }
 fn st_c(i: u32, v: f32) { wr_c(i, v); }
+fn ld_a2(i: u32) -> f32 { return ld_a(i); } // never called without DUAL and BESIDE
+fn ld_mask2(i: u32) -> f32 { return ld_mask(i); }
 fn pick_job(wx: u32) -> vec2<u32> { return vec2<u32>(0u, 0u); }
 fn k_of(wx: u32) -> u32 { return p.k; }
 // #endif
@@ -216,6 +263,22 @@ fn load_b(nn: u32, kk: u32) -> f32 {
     return ld_b(p.b_off + nn * p.b_sn + kk * p.b_sk);
 }
 
+// The job's mask (job 2 of a BESIDE dispatch has its own).
+fn ld_mask_j(i: u32) -> f32 {
+    if (BESIDE == 1u && job == 2u) {
+        return ld_mask2(i);
+    }
+    return ld_mask(i);
+}
+
+// The job's A in the naive kernel.
+fn ld_a_j(i: u32) -> f32 {
+    if (BESIDE == 1u && job == 2u) {
+        return ld_a2(i);
+    }
+    return ld_a(i);
+}
+
 // The epilogue shared by both kernels: scale, bias, accumulation, activation, store.
 fn finish(mm: u32, nn: u32, dot: f32) {
     var v = p.alpha * dot;
@@ -231,7 +294,7 @@ fn finish(mm: u32, nn: u32, dot: f32) {
     }
     v = activate(v);
     if ((p.flags & 4u) != 0u) {
-        if (!(ld_mask(p.mask_off + mm * p.c_sm + nn * p.c_sn) > 0.0)) { // NaN masks out too
+        if (!(ld_mask_j(p.mask_off + mm * p.c_sm + nn * p.c_sn) > 0.0)) { // NaN masks out too
             v = 0.0;
         }
     }
@@ -246,14 +309,14 @@ fn naive_dot(mm: u32, nn: u32) -> f32 {
     var kk = 0u;
     for (; kk + 8u <= p.k; kk = kk + 8u) {
         let ai = p.a_off + mm * p.a_sm + kk * p.a_sk;
-        let a0 = ld_a(ai);
-        let a1 = ld_a(ai + p.a_sk);
-        let a2 = ld_a(ai + 2u * p.a_sk);
-        let a3 = ld_a(ai + 3u * p.a_sk);
-        let a4 = ld_a(ai + 4u * p.a_sk);
-        let a5 = ld_a(ai + 5u * p.a_sk);
-        let a6 = ld_a(ai + 6u * p.a_sk);
-        let a7 = ld_a(ai + 7u * p.a_sk);
+        let a0 = ld_a_j(ai);
+        let a1 = ld_a_j(ai + p.a_sk);
+        let a2 = ld_a_j(ai + 2u * p.a_sk);
+        let a3 = ld_a_j(ai + 3u * p.a_sk);
+        let a4 = ld_a_j(ai + 4u * p.a_sk);
+        let a5 = ld_a_j(ai + 5u * p.a_sk);
+        let a6 = ld_a_j(ai + 6u * p.a_sk);
+        let a7 = ld_a_j(ai + 7u * p.a_sk);
         let b0 = load_b(nn, kk);
         let b1 = load_b(nn, kk + 1u);
         let b2 = load_b(nn, kk + 2u);
@@ -272,7 +335,7 @@ fn naive_dot(mm: u32, nn: u32) -> f32 {
         acc = acc + a7 * b7;
     }
     for (; kk < p.k; kk = kk + 1u) {
-        acc = acc + ld_a(p.a_off + mm * p.a_sm + kk * p.a_sk) * load_b(nn, kk);
+        acc = acc + ld_a_j(p.a_off + mm * p.a_sm + kk * p.a_sk) * load_b(nn, kk);
     }
     return acc;
 }

@@ -74,3 +74,45 @@ fn fused_mlp_forwards_merge() {
     // Both runs of the test body (back to back, then with a flush after every op) are counted.
     assert_eq!(counts[1] - counts[0], 2, "dispatches with merging {} vs without {}", counts[0], counts[1]);
 }
+
+/// `linear_backward_pair_beside` records the pair's weight and data gradients and the second
+/// batch's data gradient as ONE dispatch (`dense.wgsl` `DUAL` + `BESIDE`) for the layer shapes
+/// of the critics' backward (a hidden layer and the 1-output head); the values are checked
+/// bitwise against the separate ops by the suite's `layer_backward_fused`.
+#[test]
+fn backward_beside_is_one_dispatch() {
+    use asac_gpu::backend::{Backend, DataGradPair, Layer};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    for (rows, ni, no) in [(256usize, 64usize, 64usize), (70, 64, 40), (37, 48, 1)] {
+        let layer = Layer { in_dim: ni, out_dim: no, offset: 0 };
+        let buf = |n: usize| b.alloc(n);
+        let (p, x, dy, x2, dy2) = (
+            [buf(layer.n_params()), buf(layer.n_params())],
+            [buf(rows * ni), buf(rows * ni)],
+            [buf(rows * no), buf(rows * no)],
+            [buf(rows * ni), buf(rows * ni)],
+            [buf(rows * no), buf(rows * no)],
+        );
+        let (mut g, mut dx, mut dx2) = (
+            [buf(layer.n_params()), buf(layer.n_params())],
+            [buf(rows * ni), buf(rows * ni)],
+            [buf(rows * ni), buf(rows * ni)],
+        );
+        let d0 = b.dispatch_count().unwrap();
+        let [g0, g1] = &mut g;
+        let [e0, e1] = &mut dx;
+        let [f0, f1] = &mut dx2;
+        b.linear_backward_pair_beside(
+            layer,
+            [&p[0], &p[1]],
+            [&x[0], &x[1]],
+            [&dy[0], &dy[1]],
+            rows,
+            [g0, g1],
+            [e0, e1],
+            DataGradPair { dy: [&dy2[0], &dy2[1]], relu_input: [&x2[0], &x2[1]], dx: [f0, f1] },
+        );
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(n, 1, "linear_backward_pair_beside {rows}x{ni}->{no}: {n} dispatches");
+    }
+}

@@ -547,6 +547,26 @@ pub trait Backend {
         self.linear_backward_params_pair(layer, x, dy, rows, grads);
         self.linear_backward_data_pair(layer, params, dy, rows, Some(x), dx);
     }
+    /// [`Backend::linear_backward_pair`] of the twins on one batch and, beside it through the same
+    /// weights, their masked data gradient on a second batch of as many rows
+    /// ([`Backend::linear_backward_data_pair`] with `beside`): the critics' own backward on
+    /// (s, a) and the policy gradient's pass through them on (s, ã), which are independent. Bitwise
+    /// those two ops (a GPU backend records one dispatch).
+    #[allow(clippy::too_many_arguments)]
+    fn linear_backward_pair_beside(
+        &self,
+        layer: Layer,
+        params: [&Self::Buf; 2],
+        x: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        grads: [&mut Self::Buf; 2],
+        dx: [&mut Self::Buf; 2],
+        beside: DataGradPair<'_, Self>,
+    ) {
+        self.linear_backward_pair(layer, params, x, dy, rows, grads, dx);
+        self.linear_backward_data_pair(layer, params, beside.dy, rows, Some(beside.relu_input), beside.dx);
+    }
 
     // ----- paired dense layers (the twin critics as one ensemble) ---------------------------
     //
@@ -808,6 +828,14 @@ pub struct AdamSet<'a, B: Backend + ?Sized> {
     pub m: &'a mut B::Buf,
     pub v: &'a mut B::Buf,
     pub polyak: Option<(&'a mut B::Buf, f32)>,
+}
+
+/// The second batch of [`Backend::linear_backward_pair_beside`]: `dx[m] = (dy[m] · W_m) ⊙
+/// [relu_input[m] > 0]` for both members.
+pub struct DataGradPair<'a, B: Backend + ?Sized> {
+    pub dy: [&'a B::Buf; 2],
+    pub relu_input: [&'a B::Buf; 2],
+    pub dx: [&'a mut B::Buf; 2],
 }
 
 /// One destination of [`Backend::sample_and_gather`]: `dst` (row stride `stride`) receives, for

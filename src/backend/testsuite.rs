@@ -14,7 +14,7 @@
 //!
 //! All inputs come from fixed Philox seeds, so every run checks the same cases.
 
-use super::{Act, AdamStep, Backend, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, buffer_from, draws};
+use super::{Act, AdamStep, Backend, DataGradPair, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, buffer_from, draws};
 use crate::rng::{Philox, streams};
 
 /// Generates one `#[test]` per function of [`crate::backend::testsuite`] for the backend that
@@ -836,7 +836,8 @@ pub fn mlp_forwards_in_sequence<B: Backend>(b: &B) -> Vec<Vec<f32>> {
 }
 
 /// [`Backend::linear_backward`] / [`Backend::linear_backward_pair`] are bitwise the parameter
-/// gradient followed by the masked data gradient (hidden layers of several shapes, the thin
+/// gradient followed by the masked data gradient, and [`Backend::linear_backward_pair_beside`]
+/// those plus the data gradient of a second batch (hidden layers of several shapes, the thin
 /// value head, a batch that is not a multiple of any tile).
 pub fn layer_backward_fused<B: Backend>(b: &B) {
     let mut rng = TestRng::new(28);
@@ -868,6 +869,32 @@ pub fn layer_backward_fused<B: Backend>(b: &B) {
                 "linear_backward_pair grads member {m} {rows}x{ni}->{no}"
             );
             assert_eq!(b.download(&d2[m]), b.download(&dw[m]), "linear_backward_pair dx member {m} {rows}x{ni}->{no}");
+        }
+        // linear_backward_pair_beside: the same pair plus a masked data gradient of a second batch.
+        let x2: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * ni, -1.0, 1.0))).collect();
+        let dy2: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * no, -1.0, 1.0))).collect();
+        let mut dw2 = fresh(rows * ni);
+        for m in 0..2 {
+            b.linear_backward_data(layer, &p[m], &dy2[m], rows, Some(&x2[m]), &mut dw2[m]);
+        }
+        let (mut g3, mut d3, mut e3) = (fresh(np), fresh(rows * ni), fresh(rows * ni));
+        let ([ga, gb], [da, db], [ea, eb]) = (&mut g3, &mut d3, &mut e3);
+        let beside = DataGradPair { dy: [&dy2[0], &dy2[1]], relu_input: [&x2[0], &x2[1]], dx: [ea, eb] };
+        b.linear_backward_pair_beside(
+            layer,
+            [&p[0], &p[1]],
+            [&x[0], &x[1]],
+            [&dy[0], &dy[1]],
+            rows,
+            [ga, gb],
+            [da, db],
+            beside,
+        );
+        for m in 0..2 {
+            let what = format!("linear_backward_pair_beside member {m} {rows}x{ni}->{no}");
+            assert_eq!(b.download(&g3[m]), b.download(&gw[m]), "{what}: grads");
+            assert_eq!(b.download(&d3[m]), b.download(&dw[m]), "{what}: dx");
+            assert_eq!(b.download(&e3[m]), b.download(&dw2[m]), "{what}: dx of the second batch");
         }
     }
 }

@@ -2,7 +2,7 @@
 //! the layout of [`crate::backend`]) and the forward/backward chain of an MLP over backend ops
 //! ([`Tape`]).
 
-use crate::backend::{AdamSet, AdamStep, Backend, MlpLayout};
+use crate::backend::{AdamSet, AdamStep, Backend, DataGradPair, MlpLayout};
 
 /// One trained network: flat parameters plus their gradient and Adam moments (same layout).
 pub struct Net<B: Backend> {
@@ -210,6 +210,60 @@ pub fn backward_pair<B: Backend>(
                     b.linear_backward_data_pair_sum(layer, params, delta, rows, *off, *cols, out);
                 }
             }
+        }
+    }
+}
+
+/// Two passes of the twin critics' backward, interleaved layer by layer: on `x` from `dy` with
+/// the parameter gradients into `grads` (the critic loss), and beside it, through the tapes `t2`
+/// of a second forward pair, from `dy2` with
+/// only the summed input gradient's columns into `dx_sum` (the policy gradient through
+/// min(Q₁, Q₂)). The two are independent; their hidden and head layers go through one op
+/// ([`Backend::linear_backward_pair_beside`]). Bitwise two [`backward_pair`] calls.
+#[allow(clippy::type_complexity)] // two passes of (input, output gradients, tapes, outputs)
+pub fn backward_pair_beside<B: Backend>(
+    b: &B,
+    layout: &MlpLayout,
+    params: [&B::Buf; 2],
+    (x, dy, t, grads): (&B::Buf, [&B::Buf; 2], [&mut Tape<B>; 2], [&mut B::Buf; 2]),
+    (dy2, t2, dx_sum): ([&B::Buf; 2], [&mut Tape<B>; 2], (usize, usize, &mut B::Buf)),
+) {
+    let ([t0, t1], [u0, u1], [g0, g1]) = (t, t2, grads);
+    let rows = t0.rows;
+    assert!(
+        t1.rows == rows && u0.rows == rows && u1.rows == rows,
+        "backward_pair_beside: tapes of different batch sizes"
+    );
+    let (off, cols, out) = dx_sum;
+    for l in (0..layout.n_layers()).rev() {
+        let layer = layout.layer(l);
+        let top = l + 1 == layout.n_layers();
+        let (lo0, up0) = t0.deltas.split_at_mut(l);
+        let (lo1, up1) = t1.deltas.split_at_mut(l);
+        let (mo0, vp0) = u0.deltas.split_at_mut(l);
+        let (mo1, vp1) = u1.deltas.split_at_mut(l);
+        let delta: [&B::Buf; 2] = if top { dy } else { [&up0[0], &up1[0]] };
+        let delta2: [&B::Buf; 2] = if top { dy2 } else { [&vp0[0], &vp1[0]] };
+        if l > 0 {
+            let beside = DataGradPair {
+                dy: delta2,
+                relu_input: [&u0.outs[l - 1], &u1.outs[l - 1]],
+                dx: [&mut mo0[l - 1], &mut mo1[l - 1]],
+            };
+            let input = [&t0.outs[l - 1], &t1.outs[l - 1]];
+            b.linear_backward_pair_beside(
+                layer,
+                params,
+                input,
+                delta,
+                rows,
+                [&mut *g0, &mut *g1],
+                [&mut lo0[l - 1], &mut lo1[l - 1]],
+                beside,
+            );
+        } else {
+            b.linear_backward_params_pair(layer, [x, x], delta, rows, [&mut *g0, &mut *g1]);
+            b.linear_backward_data_pair_sum(layer, params, delta2, rows, off, cols, &mut *out);
         }
     }
 }

@@ -20,7 +20,7 @@
 //! `y = r + γ(1−d)·[(1/K)·Σₖ minᵢ Q̄ₖ,ᵢ(s', a') − α log π(a'|s')]`, `θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ`.
 
 use super::config::{AlphaMode, LearnerConfig, SnapshotSource, Variant};
-use super::nets::{Tape, backward_pair, backward_two, forward_pair, forward_two};
+use super::nets::{Tape, backward_pair_beside, backward_two, forward_pair, forward_two};
 use super::replay::Replay;
 use super::{Learner, slot};
 use crate::backend::{AdamStep, Backend, GatherInto, MlpLayout, NoiseAt};
@@ -202,8 +202,8 @@ impl<B: Backend> Learner<B> {
             gamma,
         );
 
-        // --- Critics: J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)², the twins as one paired ensemble. ---
-        let (q1, q2) = (&mut self.q1, &mut self.q2);
+        // --- Critics: J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)², the twins as one paired ensemble (their
+        // backward runs beside the policy gradient's pass through them, below). ---
         b.half_mse_grad_pair(
             n,
             [w.q1_sa.out(), w.q2_sa.out()],
@@ -212,19 +212,9 @@ impl<B: Backend> Learner<B> {
             &mut self.metrics,
             [slot::Q1_LOSS, slot::Q2_LOSS],
         );
-        backward_pair(
-            b,
-            &q1.layout,
-            [&q1.params, &q2.params],
-            &w.sa,
-            [&w.dq1, &w.dq2],
-            [&mut w.q1_sa, &mut w.q2_sa],
-            Some([&mut q1.grads, &mut q2.grads]),
-            None,
-        );
-        let qp = [&self.q1.params, &self.q2.params];
 
         // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã). ---
+        let qp = [&self.q1.params, &self.q2.params];
         let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
         b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, (&mut w.spa, o + na, o));
         forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
@@ -249,16 +239,15 @@ impl<B: Backend> Learner<B> {
             &mut self.metrics,
             slot::PI_LOSS,
         );
-        // g_a = ∂/∂ã through both critics: the action columns of the summed input gradient.
-        backward_pair(
+        // The critics' backward on (s, a) into their gradients and, beside it, g_a = ∂/∂ã through
+        // both critics on (s, ã): the action columns of the summed input gradient.
+        let (q1, q2) = (&mut self.q1, &mut self.q2);
+        backward_pair_beside(
             b,
-            &self.q1.layout,
-            qp,
-            &w.spa,
-            [&w.g_qp1, &w.g_qp2],
-            [&mut w.q1_spa, &mut w.q2_spa],
-            None,
-            Some((o, na, &mut w.g_a)),
+            &q1.layout,
+            [&q1.params, &q2.params],
+            (&w.sa, [&w.dq1, &w.dq2], [&mut w.q1_sa, &mut w.q2_sa], [&mut q1.grads, &mut q2.grads]),
+            ([&w.g_qp1, &w.g_qp2], [&mut w.q1_spa, &mut w.q2_spa], (o, na, &mut w.g_a)),
         );
         b.tanh_gaussian_backward(n, na, w.pi_s.out(), &w.eps, &w.a_pi, &w.g_a, &w.g_logp, &mut w.d_head);
         // π's backward, and (SAC-v1) V's beside it: the two share their hidden shapes, so those

@@ -170,6 +170,13 @@ struct Recorder {
     dispatches: u64,
 }
 
+/// The third job of a `BESIDE` dispatch ([`WgpuBackend::backward_dual`]), per member.
+struct Beside<'a> {
+    x: [&'a Raw; 2],
+    dy: [&'a Raw; 2],
+    dx: [&'a Raw; 2],
+}
+
 /// A recorded dispatch's pipeline and bind group, cached under everything that selects them:
 /// shader, entry point, specialisation and every binding's (slot, access, buffer id), in the
 /// caller's order. The lookup hashes those in place (no allocation); a hit is checked against
@@ -781,9 +788,10 @@ impl WgpuBackend {
 
     /// Record a hidden layer's weight and data gradient as ONE dispatch (`dense.wgsl` `DUAL`)
     /// for `members` = 1 or 2 networks: job 0 `grads[m] (+)= dYᵀ·X` with the bias as a ones
-    /// column, job 1 `dx[m] = (dY·W) ⊙ [x > 0]`. Returns `false` (recording nothing) where the
-    /// two jobs would want different kernels or the grid would be too wide; the caller then
-    /// records them separately.
+    /// column, job 1 `dx[m] = (dY·W) ⊙ [x > 0]`; with `beside`, a third job (`BESIDE`), the
+    /// job-1 product of a second batch: `dx2[m] = (dY2·W) ⊙ [x2 > 0]`. Returns `false`
+    /// (recording nothing) where the jobs would want different kernels or the grid would be too
+    /// wide; the caller then records them separately.
     #[allow(clippy::too_many_arguments)]
     fn backward_dual(
         &self,
@@ -794,9 +802,11 @@ impl WgpuBackend {
         rows: usize,
         grads: &[&Raw],
         dx: &[&Raw],
+        beside: Option<Beside>,
     ) -> bool {
         let members = params.len();
-        let need = if members == 2 { 13 } else { 12 };
+        let per_member = if beside.is_some() { 9 } else { 6 };
+        let need = per_member * members as u32 + 1;
         if !self.opts.fuse || self.ctx.limits.max_storage_buffers_per_shader_stage < need {
             return false;
         }
@@ -818,10 +828,22 @@ impl WgpuBackend {
                     )
                 })
                 .unwrap_or_else(|e| panic!("wgpu backend (backward member {m}): {e}"));
+            if let Some(bs) = &beside {
+                crate::gpu::dense::check_extents(
+                    &g1,
+                    bs.dy[m].len as u64,
+                    params[m].len as u64,
+                    bs.dx[m].len as u64,
+                    0,
+                    bs.x[m].len as u64,
+                )
+                .unwrap_or_else(|e| panic!("wgpu backend (backward beside, member {m}): {e}"));
+            }
         }
         if rows == 0 {
             return true;
         }
+        let jobs1 = if beside.is_some() { 2 } else { 1 }; // data-gradient jobs
         // One kernel for both jobs; the load orders become runtime flags.
         let (k0, k1) = (self.dense_kernel(&g0, 0), self.dense_kernel(&g1, 0));
         // Naive for both when one job is too small to tile and the other has a short k (the last
@@ -837,7 +859,7 @@ impl WgpuBackend {
             }
             (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
                 let wg = |t: &Tiling| {
-                    (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
+                    (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + jobs1 * g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
                         * members as u32
                 };
                 let t = self.tuned(match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
@@ -862,7 +884,7 @@ impl WgpuBackend {
         let (gx0, gx1) = (g0.n.div_ceil(bn), g1.n.div_ceil(bn));
         let t0 = gx0 * g0.m.div_ceil(bm);
         let t1 = gx1 * g1.m.div_ceil(bm);
-        if t0 + t1 > self.ctx.limits.max_compute_workgroups_per_dimension {
+        if t0 + jobs1 * t1 > self.ctx.limits.max_compute_workgroups_per_dimension {
             return false;
         }
         let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, &g0)
@@ -877,9 +899,15 @@ impl WgpuBackend {
         if members == 2 {
             spec.push(("PAIR", 1u32.into()));
         }
+        if beside.is_some() {
+            spec.push(("BESIDE", 1u32.into()));
+        }
         let mut uni: Vec<u8> = bytemuck::bytes_of(&g0).to_vec();
         uni.extend_from_slice(bytemuck::bytes_of(&g1));
-        uni.extend_from_slice(&words(&[t0, gx0, gx1, 0]));
+        uni.extend_from_slice(&words(&[t0, gx0, gx1, t0 + t1]));
+        if beside.is_some() {
+            uni.extend_from_slice(bytemuck::bytes_of(&g1)); // job 2: job 1's product, other buffers
+        }
         let mut bufs: Vec<(u32, Access, &Raw)> = vec![
             (1, Access::Read, dy[0]),
             (2, Access::Read, x[0]),
@@ -898,7 +926,17 @@ impl WgpuBackend {
                 (12, Access::ReadWrite, dx[1]),
             ]);
         }
-        self.dispatch("dense.wgsl", plan.entry, &spec, &uni, &bufs, (t0 + t1, 1, members as u32));
+        if let Some(bs) = &beside {
+            bufs.extend([(13, Access::Read, bs.dy[0]), (14, Access::Read, bs.x[0]), (15, Access::ReadWrite, bs.dx[0])]);
+            if members == 2 {
+                bufs.extend([
+                    (16, Access::Read, bs.dy[1]),
+                    (17, Access::Read, bs.x[1]),
+                    (18, Access::ReadWrite, bs.dx[1]),
+                ]);
+            }
+        }
+        self.dispatch("dense.wgsl", plan.entry, &spec, &uni, &bufs, (t0 + jobs1 * t1, 1, members as u32));
         true
     }
 
@@ -1513,7 +1551,7 @@ impl Backend for WgpuBackend {
         grads: &mut GpuBuf,
         dx: &mut GpuBuf,
     ) {
-        if !self.backward_dual(layer, &[&params.raw], &[&x.raw], &[&dy.raw], rows, &[&grads.raw], &[&dx.raw]) {
+        if !self.backward_dual(layer, &[&params.raw], &[&x.raw], &[&dy.raw], rows, &[&grads.raw], &[&dx.raw], None) {
             self.linear_backward_params(layer, x, dy, rows, grads);
             self.linear_backward_data(layer, params, dy, rows, Some(x), dx);
         }
@@ -1538,10 +1576,44 @@ impl Backend for WgpuBackend {
                 rows,
                 &[&grads[0].raw, &grads[1].raw],
                 &[&dx[0].raw, &dx[1].raw],
+                None,
             );
         if !fused {
             self.linear_backward_params_pair(layer, x, dy, rows, grads);
             self.linear_backward_data_pair(layer, params, dy, rows, Some(x), dx);
+        }
+    }
+
+    fn linear_backward_pair_beside(
+        &self,
+        layer: Layer,
+        params: [&GpuBuf; 2],
+        x: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        grads: [&mut GpuBuf; 2],
+        dx: [&mut GpuBuf; 2],
+        beside: crate::backend::DataGradPair<'_, Self>,
+    ) {
+        let fused = self.pairs()
+            && self.backward_dual(
+                layer,
+                &[&params[0].raw, &params[1].raw],
+                &[&x[0].raw, &x[1].raw],
+                &[&dy[0].raw, &dy[1].raw],
+                rows,
+                &[&grads[0].raw, &grads[1].raw],
+                &[&dx[0].raw, &dx[1].raw],
+                Some(Beside {
+                    x: [&beside.relu_input[0].raw, &beside.relu_input[1].raw],
+                    dy: [&beside.dy[0].raw, &beside.dy[1].raw],
+                    dx: [&beside.dx[0].raw, &beside.dx[1].raw],
+                }),
+            );
+        if !fused {
+            self.linear_backward_pair(layer, params, x, dy, rows, grads, dx);
+            let [d0, d1] = beside.dx;
+            self.linear_backward_data_pair(layer, params, beside.dy, rows, Some(beside.relu_input), [d0, d1]);
         }
     }
 
