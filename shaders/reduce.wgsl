@@ -3,7 +3,7 @@
 // t, t + WG, t + 2·WG, … in order, then a fixed binary tree combines the WG partial sums. The
 // order is a function of (n, WG) only, so reruns are bitwise identical. WG = 1 is the simple
 // reference kernel: one invocation summing in index order, exactly the CPU backend's order.
-// Inputs in0..in3 (read-only), outputs out0..out3; `metrics[slot]` is one of the outputs.
+// Inputs in0..in4 (read-only), outputs out0..out5; `metrics[slot]` is one of the outputs.
 
 const WG: u32 = 256u; // @spec workgroup size (a power of two)
 
@@ -28,6 +28,8 @@ struct RedParams {
 @group(0) @binding(7) var<storage, read_write> out2: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out3: array<f32>;
 @group(0) @binding(9) var<storage, read> in4: array<f32>;
+@group(0) @binding(10) var<storage, read_write> out4: array<f32>;
+@group(0) @binding(11) var<storage, read_write> out5: array<f32>;
 
 var<workgroup> partial: array<f32, WG>;
 
@@ -70,28 +72,6 @@ fn half_mse_grad(@builtin(local_invocation_index) lid: u32) {
     let total = tree_sum(lid, s);
     if (lid == 0u) {
         out1[p.slot] = 0.5 * (total / nf);
-    }
-}
-
-// q1 = in0, q2 = in1, logp = in2, α = in3[0]; g_q1 = out0, g_q2 = out1, g_logp = out2,
-// metrics = out3: J = mean(α·logp − min(q1, q2)), the min's gradient to q1 on ties.
-@compute @workgroup_size(WG)
-fn policy_loss_grad(@builtin(local_invocation_index) lid: u32) {
-    let nf = f32(p.n);
-    let al = in3[0];
-    var s = 0.0;
-    for (var i = lid; i < p.n; i = i + WG) {
-        let a = in0[i];
-        let b = in1[i];
-        s = s + (al * in2[i] - min(a, b));
-        let first = a <= b;
-        out0[i] = select(0.0, -1.0 / nf, first);
-        out1[i] = select(-1.0 / nf, 0.0, first);
-        out2[i] = al / nf;
-    }
-    let total = tree_sum(lid, s);
-    if (lid == 0u) {
-        out3[p.slot] = total / nf;
     }
 }
 
@@ -184,13 +164,21 @@ fn mean3(@builtin(local_invocation_index) lid: u32) {
     }
 }
 
-// The SAC-v1 value loss in one dispatch, exactly soft_value_target then half_mse_grad:
-// t = min(q1, q2) − α·logp → out0 (the target); e = pred − t; grad (out1) = e / n;
-// metrics (out2)[slot] = ½·(Σe² / n). pred = in0, q1 = in1, q2 = in2, logp = in3, α = in4[0].
+// SAC's soft losses from (q1, q2, logp, α) = (in1, in2, in3, in4[0]), each part compiled in
+// only when its `// @spec` flag is set, so one dispatch computes either or both:
+// VALUE (SAC-v1's value loss, exactly soft_value_target then half_mse_grad): t = min(q1, q2) −
+//   α·logp → out0 (the target); e = pred (in0) − t; grad (out1) = e / n; metrics (out2)[p.slot]
+//   = ½·(Σe² / n).
+// POLICY: J = mean(α·logp − min(q1, q2)) → metrics (out2)[p.cols]; g_q1 (out3) = −[q1 ≤ q2]/n,
+//   g_q2 (out4) = −[q1 > q2]/n (the min's gradient to q1 on ties), g_logp (out5) = α/n.
+const VALUE: u32 = 1u;  // @spec compute the value loss
+const POLICY: u32 = 1u; // @spec compute the policy loss
+
 @compute @workgroup_size(WG)
-fn value_loss_grad(@builtin(local_invocation_index) lid: u32) {
+fn soft_losses_grad(@builtin(local_invocation_index) lid: u32) {
     let nf = f32(p.n);
     let al = in4[0];
+// #if VALUE
     var s = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
         let t = min(in1[i], in2[i]) - al * in3[i];
@@ -203,5 +191,22 @@ fn value_loss_grad(@builtin(local_invocation_index) lid: u32) {
     if (lid == 0u) {
         out2[p.slot] = 0.5 * (total / nf);
     }
+    workgroupBarrier(); // `partial` is reused
+// #endif
+// #if POLICY
+    var s2 = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        let a = in1[i];
+        let b = in2[i];
+        s2 = s2 + (al * in3[i] - min(a, b));
+        let first = a <= b;
+        out3[i] = select(0.0, -1.0 / nf, first);
+        out4[i] = select(-1.0 / nf, 0.0, first);
+        out5[i] = al / nf;
+    }
+    let total2 = tree_sum(lid, s2);
+    if (lid == 0u) {
+        out2[p.cols] = total2 / nf;
+    }
+// #endif
 }
-

@@ -747,6 +747,25 @@ pub trait Backend {
         metrics: &mut Self::Buf,
         slot: usize,
     );
+    /// SAC-v1's value and policy losses, which read the same (q1, q2, logp, α) = (Q₁(s, ã),
+    /// Q₂(s, ã), log π(ã|s), α), as one op: [`Backend::value_loss_grad`] of `pred` into
+    /// `(target, grad)` and `metrics[slots[0]]`, then [`Backend::policy_loss_grad`] into
+    /// `(g_q1, g_q2, g_logp)` and `metrics[slots[1]]`. Bitwise those two.
+    #[allow(clippy::too_many_arguments)]
+    fn value_and_policy_loss_grad(
+        &self,
+        n: usize,
+        pred: &Self::Buf,
+        soft: (&Self::Buf, &Self::Buf, &Self::Buf, &Self::Buf),
+        (target, grad): (&mut Self::Buf, &mut Self::Buf),
+        (g_q1, g_q2, g_logp): (&mut Self::Buf, &mut Self::Buf, &mut Self::Buf),
+        metrics: &mut Self::Buf,
+        slots: [usize; 2],
+    ) {
+        self.value_loss_grad(n, pred, soft, target, grad, metrics, slots[0]);
+        let (q1, q2, logp, alpha) = soft;
+        self.policy_loss_grad(n, q1, q2, logp, alpha, g_q1, g_q2, g_logp, metrics, slots[1]);
+    }
     /// Temperature loss `J(α) = mean(−α(logp + H̄))` into `metrics[slot]`, and its gradient
     /// with respect to `log α` (the optimised parameter): `g_log_alpha[0] = −α·mean(logp + H̄)`.
     #[allow(clippy::too_many_arguments)]

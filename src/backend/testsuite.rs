@@ -1133,5 +1133,22 @@ pub fn value_loss_grad<B: Backend>(b: &B) {
         for (x, y, what) in [(&t1, &t2, "target"), (&g1, &g2, "grad"), (&m1, &m2, "loss")] {
             assert_eq!(b.download(x), b.download(y), "value_loss_grad n {n}: {what}");
         }
+        // value_and_policy_loss_grad: both losses of the same soft inputs, bitwise the two ops
+        // (ties in min(q1, q2) included).
+        let mut q2 = b.download(&v[2]);
+        q2.iter_mut().step_by(5).zip(b.download(&v[1]).into_iter().step_by(5)).for_each(|(x, y)| *x = y);
+        let v2 = buffer_from(b, &q2);
+        let soft = (&v[1], &v2, &v[3], &alpha);
+        let (mut t3, mut g3) = (b.alloc(n), b.alloc(n));
+        let (mut p1, mut p2, mut p3, mut m3) = (b.alloc(n), b.alloc(n), b.alloc(n), b.alloc(3));
+        b.value_and_policy_loss_grad(n, &v[0], soft, (&mut t3, &mut g3), (&mut p1, &mut p2, &mut p3), &mut m3, [2, 0]);
+        let (mut t4, mut g4) = (b.alloc(n), b.alloc(n));
+        let (mut r1, mut r2, mut r3, mut m4) = (b.alloc(n), b.alloc(n), b.alloc(n), b.alloc(3));
+        b.value_loss_grad(n, &v[0], soft, &mut t4, &mut g4, &mut m4, 2);
+        b.policy_loss_grad(n, &v[1], &v2, &v[3], &alpha, &mut r1, &mut r2, &mut r3, &mut m4, 0);
+        let pairs = [(&t3, &t4, "target"), (&g3, &g4, "grad"), (&p1, &r1, "g_q1"), (&p2, &r2, "g_q2")];
+        for (x, y, what) in pairs.into_iter().chain([(&p3, &r3, "g_logp"), (&m3, &m4, "losses")]) {
+            assert_eq!(b.download(x), b.download(y), "value_and_policy_loss_grad n {n}: {what}");
+        }
     }
 }

@@ -220,25 +220,25 @@ impl<B: Backend> Learner<B> {
         forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 
         // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])² (its
-        // backward runs beside π's, below). ---
-        if self.v.is_some() {
-            let soft = (w.q1_spa.out(), w.q2_spa.out(), &w.logp, &self.alpha);
-            b.value_loss_grad(n, w.v_s.out(), soft, &mut w.vt, &mut w.dv, &mut self.metrics, slot::V_LOSS);
+        // backward runs beside π's, below), and the policy: J_π(φ) = mean(α log π(ã|s) −
+        // min Q(s, ã)), through ã into both Q nets. The two read the same soft inputs. ---
+        let soft = (w.q1_spa.out(), w.q2_spa.out(), &w.logp, &self.alpha);
+        let pi_grads = (&mut w.g_qp1, &mut w.g_qp2, &mut w.g_logp);
+        match &self.v {
+            Some(_) => b.value_and_policy_loss_grad(
+                n,
+                w.v_s.out(),
+                soft,
+                (&mut w.vt, &mut w.dv),
+                pi_grads,
+                &mut self.metrics,
+                [slot::V_LOSS, slot::PI_LOSS],
+            ),
+            None => {
+                let (g1, g2, gl) = pi_grads;
+                b.policy_loss_grad(n, soft.0, soft.1, soft.2, soft.3, g1, g2, gl, &mut self.metrics, slot::PI_LOSS)
+            }
         }
-
-        // --- Policy: J_π(φ) = mean(α log π(ã|s) − min Q(s, ã)), through ã into both Q nets. ---
-        b.policy_loss_grad(
-            n,
-            w.q1_spa.out(),
-            w.q2_spa.out(),
-            &w.logp,
-            &self.alpha,
-            &mut w.g_qp1,
-            &mut w.g_qp2,
-            &mut w.g_logp,
-            &mut self.metrics,
-            slot::PI_LOSS,
-        );
         // The critics' backward on (s, a) into their gradients and, beside it, g_a = ∂/∂ã through
         // both critics on (s, ã): the action columns of the summed input gradient.
         let (q1, q2) = (&mut self.q1, &mut self.q2);

@@ -940,6 +940,52 @@ impl WgpuBackend {
         true
     }
 
+    /// `reduce.wgsl` `soft_losses_grad` specialised to the value loss (`value`: prediction,
+    /// target and gradient out, metrics slot), the policy loss (`policy`: the gradients w.r.t.
+    /// q1, q2 and logp, metrics slot) or both, of `soft` = (q1, q2, logp, α).
+    fn soft_losses(
+        &self,
+        n: usize,
+        (q1, q2, logp, alpha): (&GpuBuf, &GpuBuf, &GpuBuf, &GpuBuf),
+        value: Option<(&GpuBuf, &GpuBuf, &GpuBuf, usize)>,
+        policy: Option<(&GpuBuf, &GpuBuf, &GpuBuf, usize)>,
+        metrics: &GpuBuf,
+    ) {
+        let mut bufs = vec![
+            (2, Access::Read, &q1.raw),
+            (3, Access::Read, &q2.raw),
+            (4, Access::Read, &logp.raw),
+            (9, Access::Read, &alpha.raw),
+            (7, Access::ReadWrite, &metrics.raw),
+        ];
+        let mut lens = vec![q1.raw.len, q2.raw.len, logp.raw.len];
+        let (mut slots, mut flags) = ([0u32; 2], [0u32; 2]);
+        if let Some((pred, target, grad, slot)) = value {
+            bufs.extend([
+                (1, Access::Read, &pred.raw),
+                (5, Access::ReadWrite, &target.raw),
+                (6, Access::ReadWrite, &grad.raw),
+            ]);
+            lens.extend([pred.raw.len, target.raw.len, grad.raw.len]);
+            assert!(slot < metrics.raw.len, "soft losses: metrics slot out of bounds");
+            (slots[0], flags[0]) = (u32_of(slot, "slot"), 1);
+        }
+        if let Some((g_q1, g_q2, g_logp, slot)) = policy {
+            bufs.extend([
+                (8, Access::ReadWrite, &g_q1.raw),
+                (10, Access::ReadWrite, &g_q2.raw),
+                (11, Access::ReadWrite, &g_logp.raw),
+            ]);
+            lens.extend([g_q1.raw.len, g_q2.raw.len, g_logp.raw.len]);
+            assert!(slot < metrics.raw.len, "soft losses: metrics slot out of bounds");
+            (slots[1], flags[1]) = (u32_of(slot, "slot"), 1);
+        }
+        assert!(lens.iter().all(|&l| n <= l), "soft losses: n out of bounds");
+        let w = [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0];
+        let spec = [("WG", self.opts.reduce_wg.into()), ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
+        self.dispatch("reduce.wgsl", "soft_losses_grad", &spec, &words(&w), &bufs, (1, 1, 1));
+    }
+
     fn ew(&self, entry: &'static str, n: usize, k: u32, fl: &[f32], bufs: &[(u32, Access, &Raw)]) {
         let mut w = vec![u32_of(n, "n"), k, 0, 0];
         let mut fs = [0u32; 8];
@@ -1888,37 +1934,38 @@ impl Backend for WgpuBackend {
         &self,
         n: usize,
         pred: &GpuBuf,
-        (q1, q2, logp, alpha): (&GpuBuf, &GpuBuf, &GpuBuf, &GpuBuf),
+        soft: (&GpuBuf, &GpuBuf, &GpuBuf, &GpuBuf),
         target: &mut GpuBuf,
         grad: &mut GpuBuf,
         metrics: &mut GpuBuf,
         slot: usize,
     ) {
         if !self.opts.fuse {
+            let (q1, q2, logp, alpha) = soft;
             self.soft_value_target(n, q1, q2, logp, alpha, target);
             self.half_mse_grad(n, pred, target, grad, metrics, slot);
             return;
         }
-        assert!(slot < metrics.raw.len);
-        for len in [pred.raw.len, q1.raw.len, q2.raw.len, logp.raw.len, target.raw.len, grad.raw.len] {
-            assert!(n <= len, "value_loss_grad: n out of bounds");
+        self.soft_losses(n, soft, Some((pred, target, grad, slot)), None, metrics);
+    }
+
+    fn value_and_policy_loss_grad(
+        &self,
+        n: usize,
+        pred: &GpuBuf,
+        soft: (&GpuBuf, &GpuBuf, &GpuBuf, &GpuBuf),
+        (target, grad): (&mut GpuBuf, &mut GpuBuf),
+        (g_q1, g_q2, g_logp): (&mut GpuBuf, &mut GpuBuf, &mut GpuBuf),
+        metrics: &mut GpuBuf,
+        slots: [usize; 2],
+    ) {
+        if !self.opts.fuse {
+            let (q1, q2, logp, alpha) = soft;
+            self.value_loss_grad(n, pred, soft, target, grad, metrics, slots[0]);
+            self.policy_loss_grad(n, q1, q2, logp, alpha, g_q1, g_q2, g_logp, metrics, slots[1]);
+            return;
         }
-        self.reduce(
-            "value_loss_grad",
-            n,
-            slot,
-            0.0,
-            &[
-                (1, Access::Read, &pred.raw),
-                (2, Access::Read, &q1.raw),
-                (3, Access::Read, &q2.raw),
-                (4, Access::Read, &logp.raw),
-                (9, Access::Read, &alpha.raw),
-                (5, Access::ReadWrite, &target.raw),
-                (6, Access::ReadWrite, &grad.raw),
-                (7, Access::ReadWrite, &metrics.raw),
-            ],
-        );
+        self.soft_losses(n, soft, Some((pred, target, grad, slots[0])), Some((g_q1, g_q2, g_logp, slots[1])), metrics);
     }
 
     fn policy_loss_grad(
@@ -1934,23 +1981,7 @@ impl Backend for WgpuBackend {
         metrics: &mut GpuBuf,
         slot: usize,
     ) {
-        assert!(slot < metrics.raw.len);
-        self.reduce(
-            "policy_loss_grad",
-            n,
-            slot,
-            0.0,
-            &[
-                (1, Access::Read, &q1.raw),
-                (2, Access::Read, &q2.raw),
-                (3, Access::Read, &logp.raw),
-                (4, Access::Read, &alpha.raw),
-                (5, Access::ReadWrite, &g_q1.raw),
-                (6, Access::ReadWrite, &g_q2.raw),
-                (7, Access::ReadWrite, &g_logp.raw),
-                (8, Access::ReadWrite, &metrics.raw),
-            ],
-        );
+        self.soft_losses(n, (q1, q2, logp, alpha), None, Some((g_q1, g_q2, g_logp, slot)), metrics);
     }
 
     fn alpha_loss_grad(
