@@ -36,6 +36,8 @@
 // second data gradient through the same W, the job-1 product of another batch: A from binding 13,
 // the mask from 14, C stored to 15 (member 1's at 16, 17, 18) — the twin critics' backward on
 // (s, a) beside the policy gradient's pass through them on (s, ã).
+// With TWO = 1 (and PAIR, DUAL), member 1 is a different layer (π's head beside V's): its jobs
+// and split are pu.j0b, pu.j1b, pu.splitb, and the workgroups past a member's own tiles leave.
 //
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
@@ -54,6 +56,7 @@ const PAIR: u32 = 0u;  // @spec 1: two members (bindings 6–10, grid z)
 const SUM: u32 = 0u;   // @spec 1 (with PAIR, dense_naive): store the sum of both members
 const DUAL: u32 = 0u;  // @spec 1: two jobs (weight and data gradient of a layer), binding 11 (12)
 const BESIDE: u32 = 0u; // @spec 1 (with DUAL): a third job, a data gradient beside (bindings 13–18)
+const TWO: u32 = 0u;   // @spec 1 (with PAIR and DUAL): member 1 has its own jobs (pu.j0b, …)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -82,6 +85,9 @@ struct DualParams {
     // workgroup of job 2)
     split: vec4<u32>,
     j2: DenseParams, // BESIDE only
+    j0b: DenseParams, // TWO only: member 1's jobs and split
+    j1b: DenseParams,
+    splitb: vec4<u32>,
 }
 @group(0) @binding(0) var<uniform> pu: DualParams;
 var<private> p: DenseParams;
@@ -196,6 +202,17 @@ fn wr_c3(i: u32, v: f32) { wr_c2(i, v); }
 // Select this workgroup's job from its linear index along x: sets p and job, returns the
 // job-local tile coordinates.
 fn pick_job(wx: u32) -> vec2<u32> {
+    if (TWO == 1u && member == 1u) {
+        if (wx < pu.splitb.x) {
+            job = 0u;
+            p = pu.j0b;
+            return vec2<u32>(wx % pu.splitb.y, wx / pu.splitb.y);
+        }
+        job = 1u;
+        p = pu.j1b;
+        let t = wx - pu.splitb.x;
+        return vec2<u32>(t % pu.splitb.z, t / pu.splitb.z);
+    }
     if (wx < pu.split.x) {
         job = 0u;
         p = pu.j0;
@@ -214,11 +231,20 @@ fn pick_job(wx: u32) -> vec2<u32> {
 }
 
 // The k extent of this workgroup's job, from uniform values only (it bounds a loop with barriers).
-fn k_of(wx: u32) -> u32 {
+fn k_of(wx: u32, z: u32) -> u32 {
+    if (TWO == 1u && z == 1u) {
+        return select(pu.j1b.k, pu.j0b.k, wx < pu.splitb.x);
+    }
     if (BESIDE == 1u && wx >= pu.split.w) {
         return pu.j2.k;
     }
     return select(pu.j1.k, pu.j0.k, wx < pu.split.x);
+}
+
+// TWO: whether workgroup wx of member z is past that member's tiles (the grid is as wide as the
+// wider member). From uniform values only (it precedes barriers).
+fn idle(wx: u32, z: u32) -> bool {
+    return TWO == 1u && wx >= select(pu.split.w, pu.splitb.w, z == 1u);
 }
 // #else
 fn ld_b(i: u32) -> f32 { return rd_b(i); }
@@ -226,7 +252,8 @@ fn st_c(i: u32, v: f32) { wr_c(i, v); }
 fn ld_a2(i: u32) -> f32 { return ld_a(i); } // never called without DUAL and BESIDE
 fn ld_mask2(i: u32) -> f32 { return ld_mask(i); }
 fn pick_job(wx: u32) -> vec2<u32> { return vec2<u32>(0u, 0u); }
-fn k_of(wx: u32) -> u32 { return p.k; }
+fn k_of(wx: u32, z: u32) -> u32 { return p.k; }
+fn idle(wx: u32, z: u32) -> bool { return false; }
 // #endif
 
 fn a_kc() -> bool {
@@ -347,6 +374,9 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
     var nn = gid.x;
     var mm = gid.y;
     member = gid.z;
+    if (idle(wid.x, wid.z)) {
+        return;
+    }
     if (DUAL == 1u) {
         let t = pick_job(wid.x);
         nn = t.x * NX + lid3.x;
@@ -513,6 +543,9 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     var m0 = wid.y * BM;
     var n0 = wid.x * BN;
     member = wid.z;
+    if (idle(wid.x, wid.z)) {
+        return; // the whole workgroup: uniform
+    }
     if (DUAL == 1u) {
         let t = pick_job(wid.x);
         n0 = t.x * BN;
@@ -528,7 +561,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     var acc5 = vec4<f32>(0.0);
     var acc6 = vec4<f32>(0.0);
     var acc7 = vec4<f32>(0.0);
-    let num_k_tiles = (k_of(wid.x) + BK - 1u) / BK;
+    let num_k_tiles = (k_of(wid.x, wid.z) + BK - 1u) / BK;
     // SUM (with PAIR; TM = TN = 1, Tiling checked by the host): two passes, member 0 then
     // member 1, each its own accumulator; the output is acc₀ + acc₁ as in dense_naive.
     var sum0 = vec4<f32>(0.0);

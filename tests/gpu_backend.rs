@@ -116,3 +116,24 @@ fn backward_beside_is_one_dispatch() {
         assert_eq!(n, 1, "linear_backward_pair_beside {rows}x{ni}->{no}: {n} dispatches");
     }
 }
+
+/// `linear_backward_two` records π's and V's heads (different output widths, one input width)
+/// as ONE dispatch (`dense.wgsl` `DUAL` + `PAIR` + `TWO`); values: the suite's
+/// `layer_backward_fused`.
+#[test]
+fn backward_two_heads_is_one_dispatch() {
+    use asac_gpu::backend::{Backend, Layer};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let rows = 256;
+    let layers = [Layer { in_dim: 256, out_dim: 12, offset: 0 }, Layer { in_dim: 256, out_dim: 1, offset: 0 }];
+    let p = layers.map(|l| b.alloc(l.n_params()));
+    let x = [b.alloc(rows * 256), b.alloc(rows * 256)];
+    let dy = layers.map(|l| b.alloc(rows * l.out_dim));
+    let mut g = layers.map(|l| b.alloc(l.n_params()));
+    let mut dx = [b.alloc(rows * 256), b.alloc(rows * 256)];
+    let d0 = b.dispatch_count().unwrap();
+    let ([g0, g1], [e0, e1]) = (&mut g, &mut dx);
+    b.linear_backward_two(layers, [&p[0], &p[1]], [&x[0], &x[1]], [&dy[0], &dy[1]], rows, [g0, g1], [e0, e1]);
+    let n = b.dispatch_count().unwrap() - d0;
+    assert_eq!(n, 1, "linear_backward_two of the heads: {n} dispatches");
+}

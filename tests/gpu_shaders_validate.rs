@@ -61,11 +61,30 @@ fn specialisations_validate() {
         ("dense.wgsl", vec![("BM", u(16)), ("BN", u(16)), ("BK", u(16)), ("TM", u(1)), ("TN", u(1))]),
     ];
     let mut cases = cases;
-    for (pair, dual, sum) in [(1, 0, 0), (1, 0, 1), (0, 1, 0), (1, 1, 0)] {
+    for (pair, dual, sum, beside, two) in [
+        (1, 0, 0, 0, 0),
+        (1, 0, 1, 0, 0),
+        (0, 1, 0, 0, 0),
+        (1, 1, 0, 0, 0),
+        (1, 1, 0, 1, 0),
+        (0, 1, 0, 1, 0),
+        (1, 1, 0, 0, 1),
+    ] {
         cases.push((
             "dense.wgsl",
-            vec![("PAIR", u(pair)), ("DUAL", u(dual)), ("SUM", u(sum)), ("A_KC", u(2)), ("B_KC", u(2))],
+            vec![
+                ("PAIR", u(pair)),
+                ("DUAL", u(dual)),
+                ("SUM", u(sum)),
+                ("BESIDE", u(beside)),
+                ("TWO", u(two)),
+                ("A_KC", u(2)),
+                ("B_KC", u(2)),
+            ],
         ));
+    }
+    for (value, policy) in [(1, 0), (0, 1)] {
+        cases.push(("reduce.wgsl", vec![("VALUE", u(value)), ("POLICY", u(policy))]));
     }
     cases.push(("mlp.wgsl", vec![("R", u(32)), ("HMAX", u(320)), ("BK", u(16))]));
     cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64))]));

@@ -547,6 +547,24 @@ pub trait Backend {
         self.linear_backward_params_pair(layer, x, dy, rows, grads);
         self.linear_backward_data_pair(layer, params, dy, rows, Some(x), dx);
     }
+    /// [`Backend::linear_backward`] of two different layers (π's and V's heads, which read the
+    /// same hidden shape) as one op: member `m` is layer `layers[m]` with `params[m]`, `x[m]`,
+    /// `dy[m]` into `grads[m]`, `dx[m]`. Bitwise the two single ops.
+    #[allow(clippy::too_many_arguments)]
+    fn linear_backward_two(
+        &self,
+        layers: [Layer; 2],
+        params: [&Self::Buf; 2],
+        x: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        grads: [&mut Self::Buf; 2],
+        dx: [&mut Self::Buf; 2],
+    ) {
+        let ([g0, g1], [d0, d1]) = (grads, dx);
+        self.linear_backward(layers[0], params[0], x[0], dy[0], rows, g0, d0);
+        self.linear_backward(layers[1], params[1], x[1], dy[1], rows, g1, d1);
+    }
     /// [`Backend::linear_backward_pair`] of the twins on one batch and, beside it through the same
     /// weights, their masked data gradient on a second batch of as many rows
     /// ([`Backend::linear_backward_data_pair`] with `beside`): the critics' own backward on

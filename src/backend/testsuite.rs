@@ -836,8 +836,9 @@ pub fn mlp_forwards_in_sequence<B: Backend>(b: &B) -> Vec<Vec<f32>> {
 }
 
 /// [`Backend::linear_backward`] / [`Backend::linear_backward_pair`] are bitwise the parameter
-/// gradient followed by the masked data gradient, and [`Backend::linear_backward_pair_beside`]
-/// those plus the data gradient of a second batch (hidden layers of several shapes, the thin
+/// gradient followed by the masked data gradient, [`Backend::linear_backward_pair_beside`]
+/// those plus the data gradient of a second batch, and [`Backend::linear_backward_two`] two
+/// single ops of different layers (hidden layers of several shapes, the thin
 /// value head, a batch that is not a multiple of any tile).
 pub fn layer_backward_fused<B: Backend>(b: &B) {
     let mut rng = TestRng::new(28);
@@ -895,6 +896,28 @@ pub fn layer_backward_fused<B: Backend>(b: &B) {
             assert_eq!(b.download(&g3[m]), b.download(&gw[m]), "{what}: grads");
             assert_eq!(b.download(&d3[m]), b.download(&dw[m]), "{what}: dx");
             assert_eq!(b.download(&e3[m]), b.download(&dw2[m]), "{what}: dx of the second batch");
+        }
+    }
+    // linear_backward_two: two different layers on one input width (π's and V's heads; a hidden
+    // pair of different widths; one pair whose members want different tilings).
+    for &(rows, ni, no) in &[(37usize, 48usize, [12usize, 1usize]), (70, 64, [40, 24]), (40, 32, [1, 20])] {
+        let layers = [Layer { in_dim: ni, out_dim: no[0], offset: 3 }, Layer { in_dim: ni, out_dim: no[1], offset: 0 }];
+        let np = |m: usize| layers[m].offset + layers[m].n_params() + 1;
+        let p: Vec<B::Buf> = (0..2).map(|m| buffer_from(b, &rng.vec(np(m), -0.5, 0.5))).collect();
+        let x: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * ni, -1.0, 1.0))).collect();
+        let dy: Vec<B::Buf> = (0..2).map(|m| buffer_from(b, &rng.vec(rows * no[m], -1.0, 1.0))).collect();
+        let fresh = |n: [usize; 2]| -> [B::Buf; 2] { [0, 1].map(|m| buffer_from(b, &vec![6.0; n[m]])) };
+        let (mut gw, mut dw) = (fresh([np(0), np(1)]), fresh([rows * ni; 2]));
+        for m in 0..2 {
+            b.linear_backward(layers[m], &p[m], &x[m], &dy[m], rows, &mut gw[m], &mut dw[m]);
+        }
+        let (mut g2, mut d2) = (fresh([np(0), np(1)]), fresh([rows * ni; 2]));
+        let ([ga, gb], [da, db]) = (&mut g2, &mut d2);
+        b.linear_backward_two(layers, [&p[0], &p[1]], [&x[0], &x[1]], [&dy[0], &dy[1]], rows, [ga, gb], [da, db]);
+        for m in 0..2 {
+            let what = format!("linear_backward_two member {m} {rows}x{ni}->{no:?}");
+            assert_eq!(b.download(&g2[m]), b.download(&gw[m]), "{what}: grads");
+            assert_eq!(b.download(&d2[m]), b.download(&dw[m]), "{what}: dx");
         }
     }
 }

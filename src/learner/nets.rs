@@ -271,7 +271,8 @@ pub fn backward_pair_beside<B: Backend>(
 /// The backward of two networks that share the input and hidden shapes (π and V on s), each from
 /// its own output gradient `dy[m]` through the last [`forward_two`] (or two forwards) on `x`:
 /// parameter gradients into `grads[m]`. Layers the two have alike (the hidden layers and the
-/// input layer) go through the paired ops, one op for both; the heads, which differ, one op each.
+/// input layer) go through the paired ops, one op for both; the heads, which differ, through
+/// [`Backend::linear_backward_two`].
 /// Bitwise two [`Tape::backward`] calls.
 #[allow(clippy::too_many_arguments)]
 pub fn backward_two<B: Backend>(
@@ -306,10 +307,15 @@ pub fn backward_two<B: Backend>(
                 [&mut lo0[l - 1], &mut lo1[l - 1]],
             ),
             (true, false) => b.linear_backward_params_pair(layer[0], input, delta, rows, [&mut *g0, &mut *g1]),
-            (false, true) => {
-                b.linear_backward(layer[0], params[0], input[0], delta[0], rows, g0, &mut lo0[l - 1]);
-                b.linear_backward(layer[1], params[1], input[1], delta[1], rows, g1, &mut lo1[l - 1]);
-            }
+            (false, true) => b.linear_backward_two(
+                layer,
+                params,
+                input,
+                delta,
+                rows,
+                [&mut *g0, &mut *g1],
+                [&mut lo0[l - 1], &mut lo1[l - 1]],
+            ),
             (false, false) => {
                 b.linear_backward_params(layer[0], input[0], delta[0], rows, g0);
                 b.linear_backward_params(layer[1], input[1], delta[1], rows, g1);

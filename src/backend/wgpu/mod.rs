@@ -786,16 +786,17 @@ impl WgpuBackend {
         );
     }
 
-    /// Record a hidden layer's weight and data gradient as ONE dispatch (`dense.wgsl` `DUAL`)
-    /// for `members` = 1 or 2 networks: job 0 `grads[m] (+)= dYᵀ·X` with the bias as a ones
-    /// column, job 1 `dx[m] = (dY·W) ⊙ [x > 0]`; with `beside`, a third job (`BESIDE`), the
+    /// Record a layer's weight and data gradient as ONE dispatch (`dense.wgsl` `DUAL`) for
+    /// `members` = 1 or 2 networks (`layers[m]` each; two different layers — π's and V's heads —
+    /// take `TWO`): job 0 `grads[m] (+)= dYᵀ·X` with the bias as a ones column, job 1
+    /// `dx[m] = (dY·W) ⊙ [x > 0]`; with `beside`, a third job (`BESIDE`, same layers only), the
     /// job-1 product of a second batch: `dx2[m] = (dY2·W) ⊙ [x2 > 0]`. Returns `false`
     /// (recording nothing) where the jobs would want different kernels or the grid would be too
     /// wide; the caller then records them separately.
     #[allow(clippy::too_many_arguments)]
     fn backward_dual(
         &self,
-        layer: Layer,
+        layers: &[Layer],
         params: &[&Raw],
         x: &[&Raw],
         dy: &[&Raw],
@@ -805,21 +806,31 @@ impl WgpuBackend {
         beside: Option<Beside>,
     ) -> bool {
         let members = params.len();
+        let two = members == 2 && layers[0] != layers[1];
+        assert!(!(two && beside.is_some()), "backward_dual: BESIDE needs the same layer for both members");
         let per_member = if beside.is_some() { 9 } else { 6 };
         let need = per_member * members as u32 + 1;
         if !self.opts.fuse || self.ctx.limits.max_storage_buffers_per_shader_stage < need {
             return false;
         }
-        let (r, ni, no) = (u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
-        let mut g0 = Gemm::weight_grad(r, ni, no)
-            .offsets(0, 0, u32_of(layer.offset, "offset"))
-            .ones_column(u32_of(layer.bias_offset(), "bias offset"));
-        let mut g1 = Gemm::data_grad(r, ni, no).offsets(0, u32_of(layer.offset, "offset"), 0).relu_mask(0);
-        for m in 0..members {
-            crate::gpu::dense::check_extents(&g0, dy[m].len as u64, x[m].len as u64, grads[m].len as u64, 0, 0)
+        let r = u32_of(rows, "rows");
+        // (weight-gradient job, data-gradient job) of each member.
+        let mut jobs: Vec<(Gemm, Gemm)> = layers[..members]
+            .iter()
+            .map(|layer| {
+                let (ni, no) = (u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
+                let off = u32_of(layer.offset, "offset");
+                let g0 = Gemm::weight_grad(r, ni, no)
+                    .offsets(0, 0, off)
+                    .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+                (g0, Gemm::data_grad(r, ni, no).offsets(0, off, 0).relu_mask(0))
+            })
+            .collect();
+        for (m, (g0, g1)) in jobs.iter().enumerate() {
+            crate::gpu::dense::check_extents(g0, dy[m].len as u64, x[m].len as u64, grads[m].len as u64, 0, 0)
                 .and_then(|_| {
                     crate::gpu::dense::check_extents(
-                        &g1,
+                        g1,
                         dy[m].len as u64,
                         params[m].len as u64,
                         dx[m].len as u64,
@@ -830,7 +841,7 @@ impl WgpuBackend {
                 .unwrap_or_else(|e| panic!("wgpu backend (backward member {m}): {e}"));
             if let Some(bs) = &beside {
                 crate::gpu::dense::check_extents(
-                    &g1,
+                    g1,
                     bs.dy[m].len as u64,
                     params[m].len as u64,
                     bs.dx[m].len as u64,
@@ -844,50 +855,36 @@ impl WgpuBackend {
             return true;
         }
         let jobs1 = if beside.is_some() { 2 } else { 1 }; // data-gradient jobs
-        // One kernel for both jobs; the load orders become runtime flags.
-        let (k0, k1) = (self.dense_kernel(&g0, 0), self.dense_kernel(&g1, 0));
-        // Naive for both when one job is too small to tile and the other has a short k (the last
-        // layer: its weight gradient has one row per output, its data gradient k = out).
-        let short = |g: &Gemm| g.k <= 64;
-        let (bm, bn, kernel) = match (k0, k1) {
-            (DenseKernel::Naive, DenseKernel::Naive) => (16, 16, DenseKernel::Naive),
-            (DenseKernel::Naive, DenseKernel::Tiled(_)) if short(&g1) => (16, 16, DenseKernel::Naive),
-            (DenseKernel::Tiled(_), DenseKernel::Naive) if short(&g0) => (16, 16, DenseKernel::Naive),
-            // A thin job (the head's weight gradient) sets the tiling of both.
-            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == THIN_TILE || u == THIN_TILE => {
-                (THIN_TILE.bm, THIN_TILE.bn, DenseKernel::Tiled(THIN_TILE))
-            }
-            (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
-                let wg = |t: &Tiling| {
-                    (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + jobs1 * g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
-                        * members as u32
-                };
-                let t = self.tuned(match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
-                    Some(t) => *t,
-                    None => *AUTO_TILES
-                        .iter()
-                        .find(|t| wg(t) >= AUTO_TARGET_WG)
-                        .unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]),
-                });
-                (t.bm, t.bn, DenseKernel::Tiled(t))
-            }
-            _ => return false,
+        // One kernel for every job (both members'); the load orders become runtime flags.
+        let Some((bm, bn, kernel)) = self.dual_kernel(&jobs[0].0, &jobs[0].1, members as u32, jobs1) else {
+            return false;
         };
-        for g in [&mut g0, &mut g1] {
-            if g.a_sk == 1 || g.a_sm != 1 {
-                g.flags |= 16;
-            }
-            if g.b_sk == 1 || g.b_sn != 1 {
-                g.flags |= 32;
-            }
-        }
-        let (gx0, gx1) = (g0.n.div_ceil(bn), g1.n.div_ceil(bn));
-        let t0 = gx0 * g0.m.div_ceil(bm);
-        let t1 = gx1 * g1.m.div_ceil(bm);
-        if t0 + jobs1 * t1 > self.ctx.limits.max_compute_workgroups_per_dimension {
+        if two && self.dual_kernel(&jobs[1].0, &jobs[1].1, members as u32, jobs1) != Some((bm, bn, kernel)) {
             return false;
         }
-        let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, &g0)
+        for (g0, g1) in jobs.iter_mut() {
+            for g in [g0, g1] {
+                if g.a_sk == 1 || g.a_sm != 1 {
+                    g.flags |= 16;
+                }
+                if g.b_sk == 1 || g.b_sn != 1 {
+                    g.flags |= 32;
+                }
+            }
+        }
+        // Per member: (tiles of job 0, tiles per row of job 0, tiles per row of job 1, tiles of
+        // jobs 0 and 1), and the grid width over both members.
+        let split = |(g0, g1): &(Gemm, Gemm)| {
+            let (gx0, gx1) = (g0.n.div_ceil(bn), g1.n.div_ceil(bn));
+            let t0 = gx0 * g0.m.div_ceil(bm);
+            [t0, gx0, gx1, t0 + gx1 * g1.m.div_ceil(bm)]
+        };
+        let splits: Vec<[u32; 4]> = jobs.iter().map(split).collect();
+        let width = splits.iter().map(|s| s[0] + jobs1 * (s[3] - s[0])).max().unwrap();
+        if width > self.ctx.limits.max_compute_workgroups_per_dimension {
+            return false;
+        }
+        let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, &jobs[0].0)
             .unwrap_or_else(|e| gpu_fail("dense plan", e));
         let mut spec: Vec<(&str, SpecValue)> =
             plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
@@ -902,11 +899,19 @@ impl WgpuBackend {
         if beside.is_some() {
             spec.push(("BESIDE", 1u32.into()));
         }
-        let mut uni: Vec<u8> = bytemuck::bytes_of(&g0).to_vec();
-        uni.extend_from_slice(bytemuck::bytes_of(&g1));
-        uni.extend_from_slice(&words(&[t0, gx0, gx1, t0 + t1]));
-        if beside.is_some() {
-            uni.extend_from_slice(bytemuck::bytes_of(&g1)); // job 2: job 1's product, other buffers
+        if two {
+            spec.push(("TWO", 1u32.into()));
+        }
+        // DualParams: j0, j1, split, j2 (BESIDE: job 1's product on other buffers), then
+        // member 1's j0, j1, split (TWO).
+        let mut uni: Vec<u8> = bytemuck::bytes_of(&jobs[0].0).to_vec();
+        uni.extend_from_slice(bytemuck::bytes_of(&jobs[0].1));
+        uni.extend_from_slice(&words(&splits[0]));
+        uni.extend_from_slice(bytemuck::bytes_of(&jobs[0].1));
+        if two {
+            uni.extend_from_slice(bytemuck::bytes_of(&jobs[1].0));
+            uni.extend_from_slice(bytemuck::bytes_of(&jobs[1].1));
+            uni.extend_from_slice(&words(&splits[1]));
         }
         let mut bufs: Vec<(u32, Access, &Raw)> = vec![
             (1, Access::Read, dy[0]),
@@ -936,8 +941,59 @@ impl WgpuBackend {
                 ]);
             }
         }
-        self.dispatch("dense.wgsl", plan.entry, &spec, &uni, &bufs, (t0 + jobs1 * t1, 1, members as u32));
+        self.dispatch("dense.wgsl", plan.entry, &spec, &uni, &bufs, (width, 1, members as u32));
         true
+    }
+
+    /// [`WgpuBackend::backward_dual`] of a pair (paired kernels available): `ins` = (params, x, dy).
+    fn backward_dual_pair(
+        &self,
+        layers: [Layer; 2],
+        ins: [[&GpuBuf; 2]; 3],
+        rows: usize,
+        grads: [&GpuBuf; 2],
+        dx: [&GpuBuf; 2],
+        beside: Option<Beside>,
+    ) -> bool {
+        fn raw(b: [&GpuBuf; 2]) -> [&Raw; 2] {
+            [&b[0].raw, &b[1].raw]
+        }
+        let [params, x, dy] = ins.map(raw);
+        self.pairs() && self.backward_dual(&layers, &params, &x, &dy, rows, &raw(grads), &raw(dx), beside)
+    }
+
+    /// The tile (bm, bn) and kernel of a `DUAL` dispatch whose jobs are `g0` (weight gradient)
+    /// and `jobs1` data-gradient jobs like `g1`, for `members` networks; `None` where the two
+    /// kinds of job want different kernels.
+    fn dual_kernel(&self, g0: &Gemm, g1: &Gemm, members: u32, jobs1: u32) -> Option<(u32, u32, DenseKernel)> {
+        let (k0, k1) = (self.dense_kernel(g0, 0), self.dense_kernel(g1, 0));
+        // Naive for both when one job is too small to tile and the other has a short k (the last
+        // layer: its weight gradient has one row per output, its data gradient k = out).
+        let short = |g: &Gemm| g.k <= 64;
+        Some(match (k0, k1) {
+            (DenseKernel::Naive, DenseKernel::Naive) => (16, 16, DenseKernel::Naive),
+            (DenseKernel::Naive, DenseKernel::Tiled(_)) if short(g1) => (16, 16, DenseKernel::Naive),
+            (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
+            // A thin job (the head's weight gradient) sets the tiling of both.
+            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == THIN_TILE || u == THIN_TILE => {
+                (THIN_TILE.bm, THIN_TILE.bn, DenseKernel::Tiled(THIN_TILE))
+            }
+            (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
+                let wg = |t: &Tiling| {
+                    (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + jobs1 * g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
+                        * members
+                };
+                let t = self.tuned(match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
+                    Some(t) => *t,
+                    None => *AUTO_TILES
+                        .iter()
+                        .find(|t| wg(t) >= AUTO_TARGET_WG)
+                        .unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]),
+                });
+                (t.bm, t.bn, DenseKernel::Tiled(t))
+            }
+            _ => return None,
+        })
     }
 
     /// `reduce.wgsl` `soft_losses_grad` specialised to the value loss (`value`: prediction,
@@ -1597,7 +1653,7 @@ impl Backend for WgpuBackend {
         grads: &mut GpuBuf,
         dx: &mut GpuBuf,
     ) {
-        if !self.backward_dual(layer, &[&params.raw], &[&x.raw], &[&dy.raw], rows, &[&grads.raw], &[&dx.raw], None) {
+        if !self.backward_dual(&[layer], &[&params.raw], &[&x.raw], &[&dy.raw], rows, &[&grads.raw], &[&dx.raw], None) {
             self.linear_backward_params(layer, x, dy, rows, grads);
             self.linear_backward_data(layer, params, dy, rows, Some(x), dx);
         }
@@ -1613,20 +1669,36 @@ impl Backend for WgpuBackend {
         grads: [&mut GpuBuf; 2],
         dx: [&mut GpuBuf; 2],
     ) {
-        let fused = self.pairs()
-            && self.backward_dual(
-                layer,
-                &[&params[0].raw, &params[1].raw],
-                &[&x[0].raw, &x[1].raw],
-                &[&dy[0].raw, &dy[1].raw],
-                rows,
-                &[&grads[0].raw, &grads[1].raw],
-                &[&dx[0].raw, &dx[1].raw],
-                None,
-            );
+        let fused = self.backward_dual_pair(
+            [layer, layer],
+            [params, x, dy],
+            rows,
+            [&*grads[0], &*grads[1]],
+            [&*dx[0], &*dx[1]],
+            None,
+        );
         if !fused {
             self.linear_backward_params_pair(layer, x, dy, rows, grads);
             self.linear_backward_data_pair(layer, params, dy, rows, Some(x), dx);
+        }
+    }
+
+    fn linear_backward_two(
+        &self,
+        layers: [Layer; 2],
+        params: [&GpuBuf; 2],
+        x: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        grads: [&mut GpuBuf; 2],
+        dx: [&mut GpuBuf; 2],
+    ) {
+        let fused =
+            self.backward_dual_pair(layers, [params, x, dy], rows, [&*grads[0], &*grads[1]], [&*dx[0], &*dx[1]], None);
+        if !fused {
+            let ([g0, g1], [d0, d1]) = (grads, dx);
+            self.linear_backward(layers[0], params[0], x[0], dy[0], rows, g0, d0);
+            self.linear_backward(layers[1], params[1], x[1], dy[1], rows, g1, d1);
         }
     }
 
@@ -1641,21 +1713,19 @@ impl Backend for WgpuBackend {
         dx: [&mut GpuBuf; 2],
         beside: crate::backend::DataGradPair<'_, Self>,
     ) {
-        let fused = self.pairs()
-            && self.backward_dual(
-                layer,
-                &[&params[0].raw, &params[1].raw],
-                &[&x[0].raw, &x[1].raw],
-                &[&dy[0].raw, &dy[1].raw],
-                rows,
-                &[&grads[0].raw, &grads[1].raw],
-                &[&dx[0].raw, &dx[1].raw],
-                Some(Beside {
-                    x: [&beside.relu_input[0].raw, &beside.relu_input[1].raw],
-                    dy: [&beside.dy[0].raw, &beside.dy[1].raw],
-                    dx: [&beside.dx[0].raw, &beside.dx[1].raw],
-                }),
-            );
+        let beside_raw = Beside {
+            x: [&beside.relu_input[0].raw, &beside.relu_input[1].raw],
+            dy: [&beside.dy[0].raw, &beside.dy[1].raw],
+            dx: [&beside.dx[0].raw, &beside.dx[1].raw],
+        };
+        let fused = self.backward_dual_pair(
+            [layer, layer],
+            [params, x, dy],
+            rows,
+            [&*grads[0], &*grads[1]],
+            [&*dx[0], &*dx[1]],
+            Some(beside_raw),
+        );
         if !fused {
             self.linear_backward_pair(layer, params, x, dy, rows, grads, dx);
             let [d0, d1] = beside.dx;
