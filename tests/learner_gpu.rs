@@ -39,7 +39,8 @@ generic!(
     gradients_match_finite_differences,
     state_roundtrip_is_bitwise,
     act_semantics,
-    update_is_deterministic
+    update_is_deterministic,
+    tape_backwards_side_by_side
 );
 
 /// Both variants, K = 1 and a full ring of K = 4, learned α: fused and unfused recordings of

@@ -26,7 +26,8 @@ macro_rules! learner_testsuite {
         $crate::learner_testsuite!(@each $make; $cond;
             snapshot_ring_semantics, learner_snapshot_schedule, replay_ring,
             k1_equals_plain_sac, gradients_match_finite_differences,
-            state_roundtrip_is_bitwise, act_semantics, update_is_deterministic, learns_a_bandit);
+            state_roundtrip_is_bitwise, act_semantics, update_is_deterministic, learns_a_bandit,
+            tape_backwards_side_by_side);
     };
     (@each $make:expr; $cond:expr; $($name:ident),* $(,)?) => {
         $(
@@ -762,4 +763,76 @@ pub fn learns_a_bandit<B: Backend>(make: impl Fn() -> B) {
             assert!(m.v_loss.is_some());
         }
     }
+}
+
+/// The interleaved backward passes of a gradient step are bitwise the plain ones:
+/// [`nets::backward_pair_beside`] two [`nets::backward_pair`] calls (the critics' backward with
+/// parameter gradients on one batch, the action-gradient pass on another), and
+/// [`nets::backward_two`] two [`Tape::backward`] calls (π and V: heads of different widths).
+pub fn tape_backwards_side_by_side<B: Backend>(make: impl Fn() -> B) {
+    use super::nets::{Tape, backward_pair, backward_pair_beside, backward_two, forward_pair, forward_two};
+    let b = make();
+    let mut rng = TestRng::new(41);
+    let (rows, obs, act) = (37, 5, 3);
+    let q = MlpLayout::new(vec![obs + act, 24, 20, 1]);
+    let pi = MlpLayout::new(vec![obs, 24, 20, 2 * act]);
+    let v = MlpLayout::new(vec![obs, 24, 20, 1]);
+    let param = |l: &MlpLayout, rng: &mut TestRng| buffer_from(&b, &rng.vec(l.n_params(), -0.4, 0.4));
+    let qp = [param(&q, &mut rng), param(&q, &mut rng)];
+    let (sa, spa) = (
+        buffer_from(&b, &rng.vec(rows * (obs + act), -1.0, 1.0)),
+        buffer_from(&b, &rng.vec(rows * (obs + act), -1.0, 1.0)),
+    );
+    let dq = [buffer_from(&b, &rng.vec(rows, -1.0, 1.0)), buffer_from(&b, &rng.vec(rows, -1.0, 1.0))];
+    let gq = [buffer_from(&b, &rng.vec(rows, -1.0, 1.0)), buffer_from(&b, &rng.vec(rows, -1.0, 1.0))];
+    let tapes = |x: &B::Buf| {
+        let mut t = [Tape::new(&b, &q, rows), Tape::new(&b, &q, rows)];
+        let [t0, t1] = &mut t;
+        forward_pair(&b, &q, [&qp[0], &qp[1]], x, [t0, t1]);
+        t
+    };
+    let zeros = |n: usize| b.alloc(n);
+    // Reference: two backward_pair calls.
+    let (mut ta, mut ua) = (tapes(&sa), tapes(&spa));
+    let (mut ga, mut aa) = ([zeros(q.n_params()), zeros(q.n_params())], zeros(rows * act));
+    {
+        let ([t0, t1], [g0, g1]) = (&mut ta, &mut ga);
+        backward_pair(&b, &q, [&qp[0], &qp[1]], &sa, [&dq[0], &dq[1]], [t0, t1], Some([g0, g1]), None);
+        let [u0, u1] = &mut ua;
+        backward_pair(&b, &q, [&qp[0], &qp[1]], &spa, [&gq[0], &gq[1]], [u0, u1], None, Some((obs, act, &mut aa)));
+    }
+    let (mut tb, mut ub) = (tapes(&sa), tapes(&spa));
+    let (mut gb, mut ab) = ([zeros(q.n_params()), zeros(q.n_params())], zeros(rows * act));
+    {
+        let ([t0, t1], [u0, u1], [g0, g1]) = (&mut tb, &mut ub, &mut gb);
+        backward_pair_beside(
+            &b,
+            &q,
+            [&qp[0], &qp[1]],
+            (&sa, [&dq[0], &dq[1]], [t0, t1], [g0, g1]),
+            ([&gq[0], &gq[1]], [u0, u1], (obs, act, &mut ab)),
+        );
+    }
+    for m in 0..2 {
+        assert_eq!(b.download(&ga[m]), b.download(&gb[m]), "backward_pair_beside: critic {m} gradients");
+    }
+    assert_eq!(b.download(&aa), b.download(&ab), "backward_pair_beside: the action gradient");
+
+    // π and V on s: backward_two against two Tape::backward calls.
+    let s = buffer_from(&b, &rng.vec(rows * obs, -1.0, 1.0));
+    let (pp, vp) = (param(&pi, &mut rng), param(&v, &mut rng));
+    let (dpi, dv) = (buffer_from(&b, &rng.vec(rows * 2 * act, -1.0, 1.0)), buffer_from(&b, &rng.vec(rows, -1.0, 1.0)));
+    let run = |two: bool| {
+        let (mut tp, mut tv) = (Tape::new(&b, &pi, rows), Tape::new(&b, &v, rows));
+        forward_two(&b, [&pi, &v], [&pp, &vp], &s, [&mut tp, &mut tv]);
+        let (mut g0, mut g1) = (zeros(pi.n_params()), zeros(v.n_params()));
+        if two {
+            backward_two(&b, [&pi, &v], [&pp, &vp], &s, [&dpi, &dv], [&mut tp, &mut tv], [&mut g0, &mut g1]);
+        } else {
+            tp.backward(&b, &pi, &pp, &s, &dpi, Some(&mut g0), None);
+            tv.backward(&b, &v, &vp, &s, &dv, Some(&mut g1), None);
+        }
+        (b.download(&g0), b.download(&g1))
+    };
+    assert_eq!(run(true), run(false), "backward_two: π's and V's gradients");
 }
