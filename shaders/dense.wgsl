@@ -36,6 +36,10 @@
 // second data gradient through the same W, the job-1 product of another batch: A from binding 13,
 // the mask from 14, C stored to 15 (member 1's at 16, 17, 18) — the twin critics' backward on
 // (s, a) beside the policy gradient's pass through them on (s, ã).
+// With SUM = 1 as well (PAIR, DUAL, BESIDE; TM = TN = 1), SUM applies to job 2 alone: its
+// workgroups at grid z = 0 store the sum of both members' products to c3 (15) and those at z = 1
+// leave (the critics' input-layer weight gradients beside the summed action gradient; job 1 then
+// has no tiles).
 // With TWO = 1 (and PAIR, DUAL), member 1 is a different layer (π's head beside V's): its jobs
 // and split are pu.j0b, pu.j1b, pu.splitb, and the workgroups past a member's own tiles leave.
 //
@@ -244,7 +248,15 @@ fn k_of(wx: u32, z: u32) -> u32 {
 // TWO: whether workgroup wx of member z is past that member's tiles (the grid is as wide as the
 // wider member). From uniform values only (it precedes barriers).
 fn idle(wx: u32, z: u32) -> bool {
+    if (SUM == 1u && z == 1u && in_job2(wx)) {
+        return true;
+    }
     return TWO == 1u && wx >= select(pu.split.w, pu.splitb.w, z == 1u);
+}
+
+// Whether workgroup wx does job 2 (BESIDE), from uniform values only.
+fn in_job2(wx: u32) -> bool {
+    return BESIDE == 1u && wx >= pu.split.w;
 }
 // #else
 fn ld_b(i: u32) -> f32 { return rd_b(i); }
@@ -254,7 +266,13 @@ fn ld_mask2(i: u32) -> f32 { return ld_mask(i); }
 fn pick_job(wx: u32) -> vec2<u32> { return vec2<u32>(0u, 0u); }
 fn k_of(wx: u32, z: u32) -> u32 { return p.k; }
 fn idle(wx: u32, z: u32) -> bool { return false; }
+fn in_job2(wx: u32) -> bool { return false; }
 // #endif
+
+// Whether workgroup wx sums both members (SUM: every workgroup, or with DUAL job 2 alone).
+fn sums(wx: u32) -> bool {
+    return SUM == 1u && (DUAL == 0u || in_job2(wx));
+}
 
 fn a_kc() -> bool {
     if (A_KC == 2u) {
@@ -385,7 +403,7 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
     if (mm >= p.m || nn >= p.n) {
         return;
     }
-    if (SUM == 1u) {
+    if (sums(wid.x)) {
         member = 0u;
         let acc0 = naive_dot(mm, nn);
         member = 1u;
@@ -565,8 +583,9 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     // SUM (with PAIR; TM = TN = 1, Tiling checked by the host): two passes, member 0 then
     // member 1, each its own accumulator; the output is acc₀ + acc₁ as in dense_naive.
     var sum0 = vec4<f32>(0.0);
-    for (var mb = 0u; mb < select(1u, 2u, SUM == 1u); mb = mb + 1u) {
-    if (SUM == 1u) {
+    let summed = sums(wid.x);
+    for (var mb = 0u; mb < select(1u, 2u, summed); mb = mb + 1u) {
+    if (summed) {
         member = mb;
         acc0 = vec4<f32>(0.0);
         if (mb > 0u) {
@@ -598,11 +617,11 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             if (TM > 7u) { acc7 = acc7 + a_tile[ab + 7u * TY] * bv; }
         }
     }
-    if (SUM == 1u && mb == 0u) {
+    if (summed && mb == 0u) {
         sum0 = acc0;
     }
     }
-    if (SUM == 1u) {
+    if (summed) {
         member = 0u;
         acc0 = sum0 + acc0;
     }

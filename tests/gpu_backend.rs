@@ -137,3 +137,33 @@ fn backward_two_heads_is_one_dispatch() {
     let n = b.dispatch_count().unwrap() - d0;
     assert_eq!(n, 1, "linear_backward_two of the heads: {n} dispatches");
 }
+
+/// `linear_backward_params_pair_and_sum` records the critics' input-layer weight gradients and the
+/// summed action gradient of the second batch as ONE dispatch (`DUAL` + `BESIDE` + `SUM`) at the
+/// learner's shapes; values: the suite's `layer_backward_fused`.
+#[test]
+fn input_layer_beside_sum_is_one_dispatch() {
+    use asac_gpu::backend::{Backend, Layer};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (rows, obs, act, hidden) = (256, 17, 6, 256);
+    let layer = Layer { in_dim: obs + act, out_dim: hidden, offset: 0 };
+    let p = [b.alloc(layer.n_params()), b.alloc(layer.n_params())];
+    let x = [b.alloc(rows * (obs + act)), b.alloc(rows * (obs + act))];
+    let dy = [b.alloc(rows * hidden), b.alloc(rows * hidden)];
+    let dy2 = [b.alloc(rows * hidden), b.alloc(rows * hidden)];
+    let mut g = [b.alloc(layer.n_params()), b.alloc(layer.n_params())];
+    let mut out = b.alloc(rows * act);
+    let d0 = b.dispatch_count().unwrap();
+    let [g0, g1] = &mut g;
+    b.linear_backward_params_pair_and_sum(
+        layer,
+        [&p[0], &p[1]],
+        [&x[0], &x[1]],
+        [&dy[0], &dy[1]],
+        rows,
+        [g0, g1],
+        ([&dy2[0], &dy2[1]], obs, act, &mut out),
+    );
+    let n = b.dispatch_count().unwrap() - d0;
+    assert_eq!(n, 1, "linear_backward_params_pair_and_sum: {n} dispatches");
+}

@@ -69,6 +69,7 @@ fn specialisations_validate() {
         (1, 1, 0, 1, 0),
         (0, 1, 0, 1, 0),
         (1, 1, 0, 0, 1),
+        (1, 1, 1, 1, 0),
     ] {
         cases.push((
             "dense.wgsl",

@@ -565,6 +565,24 @@ pub trait Backend {
         self.linear_backward(layers[0], params[0], x[0], dy[0], rows, g0, d0);
         self.linear_backward(layers[1], params[1], x[1], dy[1], rows, g1, d1);
     }
+    /// The input layer of the critics' two backward passes as one op:
+    /// [`Backend::linear_backward_params_pair`] of `(x, dy)` into `grads` and, beside it,
+    /// [`Backend::linear_backward_data_pair_sum`] of the second batch's `dy2` into `out`
+    /// (`cols` columns from `col_off`). Bitwise those two ops.
+    #[allow(clippy::too_many_arguments)]
+    fn linear_backward_params_pair_and_sum(
+        &self,
+        layer: Layer,
+        params: [&Self::Buf; 2],
+        x: [&Self::Buf; 2],
+        dy: [&Self::Buf; 2],
+        rows: usize,
+        grads: [&mut Self::Buf; 2],
+        (dy2, col_off, cols, out): ([&Self::Buf; 2], usize, usize, &mut Self::Buf),
+    ) {
+        self.linear_backward_params_pair(layer, x, dy, rows, grads);
+        self.linear_backward_data_pair_sum(layer, params, dy2, rows, col_off, cols, out);
+    }
     /// [`Backend::linear_backward_pair`] of the twins on one batch and, beside it through the same
     /// weights, their masked data gradient on a second batch of as many rows
     /// ([`Backend::linear_backward_data_pair`] with `beside`): the critics' own backward on

@@ -898,6 +898,42 @@ pub fn layer_backward_fused<B: Backend>(b: &B) {
             assert_eq!(b.download(&e3[m]), b.download(&dw2[m]), "{what}: dx of the second batch");
         }
     }
+    // linear_backward_params_pair_and_sum: the critics' input layer (weight gradients of one
+    // batch, the summed action columns of another's input gradient).
+    for &(rows, ni, no, off, cols) in
+        &[(256usize, 23usize, 64usize, 17usize, 6usize), (37, 9, 40, 5, 4), (5, 6, 8, 0, 6)]
+    {
+        let layer = Layer { in_dim: ni, out_dim: no, offset: 2 };
+        let np = 2 + layer.n_params();
+        let p: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(np, -0.5, 0.5))).collect();
+        let x: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * ni, -1.0, 1.0))).collect();
+        let dy: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * no, -1.0, 1.0))).collect();
+        let dy2: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * no, -1.0, 1.0))).collect();
+        let fresh = |n: usize| -> [B::Buf; 2] { [0, 1].map(|_| buffer_from(b, &vec![6.0; n])) };
+        let (mut gw, mut sw) = (fresh(np), buffer_from(b, &vec![6.0; rows * cols]));
+        {
+            let [g0, g1] = &mut gw;
+            b.linear_backward_params_pair(layer, [&x[0], &x[1]], [&dy[0], &dy[1]], rows, [g0, g1]);
+            b.linear_backward_data_pair_sum(layer, [&p[0], &p[1]], [&dy2[0], &dy2[1]], rows, off, cols, &mut sw);
+        }
+        let (mut g3, mut s3) = (fresh(np), buffer_from(b, &vec![6.0; rows * cols]));
+        let [g0, g1] = &mut g3;
+        let sum = ([&dy2[0], &dy2[1]], off, cols, &mut s3);
+        b.linear_backward_params_pair_and_sum(
+            layer,
+            [&p[0], &p[1]],
+            [&x[0], &x[1]],
+            [&dy[0], &dy[1]],
+            rows,
+            [g0, g1],
+            sum,
+        );
+        let what = format!("linear_backward_params_pair_and_sum {rows}x{ni}->{no} cols {off}+{cols}");
+        for m in 0..2 {
+            assert_eq!(b.download(&g3[m]), b.download(&gw[m]), "{what}: grads of member {m}");
+        }
+        assert_eq!(b.download(&s3), b.download(&sw), "{what}: the summed columns");
+    }
     // linear_backward_two: two different layers on one input width (π's and V's heads; a hidden
     // pair of different widths; one pair whose members want different tilings).
     for &(rows, ni, no) in &[(37usize, 48usize, [12usize, 1usize]), (70, 64, [40, 24]), (40, 32, [1, 20])] {

@@ -218,8 +218,9 @@ pub fn backward_pair<B: Backend>(
 /// the parameter gradients into `grads` (the critic loss), and beside it, through the tapes `t2`
 /// of a second forward pair, from `dy2` with
 /// only the summed input gradient's columns into `dx_sum` (the policy gradient through
-/// min(Q₁, Q₂)). The two are independent; their hidden and head layers go through one op
-/// ([`Backend::linear_backward_pair_beside`]). Bitwise two [`backward_pair`] calls.
+/// min(Q₁, Q₂)). The two are independent; each layer of both goes through one op
+/// ([`Backend::linear_backward_pair_beside`], the input layer
+/// [`Backend::linear_backward_params_pair_and_sum`]). Bitwise two [`backward_pair`] calls.
 #[allow(clippy::type_complexity)] // two passes of (input, output gradients, tapes, outputs)
 pub fn backward_pair_beside<B: Backend>(
     b: &B,
@@ -262,8 +263,8 @@ pub fn backward_pair_beside<B: Backend>(
                 beside,
             );
         } else {
-            b.linear_backward_params_pair(layer, [x, x], delta, rows, [&mut *g0, &mut *g1]);
-            b.linear_backward_data_pair_sum(layer, params, delta2, rows, off, cols, &mut *out);
+            let sum = (delta2, off, cols, &mut *out);
+            b.linear_backward_params_pair_and_sum(layer, params, [x, x], delta, rows, [&mut *g0, &mut *g1], sum);
         }
     }
 }

@@ -301,6 +301,16 @@ struct Profiler {
 /// Queries per submission when profiling (one opening timestamp + one per dispatch).
 const PROFILE_QUERIES: u32 = 4096;
 
+/// The A/B load orders of a `DUAL` job as its runtime flags (bits 4 and 5, `A_KC = B_KC = 2`).
+fn load_orders_as_flags(g: &mut Gemm) {
+    if g.a_sk == 1 || g.a_sm != 1 {
+        g.flags |= 16;
+    }
+    if g.b_sk == 1 || g.b_sn != 1 {
+        g.flags |= 32;
+    }
+}
+
 /// Panic with a GPU error (the trait has no error channel).
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
     panic!("wgpu backend: {what}: {e}")
@@ -863,14 +873,8 @@ impl WgpuBackend {
             return false;
         }
         for (g0, g1) in jobs.iter_mut() {
-            for g in [g0, g1] {
-                if g.a_sk == 1 || g.a_sm != 1 {
-                    g.flags |= 16;
-                }
-                if g.b_sk == 1 || g.b_sn != 1 {
-                    g.flags |= 32;
-                }
-            }
+            load_orders_as_flags(g0);
+            load_orders_as_flags(g1);
         }
         // Per member: (tiles of job 0, tiles per row of job 0, tiles per row of job 1, tiles of
         // jobs 0 and 1), and the grid width over both members.
@@ -884,24 +888,8 @@ impl WgpuBackend {
         if width > self.ctx.limits.max_compute_workgroups_per_dimension {
             return false;
         }
-        let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, &jobs[0].0)
-            .unwrap_or_else(|e| gpu_fail("dense plan", e));
-        let mut spec: Vec<(&str, SpecValue)> =
-            plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
-        if matches!(kernel, DenseKernel::Tiled(_)) {
-            spec.push(("A_KC", 2u32.into()));
-            spec.push(("B_KC", 2u32.into()));
-        }
-        spec.push(("DUAL", 1u32.into()));
-        if members == 2 {
-            spec.push(("PAIR", 1u32.into()));
-        }
-        if beside.is_some() {
-            spec.push(("BESIDE", 1u32.into()));
-        }
-        if two {
-            spec.push(("TWO", 1u32.into()));
-        }
+        let on = [("PAIR", members == 2), ("BESIDE", beside.is_some()), ("TWO", two)];
+        let (entry, spec) = self.dual_spec(kernel, &jobs[0].0, &on);
         // DualParams: j0, j1, split, j2 (BESIDE: job 1's product on other buffers), then
         // member 1's j0, j1, split (TWO).
         let mut uni: Vec<u8> = bytemuck::bytes_of(&jobs[0].0).to_vec();
@@ -941,7 +929,90 @@ impl WgpuBackend {
                 ]);
             }
         }
-        self.dispatch("dense.wgsl", plan.entry, &spec, &uni, &bufs, (width, 1, members as u32));
+        self.dispatch("dense.wgsl", entry, &spec, &uni, &bufs, (width, 1, members as u32));
+        true
+    }
+
+    /// The input layer of the critics' two backward passes as ONE dispatch (`dense.wgsl` `DUAL`,
+    /// `BESIDE` and `SUM`, job 1 empty): job 0 the pair's weight gradients `grads[m] (+)= dYᵀ·X`,
+    /// the bias as a ones column; job 2 the summed data gradient of the second batch restricted to
+    /// `cols` columns from `col_off`, `out = Σ_m (dY2_m·W_m)[:, col_off..]` — exactly
+    /// `linear_backward_params_pair` and `linear_backward_data_pair_sum`. `false` (recording
+    /// nothing) where the two would want different kernels or the sum a multi-column register
+    /// tile.
+    #[allow(clippy::too_many_arguments)]
+    fn params_pair_beside_sum(
+        &self,
+        layer: Layer,
+        params: [&Raw; 2],
+        x: [&Raw; 2],
+        dy: [&Raw; 2],
+        rows: usize,
+        grads: [&Raw; 2],
+        (dy2, col_off, cols, out): ([&Raw; 2], usize, usize, &Raw),
+    ) -> bool {
+        if !self.pairs() || !self.opts.fuse || self.ctx.limits.max_storage_buffers_per_shader_stage < 19 {
+            return false;
+        }
+        let (r, ni, no) = (u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
+        let mut g0 = Gemm::weight_grad(r, ni, no)
+            .offsets(0, 0, u32_of(layer.offset, "offset"))
+            .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        let c = u32_of(cols, "cols");
+        let mut g2 =
+            Gemm::plain(r, c, no, (no, 1), (1, ni), (c, 1)).offsets(0, u32_of(layer.offset + col_off, "offset"), 0);
+        for m in 0..2 {
+            crate::gpu::dense::check_extents(&g0, dy[m].len as u64, x[m].len as u64, grads[m].len as u64, 0, 0)
+                .and_then(|_| {
+                    crate::gpu::dense::check_extents(&g2, dy2[m].len as u64, params[m].len as u64, out.len as u64, 0, 0)
+                })
+                .unwrap_or_else(|e| panic!("wgpu backend (input-layer backward, member {m}): {e}"));
+        }
+        if rows == 0 || cols == 0 {
+            return false; // nothing to sum; the separate ops handle the empty cases
+        }
+        let Some((bm, bn, kernel)) = self.dual_kernel(&g0, &g2, 2, 1) else {
+            return false;
+        };
+        if matches!(kernel, DenseKernel::Tiled(t) if t.tm != 1 || t.tn != 1) {
+            return false; // the tiled kernel sums members only with one output per invocation
+        }
+        load_orders_as_flags(&mut g0);
+        load_orders_as_flags(&mut g2);
+        let (gx0, gx2) = (g0.n.div_ceil(bn), g2.n.div_ceil(bn));
+        let t0 = gx0 * g0.m.div_ceil(bm);
+        let t2 = gx2 * g2.m.div_ceil(bm);
+        if t0 + t2 > self.ctx.limits.max_compute_workgroups_per_dimension {
+            return false;
+        }
+        let (entry, spec) = self.dual_spec(kernel, &g0, &[("PAIR", true), ("BESIDE", true), ("SUM", true)]);
+        // DualParams: j0, j1 (no tiles), split (job 2 right after job 0), j2.
+        let mut uni: Vec<u8> = bytemuck::bytes_of(&g0).to_vec();
+        uni.extend_from_slice(bytemuck::bytes_of(&g0));
+        uni.extend_from_slice(&words(&[t0, gx0, gx2, t0]));
+        uni.extend_from_slice(bytemuck::bytes_of(&g2));
+        let (d0, d1, d2) = (self.dummy(1), self.dummy(2), self.dummy(3));
+        let bufs: Vec<(u32, Access, &Raw)> = vec![
+            (1, Access::Read, dy[0]),
+            (2, Access::Read, x[0]),
+            (3, Access::Read, params[0]),
+            (4, Access::ReadWrite, grads[0]),
+            (5, Access::Read, x[0]),
+            (11, Access::ReadWrite, &d0),
+            (6, Access::Read, dy[1]),
+            (7, Access::Read, x[1]),
+            (8, Access::Read, params[1]),
+            (9, Access::ReadWrite, grads[1]),
+            (10, Access::Read, x[1]),
+            (12, Access::ReadWrite, &d1),
+            (13, Access::Read, dy2[0]),
+            (14, Access::Read, dy2[0]),
+            (15, Access::ReadWrite, out),
+            (16, Access::Read, dy2[1]),
+            (17, Access::Read, dy2[1]),
+            (18, Access::ReadWrite, &d2),
+        ];
+        self.dispatch("dense.wgsl", entry, &spec, &uni, &bufs, (t0 + t2, 1, 2));
         true
     }
 
@@ -960,6 +1031,27 @@ impl WgpuBackend {
         }
         let [params, x, dy] = ins.map(raw);
         self.pairs() && self.backward_dual(&layers, &params, &x, &dy, rows, &raw(grads), &raw(dx), beside)
+    }
+
+    /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
+    /// load orders as runtime flags, and each of `on`'s flags that is set.
+    fn dual_spec(
+        &self,
+        kernel: DenseKernel,
+        g0: &Gemm,
+        on: &[(&'static str, bool)],
+    ) -> (&'static str, Vec<(&'static str, SpecValue)>) {
+        let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, g0)
+            .unwrap_or_else(|e| gpu_fail("dense plan", e));
+        let mut spec: Vec<(&'static str, SpecValue)> =
+            plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
+        if matches!(kernel, DenseKernel::Tiled(_)) {
+            spec.push(("A_KC", 2u32.into()));
+            spec.push(("B_KC", 2u32.into()));
+        }
+        spec.push(("DUAL", 1u32.into()));
+        spec.extend(on.iter().filter(|(_, set)| *set).map(|&(name, _)| (name, 1u32.into())));
+        (plan.entry, spec)
     }
 
     /// The tile (bm, bn) and kernel of a `DUAL` dispatch whose jobs are `g0` (weight gradient)
@@ -1699,6 +1791,32 @@ impl Backend for WgpuBackend {
             let ([g0, g1], [d0, d1]) = (grads, dx);
             self.linear_backward(layers[0], params[0], x[0], dy[0], rows, g0, d0);
             self.linear_backward(layers[1], params[1], x[1], dy[1], rows, g1, d1);
+        }
+    }
+
+    fn linear_backward_params_pair_and_sum(
+        &self,
+        layer: Layer,
+        params: [&GpuBuf; 2],
+        x: [&GpuBuf; 2],
+        dy: [&GpuBuf; 2],
+        rows: usize,
+        grads: [&mut GpuBuf; 2],
+        (dy2, col_off, cols, out): ([&GpuBuf; 2], usize, usize, &mut GpuBuf),
+    ) {
+        assert!(col_off + cols <= layer.in_dim, "linear_backward_params_pair_and_sum: columns out of range");
+        let fused = self.params_pair_beside_sum(
+            layer,
+            [&params[0].raw, &params[1].raw],
+            [&x[0].raw, &x[1].raw],
+            [&dy[0].raw, &dy[1].raw],
+            rows,
+            [&grads[0].raw, &grads[1].raw],
+            ([&dy2[0].raw, &dy2[1].raw], col_off, cols, &out.raw),
+        );
+        if !fused {
+            self.linear_backward_params_pair(layer, x, dy, rows, grads);
+            self.linear_backward_data_pair_sum(layer, params, dy2, rows, col_off, cols, out);
         }
     }
 
