@@ -301,6 +301,30 @@ struct Profiler {
 /// Queries per submission when profiling (one opening timestamp + one per dispatch).
 const PROFILE_QUERIES: u32 = 4096;
 
+/// Member `m`'s bindings of a `DUAL` dispatch (`dense.wgsl`): `(dY, X, W)` read (X also as the
+/// ReLU mask), `(weight gradient, data gradient)` written, and with `job2` the `BESIDE` job's
+/// `(A, mask, output)`.
+fn dual_bindings<'a>(
+    m: usize,
+    (dy, x, w): (&'a Raw, &'a Raw, &'a Raw),
+    (grads, dx): (&'a Raw, &'a Raw),
+    job2: Option<(&'a Raw, &'a Raw, &'a Raw)>,
+) -> Vec<(u32, Access, &'a Raw)> {
+    let (b, c2, b2) = if m == 0 { (1, 11, 13) } else { (6, 12, 16) };
+    let mut v = vec![
+        (b, Access::Read, dy),
+        (b + 1, Access::Read, x),
+        (b + 2, Access::Read, w),
+        (b + 3, Access::ReadWrite, grads),
+        (b + 4, Access::Read, x),
+        (c2, Access::ReadWrite, dx),
+    ];
+    if let Some((a2, mask2, c3)) = job2 {
+        v.extend([(b2, Access::Read, a2), (b2 + 1, Access::Read, mask2), (b2 + 2, Access::ReadWrite, c3)]);
+    }
+    v
+}
+
 /// The A/B load orders of a `DUAL` job as its runtime flags (bits 4 and 5, `A_KC = B_KC = 2`).
 fn load_orders_as_flags(g: &mut Gemm) {
     if g.a_sk == 1 || g.a_sm != 1 {
@@ -901,33 +925,10 @@ impl WgpuBackend {
             uni.extend_from_slice(bytemuck::bytes_of(&jobs[1].1));
             uni.extend_from_slice(&words(&splits[1]));
         }
-        let mut bufs: Vec<(u32, Access, &Raw)> = vec![
-            (1, Access::Read, dy[0]),
-            (2, Access::Read, x[0]),
-            (3, Access::Read, params[0]),
-            (4, Access::ReadWrite, grads[0]),
-            (5, Access::Read, x[0]),
-            (11, Access::ReadWrite, dx[0]),
-        ];
-        if members == 2 {
-            bufs.extend([
-                (6, Access::Read, dy[1]),
-                (7, Access::Read, x[1]),
-                (8, Access::Read, params[1]),
-                (9, Access::ReadWrite, grads[1]),
-                (10, Access::Read, x[1]),
-                (12, Access::ReadWrite, dx[1]),
-            ]);
-        }
-        if let Some(bs) = &beside {
-            bufs.extend([(13, Access::Read, bs.dy[0]), (14, Access::Read, bs.x[0]), (15, Access::ReadWrite, bs.dx[0])]);
-            if members == 2 {
-                bufs.extend([
-                    (16, Access::Read, bs.dy[1]),
-                    (17, Access::Read, bs.x[1]),
-                    (18, Access::ReadWrite, bs.dx[1]),
-                ]);
-            }
+        let mut bufs = Vec::with_capacity(9 * members);
+        for m in 0..members {
+            let job2 = beside.as_ref().map(|bs| (bs.dy[m], bs.x[m], bs.dx[m]));
+            bufs.extend(dual_bindings(m, (dy[m], x[m], params[m]), (grads[m], dx[m]), job2));
         }
         self.dispatch("dense.wgsl", entry, &spec, &uni, &bufs, (width, 1, members as u32));
         true
@@ -992,26 +993,10 @@ impl WgpuBackend {
         uni.extend_from_slice(&words(&[t0, gx0, gx2, t0]));
         uni.extend_from_slice(bytemuck::bytes_of(&g2));
         let (d0, d1, d2) = (self.dummy(1), self.dummy(2), self.dummy(3));
-        let bufs: Vec<(u32, Access, &Raw)> = vec![
-            (1, Access::Read, dy[0]),
-            (2, Access::Read, x[0]),
-            (3, Access::Read, params[0]),
-            (4, Access::ReadWrite, grads[0]),
-            (5, Access::Read, x[0]),
-            (11, Access::ReadWrite, &d0),
-            (6, Access::Read, dy[1]),
-            (7, Access::Read, x[1]),
-            (8, Access::Read, params[1]),
-            (9, Access::ReadWrite, grads[1]),
-            (10, Access::Read, x[1]),
-            (12, Access::ReadWrite, &d1),
-            (13, Access::Read, dy2[0]),
-            (14, Access::Read, dy2[0]),
-            (15, Access::ReadWrite, out),
-            (16, Access::Read, dy2[1]),
-            (17, Access::Read, dy2[1]),
-            (18, Access::ReadWrite, &d2),
-        ];
+        // Job 1's output (no tiles), and member 1's job-2 output (its workgroups leave) are unused.
+        let mut bufs = Vec::with_capacity(18);
+        bufs.extend(dual_bindings(0, (dy[0], x[0], params[0]), (grads[0], &d0), Some((dy2[0], dy2[0], out))));
+        bufs.extend(dual_bindings(1, (dy[1], x[1], params[1]), (grads[1], &d1), Some((dy2[1], dy2[1], &d2))));
         self.dispatch("dense.wgsl", entry, &spec, &uni, &bufs, (t0 + t2, 1, 2));
         true
     }
