@@ -4,6 +4,7 @@
 // (bitwise where the GPU does not contract a·b + c into an fma).
 
 // #include "math.wgsl"
+// #include "targets.wgsl"
 
 const WG: u32 = 256u; // @spec workgroup size
 
@@ -110,8 +111,7 @@ fn value_target(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
                 @builtin(local_invocation_index) lid: u32) {
     let i = linear_id(wid, nwg, lid);
     if (i < p.n) {
-        let vbar = in2[i] / p.f1;
-        out0[i] = in0[i] + (p.f0 * (1.0 - in1[i])) * vbar;
+        out0[i] = value_target_of(in2[i], p.f1, in0[i], in1[i], p.f0);
     }
 }
 
@@ -137,8 +137,7 @@ fn twin_target(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
                @builtin(local_invocation_index) lid: u32) {
     let i = linear_id(wid, nwg, lid);
     if (i < p.n) {
-        let qbar = in2[i] / p.f1;
-        out0[i] = in0[i] + (p.f0 * (1.0 - in1[i])) * (qbar - in4[0] * in3[i]);
+        out0[i] = twin_target_of(in2[i], p.f1, in0[i], in1[i], p.f0, in4[0], in3[i]);
     }
 }
 
@@ -155,8 +154,7 @@ fn value_target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
         for (var s = 1u; s < p.k; s = s + 1u) {
             acc = acc + in2[s * p.n + i];
         }
-        let vbar = acc / p.f1;
-        out0[i] = in0[i] + (p.f0 * (1.0 - in1[i])) * vbar;
+        out0[i] = value_target_of(acc, p.f1, in0[i], in1[i], p.f0);
     }
 }
 
@@ -172,7 +170,6 @@ fn twin_target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
         for (var s = 1u; s < p.k; s = s + 1u) {
             acc = acc + min(in2[2u * s * p.n + i], in2[(2u * s + 1u) * p.n + i]);
         }
-        let qbar = acc / p.f1;
-        out0[i] = in0[i] + (p.f0 * (1.0 - in1[i])) * (qbar - in4[0] * in3[i]);
+        out0[i] = twin_target_of(acc, p.f1, in0[i], in1[i], p.f0, in4[0], in3[i]);
     }
 }

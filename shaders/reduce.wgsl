@@ -3,7 +3,9 @@
 // t, t + WG, t + 2·WG, … in order, then a fixed binary tree combines the WG partial sums. The
 // order is a function of (n, WG) only, so reruns are bitwise identical. WG = 1 is the simple
 // reference kernel: one invocation summing in index order, exactly the CPU backend's order.
-// Inputs in0..in4 (read-only), outputs out0..out5; `metrics[slot]` is one of the outputs.
+// Inputs in0..in6 (read-only), outputs out0..out5; `metrics[slot]` is one of the outputs.
+
+// #include "targets.wgsl"
 
 const WG: u32 = 256u; // @spec workgroup size (a power of two)
 
@@ -11,9 +13,9 @@ struct RedParams {
     n: u32,
     slot: u32,
     cols: u32,   // col_sum: columns of dy
-    off: u32,    // col_sum: first output element
+    off: u32,    // col_sum: first output element; half_mse_grad_pair with SETS: K
     f0: f32,
-    _pad0: f32,
+    f1: f32,     // half_mse_grad_pair with SETS: K as a float
     _pad1: f32,
     _pad2: f32,
 }
@@ -30,6 +32,10 @@ struct RedParams {
 @group(0) @binding(9) var<storage, read> in4: array<f32>;
 @group(0) @binding(10) var<storage, read_write> out4: array<f32>;
 @group(0) @binding(11) var<storage, read_write> out5: array<f32>;
+// #if TWIN
+@group(0) @binding(12) var<storage, read> in5: array<f32>;
+@group(0) @binding(13) var<storage, read> in6: array<f32>;
+// #endif
 
 var<workgroup> partial: array<f32, WG>;
 
@@ -111,12 +117,44 @@ fn col_sum(@builtin(global_invocation_id) gid: vec3<u32>) {
 // half_mse_grad: e = pred_m − target; grad_m = e / n; metrics[slot_m] = ½·(Σe² / n).
 // pred₀ = in0, target = in1, pred₁ = in2; grad₀ = out0, metrics = out1, grad₁ = out2;
 // slot₀ = p.slot, slot₁ = p.cols.
+// With SETS the target is formed here, row by row, from the K parameter sets' values the fused
+// MLP left in in1 (set-major), exactly as elementwise.wgsl's value_target_sets (TWIN = 0:
+// in1[s·n + i]) or twin_target_sets (TWIN = 1: in1[(2s + m)·n + i], logp2 = in5, α = in6[0]) form
+// it, with r = in3, d = in4, γ = f0, K = p.off (f1 as a float), and also stored into out3: the
+// averaged target's combine and the critic loss in one pass.
+const SETS: u32 = 0u; // @spec form the target from the K sets' values (see above)
+const TWIN: u32 = 0u; // @spec with SETS: the sets are twin-Q pairs (SAC-v2)
+
+fn critic_target(i: u32) -> f32 {
+// #if SETS
+// #if TWIN
+    var acc = min(in1[i], in1[p.n + i]);
+    for (var s = 1u; s < p.off; s = s + 1u) {
+        acc = acc + min(in1[2u * s * p.n + i], in1[(2u * s + 1u) * p.n + i]);
+    }
+    return twin_target_of(acc, p.f1, in3[i], in4[i], p.f0, in6[0], in5[i]);
+// #else
+    var acc = in1[i];
+    for (var s = 1u; s < p.off; s = s + 1u) {
+        acc = acc + in1[s * p.n + i];
+    }
+    return value_target_of(acc, p.f1, in3[i], in4[i], p.f0);
+// #endif
+// #else
+    return in1[i];
+// #endif
+}
+
 @compute @workgroup_size(WG)
 fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
     let nf = f32(p.n);
     var s0 = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
-        let e = in0[i] - in1[i];
+        let y = critic_target(i);
+// #if SETS
+        out3[i] = y;
+// #endif
+        let e = in0[i] - y;
         s0 = s0 + e * e;
         out0[i] = e / nf;
     }
@@ -127,7 +165,7 @@ fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
     workgroupBarrier();
     var s1 = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
-        let e = in2[i] - in1[i];
+        let e = in2[i] - critic_target(i);
         s1 = s1 + e * e;
         out2[i] = e / nf;
     }

@@ -75,6 +75,38 @@ fn fused_mlp_forwards_merge() {
     assert_eq!(counts[1] - counts[0], 2, "dispatches with merging {} vs without {}", counts[0], counts[1]);
 }
 
+/// An averaged target followed by the critics' loss on its y, at the learner's shapes, records
+/// two dispatches: the K sets' forward and the loss that forms y itself (`reduce.wgsl`
+/// `half_mse_grad_pair` with `SETS`); SAC-v2's twin target the same. Values: the suite's
+/// `critic_loss_after_averaged_target`.
+#[test]
+fn averaged_target_joins_critic_loss() {
+    use asac_gpu::backend::{Backend, MlpLayout};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (rows, obs, act, k) = (256, 11, 3, 10);
+    let buf = |n: usize| b.alloc(n);
+    let (r, d, logp2, alpha, pred) = (buf(rows), buf(rows), buf(rows), buf(1), [buf(rows), buf(rows)]);
+    let (mut y, mut g0, mut g1, mut met) = (buf(rows), buf(rows), buf(rows), buf(4));
+    for twin in [false, true] {
+        let net = MlpLayout::with_hidden(if twin { obs + act } else { obs }, &[256, 256], 1);
+        let (t, ring, x) =
+            ([buf(net.n_params()), buf(net.n_params())], buf(2 * k * net.n_params()), buf(rows * (obs + act)));
+        let d0 = b.dispatch_count().unwrap();
+        if twin {
+            let mut sets = vec![[(&t[0], 0), (&t[1], 0)]];
+            sets.extend((1..k).map(|i| [(&ring, (2 * i - 2) * net.n_params()), (&ring, (2 * i - 1) * net.n_params())]));
+            b.averaged_twin_q_target(&net, &sets, &x, &logp2, &alpha, &r, &d, 0.99, rows, &mut y);
+        } else {
+            let mut sets = vec![(&t[0], 0)];
+            sets.extend((1..k).map(|i| (&ring, (i - 1) * net.n_params())));
+            b.averaged_value_target(&net, &sets, &x, &r, &d, 0.99, rows, &mut y);
+        }
+        b.half_mse_grad_pair(rows, [&pred[0], &pred[1]], &y, [&mut g0, &mut g1], &mut met, [0, 1]);
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(n, 2, "averaged target (twin {twin}) and the critics' loss: {n} dispatches");
+    }
+}
+
 /// `linear_backward_pair_beside` records the pair's weight and data gradients and the second
 /// batch's data gradient as ONE dispatch (`dense.wgsl` `DUAL` + `BESIDE`) for the layer shapes
 /// of the critics' backward (a hidden layer and the 1-output head); the values are checked

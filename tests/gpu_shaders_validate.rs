@@ -87,6 +87,9 @@ fn specialisations_validate() {
     for (value, policy) in [(1, 0), (0, 1)] {
         cases.push(("reduce.wgsl", vec![("VALUE", u(value)), ("POLICY", u(policy))]));
     }
+    for twin in [0, 1] {
+        cases.push(("reduce.wgsl", vec![("SETS", u(1)), ("TWIN", u(twin))]));
+    }
     cases.push(("mlp.wgsl", vec![("R", u(32)), ("HMAX", u(320)), ("BK", u(16))]));
     cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64))]));
     cases.push(("mlp.wgsl", vec![("R", u(4)), ("HMAX", u(256)), ("BK", u(32))]));

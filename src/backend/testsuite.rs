@@ -27,7 +27,7 @@ macro_rules! backend_testsuite {
             linear_forward, linear_backward_data, linear_backward_params,
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
-            averaged_value_target, averaged_twin_q_target,
+            averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
@@ -833,6 +833,79 @@ pub fn mlp_forwards_in_sequence<B: Backend>(b: &B) -> Vec<Vec<f32>> {
     let together = run(false);
     assert_eq!(together, run(true), "forwards recorded back to back differ from each recorded alone");
     together
+}
+
+/// The critics' loss recorded right after the averaged target that forms its y (the order of a
+/// gradient step, which the wgpu backend records as one dispatch), and a fused forward that
+/// reads y right after the target: bitwise the same ops recorded with a flush after each, for
+/// both variants' targets at K = 1 and 3 (the sets held as the learner holds them: the current
+/// target alone, the snapshots in one ring buffer). Returns every case's values.
+pub fn critic_loss_after_averaged_target<B: Backend>(b: &B) -> Vec<Vec<f32>> {
+    let mut rng = TestRng::new(33);
+    let (rows, obs, act) = (37usize, 11usize, 3usize);
+    let v = MlpLayout::with_hidden(obs, &[64, 40], 1);
+    let q = MlpLayout::with_hidden(obs + act, &[64, 40], 1);
+    let on_y = MlpLayout::with_hidden(1, &[64, 40], 1); // mergeable with the K-set forward
+    let s2 = buffer_from(b, &rng.vec(rows * obs, -1.5, 1.5));
+    let s2a2 = buffer_from(b, &rng.vec(rows * (obs + act), -1.5, 1.5));
+    let r = buffer_from(b, &rng.vec(rows, -1.0, 1.0));
+    let d = buffer_from(b, &(0..rows).map(|i| (i % 4 == 0) as u32 as f32).collect::<Vec<_>>());
+    let logp2 = buffer_from(b, &rng.vec(rows, -3.0, 1.0));
+    let alpha = buffer_from(b, &[0.2]);
+    let pred = [buffer_from(b, &rng.vec(rows, -2.0, 2.0)), buffer_from(b, &rng.vec(rows, -2.0, 2.0))];
+    let p_on_y = buffer_from(b, &on_y.init_params(7, draws::NET_V));
+    let mut all = vec![];
+    for twin in [false, true] {
+        for k in [1usize, 3] {
+            let net = if twin { &q } else { &v };
+            let np = net.n_params();
+            let t = [
+                buffer_from(b, &net.init_params(1, draws::NET_Q1)),
+                buffer_from(b, &net.init_params(1, draws::NET_Q2)),
+            ];
+            let mut snaps: Vec<f32> =
+                (0..2 * (k - 1)).flat_map(|i| net.init_params(2 + i as u64, draws::NET_V)).collect();
+            snaps.push(0.0);
+            let ring = buffer_from(b, &snaps);
+            let target = |y: &mut B::Buf| {
+                if twin {
+                    let mut sets = vec![[(&t[0], 0), (&t[1], 0)]];
+                    sets.extend((0..k - 1).map(|i| [(&ring, 2 * i * np), (&ring, (2 * i + 1) * np)]));
+                    b.averaged_twin_q_target(net, &sets, &s2a2, &logp2, &alpha, &r, &d, 0.99, rows, y);
+                } else {
+                    let mut sets = vec![(&t[0], 0)];
+                    sets.extend((0..k - 1).map(|i| (&ring, i * np)));
+                    b.averaged_value_target(net, &sets, &s2, &r, &d, 0.99, rows, y);
+                }
+            };
+            let run = |alone: bool| -> Vec<Vec<f32>> {
+                let gap = || {
+                    if alone {
+                        b.flush();
+                    }
+                };
+                let fresh = |n: usize| buffer_from(b, &vec![3.0; n]);
+                let (mut y, mut g0, mut g1, mut met) = (fresh(rows), fresh(rows), fresh(rows), fresh(4));
+                target(&mut y);
+                gap();
+                b.half_mse_grad_pair(rows, [&pred[0], &pred[1]], &y, [&mut g0, &mut g1], &mut met, [2, 0]);
+                gap();
+                let (mut y2, mut tape) =
+                    (fresh(rows), on_y.layers().map(|l| fresh(rows * l.out_dim)).collect::<Vec<_>>());
+                target(&mut y2);
+                gap();
+                b.mlp_forward(&on_y, &p_on_y, &y2, rows, &mut tape);
+                let mut out = vec![b.download(&y), b.download(&g0), b.download(&g1), b.download(&met), b.download(&y2)];
+                out.extend(tape.iter().map(|o| b.download(o)));
+                out
+            };
+            let together = run(false);
+            assert_eq!(together, run(true), "twin {twin} K={k}: ops recorded back to back differ from each alone");
+            assert_eq!(together[0], together[4], "twin {twin} K={k}: the same target twice");
+            all.extend(together);
+        }
+    }
+    all
 }
 
 /// [`Backend::linear_backward`] / [`Backend::linear_backward_pair`] are bitwise the parameter

@@ -6,7 +6,8 @@
 //! join them when the group still fits the kernel — same rows, number of layers and hidden widths;
 //! at most [`MLP_JOBS`] jobs, [`MLP_MAX_SETS`] sets and the kernel's input, parameter and output
 //! bindings — and when neither side reads or writes what the other writes. Any other op (and every
-//! submit) records the group first, so the ops keep the trait's sequential semantics.
+//! submit) records the group first, so the ops keep the trait's sequential semantics. (A held-back
+//! averaged-target combine, `target.rs`, waits behind the group; a forward after it starts anew.)
 //!
 //! Why: at a minibatch of 256 one forward fills only a fraction of a big GPU (a workgroup per SM
 //! or fewer), and wgpu puts a barrier between successive dispatches, so the independent forwards
@@ -247,6 +248,10 @@ impl WgpuBackend {
         let Some(alone) = self.group_plan(jobs.iter()) else {
             return false;
         };
+        if self.held_target.borrow().is_some() {
+            // A combine waits behind the group: a forward joining the group would run before it.
+            self.flush_held();
+        }
         let merged = match self.pending.borrow().as_ref() {
             Some(g) if self.opts.merge && !self.tune.no_mlp_merge && independent(&g.jobs, &jobs) => {
                 self.group_plan(g.jobs.iter().chain(jobs.iter()))
@@ -261,7 +266,7 @@ impl WgpuBackend {
                 g.plan = plan;
             }
             None => {
-                self.flush_mlp();
+                self.flush_held();
                 *self.pending.borrow_mut() = Some(HeldBack { jobs, plan: alone });
             }
         }
@@ -289,17 +294,13 @@ impl WgpuBackend {
         true
     }
 
-    /// Record the held-back fused forwards, if any (before any other op and every submit; the
-    /// group is taken out first, so its own dispatch finds nothing held back).
-    pub(super) fn flush_mlp(&self) {
-        let held = self.pending.borrow_mut().take();
-        if let Some(HeldBack { jobs, plan }) = held {
-            self.record_mlp(&jobs, plan);
-        }
-    }
-
     /// One `mlp.wgsl` dispatch running every job of `jobs` (sets numbered job after job) as
     /// `plan` says.
+    /// Record a held-back group as its one dispatch ([`WgpuBackend::flush_held`]).
+    pub(super) fn record_group(&self, g: HeldBack) {
+        self.record_mlp(&g.jobs, g.plan);
+    }
+
     fn record_mlp(&self, jobs: &[MlpJob], plan: MlpPlan) {
         let j0 = &jobs[0];
         let (rows, nl) = (j0.rows, j0.n_layers());

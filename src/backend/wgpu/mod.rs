@@ -22,7 +22,8 @@
 //! With [`WgpuOptions::fuse`] (the default) the multi-op trait methods record fused kernels: the
 //! K-set targets and the tape forwards run `mlp.wgsl` (every layer of an MLP in one dispatch, a
 //! row tile resident in workgroup memory, all K parameter sets of the averaged target in one
-//! grid; independent forwards recorded one after another share one dispatch, see `mlp.rs`); the
+//! grid; independent forwards recorded one after another share one dispatch, see `mlp.rs`; the
+//! K values' combine into y is formed by the critics' loss that reads y, see `target.rs`); the
 //! twin critics run as paired dispatches (`dense.wgsl` `PAIR`); a hidden layer's weight
 //! and data gradient are one dispatch (`DUAL`), the bias gradient a ones column of the weight
 //! gradient; Adam for every network with the Polyak update is `adam.wgsl`; the minibatch is
@@ -55,8 +56,10 @@ use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
 
 mod mlp;
+mod target;
 use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
+use target::HeldTarget;
 
 /// Size of one uniform slot (≥ every params struct, a multiple of the offset alignment).
 const SLOT: u64 = 512;
@@ -234,6 +237,8 @@ pub struct WgpuBackend {
     dummies: RefCell<Vec<GpuBuf>>,
     /// Fused MLP forwards held back so that the next independent one can join their dispatch.
     pending: RefCell<Option<HeldBack>>,
+    /// An averaged target's combine held back so that the critics' loss can form it (`target.rs`).
+    held_target: RefCell<Option<HeldTarget>>,
 }
 
 /// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256, 256 and 128
@@ -257,7 +262,8 @@ const THIN_MIN_K: usize = 32;
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
-/// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared).
+/// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared),
+/// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`).
 #[derive(Clone, Copy, Debug, Default)]
 struct Tune {
     dense_tile: Option<u32>,
@@ -266,6 +272,7 @@ struct Tune {
     mlp_bk: Option<u32>,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
+    no_target_join: bool,
 }
 
 impl Tune {
@@ -278,6 +285,7 @@ impl Tune {
             mlp_bk: num("ASAC_MLP_BK"),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
+            no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
         }
     }
 }
@@ -433,6 +441,7 @@ impl WgpuBackend {
             scratch: RefCell::new(Vec::new()),
             dummies: RefCell::new(Vec::new()),
             pending: RefCell::new(None),
+            held_target: RefCell::new(None),
         }
     }
 
@@ -469,9 +478,23 @@ impl WgpuBackend {
         s[i].raw.clone()
     }
 
+    /// Record the held-back work, if any — the fused forwards (`mlp.rs`), then the averaged
+    /// target's combine (`target.rs`) that reads them — before any other op and every submit.
+    /// Both are taken out first, so their own dispatches find nothing held back.
+    fn flush_held(&self) {
+        let group = self.pending.borrow_mut().take();
+        let combine = self.held_target.borrow_mut().take();
+        if let Some(g) = group {
+            self.record_group(g);
+        }
+        if let Some(t) = combine {
+            self.record_combine(&t);
+        }
+    }
+
     /// Submit what is recorded (no wait).
     fn submit(&self) {
-        self.flush_mlp();
+        self.flush_held();
         let mut rec = self.rec.borrow_mut();
         drop(rec.pass.take());
         let mut profiled = 0;
@@ -588,7 +611,7 @@ impl WgpuBackend {
     }
 
     /// Record one dispatch of `shader:entry` (specialised by `spec`) with `params` in its uniform
-    /// slot (binding 0) and `bufs` at their bindings, after the held-back fused forwards.
+    /// slot (binding 0) and `bufs` at their bindings, after the held-back work.
     fn dispatch(
         &self,
         shader: &'static str,
@@ -598,7 +621,7 @@ impl WgpuBackend {
         bufs: &[(u32, Access, &Raw)],
         groups: (u32, u32, u32),
     ) {
-        self.flush_mlp();
+        self.flush_held();
         if groups.0 == 0 || groups.1 == 0 || groups.2 == 0 {
             return;
         }
@@ -1299,7 +1322,7 @@ impl Backend for WgpuBackend {
     }
 
     fn dispatch_count(&self) -> Option<u64> {
-        self.flush_mlp(); // held-back forwards count as recorded
+        self.flush_held(); // held-back work counts as recorded
         Some(self.total_dispatches.get())
     }
 
@@ -1984,6 +2007,10 @@ impl Backend for WgpuBackend {
             self.half_mse_grad(n, pred[1], target, g1, metrics, slots[1]);
             return;
         }
+        let (p, g) = ([&pred[0].raw, &pred[1].raw], [&grad[0].raw, &grad[1].raw]);
+        if self.critic_loss_with_target(n, p, &target.raw, g, &metrics.raw, slots) {
+            return;
+        }
         let w = [u32_of(n, "n"), u32_of(slots[0], "slot"), u32_of(slots[1], "slot"), 0, 0, 0, 0, 0];
         self.dispatch(
             "reduce.wgsl",
@@ -2200,18 +2227,8 @@ impl Backend for WgpuBackend {
         let raws: Vec<(&Raw, usize)> = sets.iter().map(|&(p, off)| (&p.raw, off)).collect();
         let part = self.scratch(5, sets.len() * rows);
         if self.mlp_sets(net, &raws, &s2.raw, rows, &part) {
-            self.ew(
-                "value_target_sets",
-                rows,
-                sets.len() as u32,
-                &[gamma, sets.len() as f32],
-                &[
-                    (1, Access::Read, &r.raw),
-                    (2, Access::Read, &d.raw),
-                    (3, Access::Read, &part),
-                    (6, Access::ReadWrite, &y.raw),
-                ],
-            );
+            let (r, d, y) = (r.raw.clone(), d.raw.clone(), y.raw.clone());
+            self.combine_target(HeldTarget { twin: false, rows, sets: sets.len(), gamma, part, r, d, soft: None, y });
             return;
         }
         let acc = self.scratch(0, rows);
@@ -2254,20 +2271,9 @@ impl Backend for WgpuBackend {
             sets.iter().flat_map(|[(p1, o1), (p2, o2)]| [(&p1.raw, *o1), (&p2.raw, *o2)]).collect();
         let part = self.scratch(5, 2 * sets.len() * rows);
         if self.mlp_sets(net, &raws, &s2a2.raw, rows, &part) {
-            self.ew(
-                "twin_target_sets",
-                rows,
-                sets.len() as u32,
-                &[gamma, sets.len() as f32],
-                &[
-                    (1, Access::Read, &r.raw),
-                    (2, Access::Read, &d.raw),
-                    (3, Access::Read, &part),
-                    (4, Access::Read, &logp2.raw),
-                    (5, Access::Read, &alpha.raw),
-                    (6, Access::ReadWrite, &y.raw),
-                ],
-            );
+            let (r, d, y) = (r.raw.clone(), d.raw.clone(), y.raw.clone());
+            let soft = Some((logp2.raw.clone(), alpha.raw.clone()));
+            self.combine_target(HeldTarget { twin: true, rows, sets: sets.len(), gamma, part, r, d, soft, y });
             return;
         }
         let acc = self.scratch(0, rows);
