@@ -107,6 +107,32 @@ fn averaged_target_joins_critic_loss() {
     }
 }
 
+/// After a download (the GPU has drained) the recorded work is submitted after 16 dispatches,
+/// then after 32, 64, … up to the arena's 256, so the GPU starts on an update's first gradient
+/// step at once; the values do not depend on where the submissions fall (the bitwise learner
+/// tests cross many of them).
+#[test]
+fn first_submit_after_a_download_comes_early() {
+    use asac_gpu::backend::Backend;
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (mut x, one) = (b.alloc(4), b.alloc(4));
+    let mut submits_after = |dispatches: usize| {
+        let s0 = b.submit_count();
+        for _ in 0..dispatches {
+            b.add_assign(4, &mut x, &one);
+        }
+        b.submit_count() - s0
+    };
+    let _ = b.download(&one);
+    assert_eq!(submits_after(15), 0, "no submit before the 16th dispatch");
+    assert_eq!(submits_after(1), 0, "the 16th dispatch is recorded, then submitted by the 17th");
+    assert_eq!(submits_after(1), 1, "a submit after 16 dispatches");
+    assert_eq!(submits_after(32), 1, "then after 32");
+    assert_eq!(submits_after(64 + 128 + 256 + 256), 4, "64, 128, then every 256");
+    let _ = b.download(&one);
+    assert_eq!(submits_after(17), 1, "early again after the next download");
+}
+
 /// `linear_backward_pair_beside` records the pair's weight and data gradients and the second
 /// batch's data gradient as ONE dispatch (`dense.wgsl` `DUAL` + `BESIDE`) for the layer shapes
 /// of the critics' backward (a hidden layer and the 1-output head); the values are checked

@@ -69,6 +69,13 @@ const SLOT: u64 = 512;
 /// left the GPU idle for the whole recording: ~18 % of a training vector step with 64 envs).
 /// Nothing is read back: there is still no host sync inside an update.
 const SLOTS: u64 = 256;
+/// After a download (the GPU has drained) the first automatic submit comes after this many
+/// dispatches (about one gradient step), and each later one after twice as many as the one
+/// before, up to [`SLOTS`]: the GPU starts on an update's first step at once instead of idling
+/// while the host records the first [`SLOTS`] dispatches (~16 gradient steps, ~1.2 ms on the
+/// H100's host, of a ~21 ms training vector step with 64 envs). `ASAC_FIRST_SUBMIT=256` restores
+/// the fixed chunk. Submission boundaries change no value.
+const FIRST_SUBMIT: u64 = 16;
 
 /// Which dense kernel the backend records.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -239,6 +246,10 @@ pub struct WgpuBackend {
     pending: RefCell<Option<HeldBack>>,
     /// An averaged target's combine held back so that the critics' loss can form it (`target.rs`).
     held_target: RefCell<Option<HeldTarget>>,
+    /// Dispatches after which the next automatic submit happens (see [`FIRST_SUBMIT`]).
+    submit_at: Cell<u64>,
+    /// Submissions so far (tests).
+    submits: Cell<u64>,
 }
 
 /// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256, 256 and 128
@@ -263,7 +274,8 @@ const THIN_MIN_K: usize = 32;
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
 /// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared),
-/// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`).
+/// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
+/// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 #[derive(Clone, Copy, Debug, Default)]
 struct Tune {
     dense_tile: Option<u32>,
@@ -273,9 +285,15 @@ struct Tune {
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
+    first_submit: Option<u32>,
 }
 
 impl Tune {
+    /// Dispatches before the first automatic submit after a download.
+    fn first_submit(&self) -> u64 {
+        self.first_submit.map_or(FIRST_SUBMIT, u64::from).clamp(1, SLOTS)
+    }
+
     fn from_env() -> Self {
         let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u32>().ok());
         Self {
@@ -286,6 +304,7 @@ impl Tune {
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
+            first_submit: num("ASAC_FIRST_SUBMIT"),
         }
     }
 }
@@ -427,6 +446,7 @@ impl WgpuBackend {
                     stats: HashMap::new(),
                 })
             });
+        let tune = Tune::from_env();
         Self {
             prof,
             ctx,
@@ -437,11 +457,13 @@ impl WgpuBackend {
             dropped: Arc::new(Mutex::new(Vec::new())),
             next_id: Cell::new(1),
             total_dispatches: Cell::new(0),
-            tune: Tune::from_env(),
+            tune,
             scratch: RefCell::new(Vec::new()),
             dummies: RefCell::new(Vec::new()),
             pending: RefCell::new(None),
             held_target: RefCell::new(None),
+            submit_at: Cell::new(tune.first_submit()),
+            submits: Cell::new(0),
         }
     }
 
@@ -492,6 +514,19 @@ impl WgpuBackend {
         }
     }
 
+    /// Submit what is recorded and read `src` back (blocking: the GPU has drained after it).
+    fn read_back(&self, src: &Raw) -> Vec<u8> {
+        self.submit();
+        let bytes = self.ctx.read_bytes(&src.buffer, 0, src.len as u64 * 4).unwrap_or_else(|e| gpu_fail("download", e));
+        self.submit_at.set(self.tune.first_submit());
+        bytes
+    }
+
+    /// Submissions recorded since the backend was built (automatic ones, flushes, reads).
+    pub fn submit_count(&self) -> u64 {
+        self.submits.get()
+    }
+
     /// Submit what is recorded (no wait).
     fn submit(&self) {
         self.flush_held();
@@ -514,6 +549,7 @@ impl WgpuBackend {
             let cb = self.ctx.scoped("finishing the command buffer", || enc.finish());
             let cb = cb.unwrap_or_else(|e| gpu_fail("recorded work", e));
             self.ctx.scoped("submitting", || self.ctx.queue.submit([cb])).unwrap_or_else(|e| gpu_fail("submit", e));
+            self.submits.set(self.submits.get() + 1);
             rec.staged.clear();
             rec.dispatches = 0;
         }
@@ -646,8 +682,9 @@ impl WgpuBackend {
             Some(p) => p.borrow().labels.len() + 1 >= PROFILE_QUERIES as usize,
             None => false,
         };
-        if self.rec.borrow().dispatches >= SLOTS || full {
+        if self.rec.borrow().dispatches >= self.submit_at.get() || full {
             self.submit();
+            self.submit_at.set((2 * self.submit_at.get()).min(SLOTS));
         }
         let mut rec = self.rec.borrow_mut();
         let offset = rec.dispatches * SLOT;
@@ -1304,17 +1341,11 @@ impl Backend for WgpuBackend {
     }
 
     fn download(&self, src: &GpuBuf) -> Vec<f32> {
-        self.submit();
-        let bytes =
-            self.ctx.read_bytes(&src.raw.buffer, 0, src.raw.len as u64 * 4).unwrap_or_else(|e| gpu_fail("download", e));
-        bytemuck::pod_collect_to_vec(&bytes)
+        bytemuck::pod_collect_to_vec(&self.read_back(&src.raw))
     }
 
     fn download_idx(&self, src: &GpuIdx) -> Vec<u32> {
-        self.submit();
-        let bytes =
-            self.ctx.read_bytes(&src.raw.buffer, 0, src.raw.len as u64 * 4).unwrap_or_else(|e| gpu_fail("download", e));
-        bytemuck::pod_collect_to_vec(&bytes)
+        bytemuck::pod_collect_to_vec(&self.read_back(&src.raw))
     }
 
     fn flush(&self) {
