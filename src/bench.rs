@@ -92,8 +92,10 @@ pub struct UpdateBench {
 }
 
 /// Gradient steps/s of one learner configuration on random replay data (`obs_dim`, `act_dim`),
-/// after 5 untimed steps; the best of `reps` runs of `steps` timed steps, in chunks of 50 per
-/// `update` call.
+/// after max(5, K) untimed steps that fill the snapshot ring (one push per step), so that every
+/// timed step averages K sets; the timed steps then push a snapshot every
+/// `cfg.snapshot_interval` steps, as training does. The best of `reps` runs of `steps` timed
+/// steps, in chunks of 50 per `update` call.
 pub fn bench_update<B: crate::backend::Backend>(
     backend: B,
     cfg: crate::learner::LearnerConfig,
@@ -104,6 +106,8 @@ pub fn bench_update<B: crate::backend::Backend>(
 ) -> Result<UpdateBench> {
     let mut cfg = cfg;
     cfg.replay_capacity = cfg.replay_capacity.min(100_000);
+    let (interval, warm) = (cfg.snapshot_interval, cfg.k.max(5));
+    cfg.snapshot_interval = 1;
     let mut learner = crate::learner::Learner::new(backend, cfg, obs_dim, act_dim, 0)?;
     let mut replay = learner.new_replay();
     let rows = 20_000.min(replay.capacity());
@@ -112,7 +116,9 @@ pub fn bench_update<B: crate::backend::Backend>(
     let (obs, act, rew, next) = (draw(rows * obs_dim), draw(rows * act_dim), draw(rows), draw(rows * obs_dim));
     let term: Vec<bool> = (0..rows).map(|i| i % 97 == 0).collect();
     replay.push(learner.backend(), &obs, &act, &rew, &next, &term);
-    learner.update(&replay, 5);
+    learner.update(&replay, warm);
+    anyhow::ensure!(learner.snapshots_held() + 1 == learner.cfg.k, "bench-update: the warm-up did not fill the ring");
+    learner.cfg.snapshot_interval = interval;
     let mut m = learner.metrics(); // warm-up done on the device too
     let chunk = 50;
     let d0 = learner.backend().dispatch_count();
@@ -151,4 +157,28 @@ pub fn bench_update<B: crate::backend::Backend>(
         host_us_per_step: best_host,
         dispatches_per_step: d0.zip(d1).map(|(a, b)| (b - a) as f64 / done as f64),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::cpu::CpuBackend;
+    use crate::learner::LearnerConfig;
+
+    /// The warm-up fills the ring whatever the interval of the timed steps, so every timed step
+    /// averages K sets (the function refuses to measure otherwise).
+    #[test]
+    fn bench_update_fills_the_ring_in_the_warm_up() {
+        for (k, interval) in [(1, 1000), (4, 1000), (12, 1), (12, 1000)] {
+            let cfg = LearnerConfig {
+                k,
+                batch_size: 8,
+                hidden: vec![8, 8],
+                snapshot_interval: interval,
+                ..Default::default()
+            };
+            let r = bench_update(CpuBackend::new(), cfg, 3, 2, 6, 1).unwrap();
+            assert!(r.steps_per_s > 0.0 && r.host_us_per_step > 0.0, "K={k}: {r:?}");
+        }
+    }
 }

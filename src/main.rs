@@ -248,6 +248,10 @@ enum Cmd {
         /// Timed runs per configuration; the best is reported (as the JAX anchor does).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Gradient steps between snapshot pushes in the timed steps, as in training (the ring is
+        /// filled during the warm-up either way); 1 measures a push on every step.
+        #[arg(long, default_value_t = ld().snapshot_interval)]
+        snapshot_interval: u64,
         /// wgpu: record the simple unfused dispatch chains (tiled GEMMs, tree reductions, no
         /// fused ops) instead of the fused kernels — the before/after of benches/NOTES.md.
         #[arg(long)]
@@ -433,7 +437,20 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
             }
             Ok(())
         }
-        Cmd::BenchUpdate { backend, adapter, batch_size, hidden, k, algo, obs_dim, act_dim, steps, reps, unfused } => {
+        Cmd::BenchUpdate {
+            backend,
+            adapter,
+            batch_size,
+            hidden,
+            k,
+            algo,
+            obs_dim,
+            act_dim,
+            steps,
+            reps,
+            snapshot_interval,
+            unfused,
+        } => {
             for &kk in &k {
                 let mut cfg = match algo {
                     Algo::Asac => LearnerConfig::default(),
@@ -442,8 +459,7 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                 cfg.k = kk;
                 cfg.batch_size = batch_size;
                 cfg.hidden = hidden.clone();
-                // Fill the ring right away so every step averages K sets.
-                cfg.snapshot_interval = 1;
+                cfg.snapshot_interval = snapshot_interval;
                 let wopts = WgpuOptions { fuse: !unfused, ..WgpuOptions::default() };
                 let (name, r) = with_backend!(backend, adapter.as_deref(), wopts, |b| {
                     let name = b.name();
