@@ -29,6 +29,8 @@ bu() { timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 {
 bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,5,10,20
 bu $B bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,10
+# Builds before session 7 push a snapshot every timed step; the same definition for this build:
+bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,10 --snapshot-interval 1
 bu $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
 bu $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
 bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 10 --algo sac-v2
@@ -38,6 +40,8 @@ echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 1
 } > $OUT/wgpu.txt 2>&1
 timeout 80 $N train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64 2>&1 | grep -v -i warn | tail -4 > $OUT/train_h64.txt
 cp /tmp/h64/perf.csv $OUT/train_h64_perf.csv
+# The same with the fixed 256-dispatch submits of session 6 (A/B of the early submits):
+ASAC_FIRST_SUBMIT=256 timeout 80 $N train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64b 2>&1 | grep -v -i warn | tail -4 >> $OUT/train_h64.txt
 timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax.txt
 # The anchor's products in true float32 (its default on this card is TF32 on the tensor cores).
 JAX_DEFAULT_MATMUL_PRECISION=highest timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax_f32.txt
