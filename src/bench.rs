@@ -106,6 +106,7 @@ pub fn bench_update<B: crate::backend::Backend>(
 ) -> Result<UpdateBench> {
     let mut cfg = cfg;
     cfg.replay_capacity = cfg.replay_capacity.min(100_000);
+    cfg.validate()?; // as given: the warm-up below overrides the snapshot interval
     let (interval, warm) = (cfg.snapshot_interval, cfg.k.max(5));
     cfg.snapshot_interval = 1;
     let mut learner = crate::learner::Learner::new(backend, cfg, obs_dim, act_dim, 0)?;
@@ -180,5 +181,8 @@ mod tests {
             let r = bench_update(CpuBackend::new(), cfg, 3, 2, 6, 1).unwrap();
             assert!(r.steps_per_s > 0.0 && r.host_us_per_step > 0.0, "K={k}: {r:?}");
         }
+        let bad = LearnerConfig { snapshot_interval: 0, ..Default::default() };
+        let e = bench_update(CpuBackend::new(), bad, 3, 2, 6, 1).unwrap_err().to_string();
+        assert!(e.contains("snapshot_interval"), "{e}");
     }
 }
