@@ -140,36 +140,3 @@ fn twin_target(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         out0[i] = twin_target_of(in2[i], p.f1, in0[i], in1[i], p.f0, in4[0], in3[i]);
     }
 }
-
-// The averaged targets from the fused MLP's per-set outputs (mlp.wgsl, mode 0): in2 holds the
-// k = p.k sets' values set-major (in2[s·n + i]); they are combined per row in set order, as the
-// per-set chain of dispatches does (acc = v₀; acc = acc + v_s).
-// y = out0 = r + (γ·(1 − d))·(acc / K); r = in0, d = in1, γ = f0, K = f1.
-@compute @workgroup_size(WG)
-fn value_target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                     @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wid, nwg, lid);
-    if (i < p.n) {
-        var acc = in2[i];
-        for (var s = 1u; s < p.k; s = s + 1u) {
-            acc = acc + in2[s * p.n + i];
-        }
-        out0[i] = value_target_of(acc, p.f1, in0[i], in1[i], p.f0);
-    }
-}
-
-// Twin sets: in2[(2s + m)·n + i] is member m of set s; acc = Σ_s min(q_s0, q_s1) in set order;
-// y = out0 = r + (γ·(1 − d))·(acc / K − α·logp2); r = in0, d = in1, logp2 = in3, α = in4[0],
-// γ = f0, K = f1 (p.k = K).
-@compute @workgroup_size(WG)
-fn twin_target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                    @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wid, nwg, lid);
-    if (i < p.n) {
-        var acc = min(in2[i], in2[p.n + i]);
-        for (var s = 1u; s < p.k; s = s + 1u) {
-            acc = acc + min(in2[2u * s * p.n + i], in2[(2u * s + 1u) * p.n + i]);
-        }
-        out0[i] = twin_target_of(acc, p.f1, in0[i], in1[i], p.f0, in4[0], in3[i]);
-    }
-}

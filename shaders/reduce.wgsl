@@ -117,14 +117,15 @@ fn col_sum(@builtin(global_invocation_id) gid: vec3<u32>) {
 // half_mse_grad: e = pred_m − target; grad_m = e / n; metrics[slot_m] = ½·(Σe² / n).
 // pred₀ = in0, target = in1, pred₁ = in2; grad₀ = out0, metrics = out1, grad₁ = out2;
 // slot₀ = p.slot, slot₁ = p.cols.
-// With SETS the target is formed here, row by row, from the K parameter sets' values the fused
-// MLP left in in1 (set-major), exactly as elementwise.wgsl's value_target_sets (TWIN = 0:
-// in1[s·n + i]) or twin_target_sets (TWIN = 1: in1[(2s + m)·n + i], logp2 = in5, α = in6[0]) form
-// it, with r = in3, d = in4, γ = f0, K = p.off (f1 as a float), and also stored into out3: the
-// averaged target's combine and the critic loss in one pass.
+// With SETS the target is the averaged target of targets.wgsl, formed here row by row from the
+// K parameter sets' values the fused MLP left in in1, set-major (TWIN = 0: in1[s·n + i]; TWIN = 1,
+// SAC-v2's twin pairs: in1[(2s + m)·n + i], logp2 = in5, α = in6[0]), with r = in3, d = in4,
+// γ = f0, K = p.off (f1 as a float), and stored into out3: the averaged target's combine and the
+// critics' loss in one pass (src/backend/wgpu/target.rs). `target_sets` is the combine alone.
 const SETS: u32 = 0u; // @spec form the target from the K sets' values (see above)
 const TWIN: u32 = 0u; // @spec with SETS: the sets are twin-Q pairs (SAC-v2)
 
+// The target of row i (with SETS: summed over the sets in set order, then targets.wgsl).
 fn critic_target(i: u32) -> f32 {
 // #if SETS
 // #if TWIN
@@ -143,6 +144,26 @@ fn critic_target(i: u32) -> f32 {
 // #else
     return in1[i];
 // #endif
+}
+
+// The target of row i once this invocation has formed it (with SETS: read back from out3).
+fn critic_target_again(i: u32) -> f32 {
+// #if SETS
+    return out3[i];
+// #else
+    return in1[i];
+// #endif
+}
+
+// The averaged target alone (SETS), one invocation per row: out3[i] = the target of row i — the
+// combine when no critics' loss follows it.
+@compute @workgroup_size(WG)
+fn target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let i = (wid.x + wid.y * nwg.x) * WG + lid;
+    if (i < p.n) {
+        out3[i] = critic_target(i);
+    }
 }
 
 @compute @workgroup_size(WG)
@@ -165,7 +186,7 @@ fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
     workgroupBarrier();
     var s1 = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
-        let e = in2[i] - critic_target(i);
+        let e = in2[i] - critic_target_again(i);
         s1 = s1 + e * e;
         out2[i] = e / nf;
     }

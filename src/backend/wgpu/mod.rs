@@ -2038,26 +2038,29 @@ impl Backend for WgpuBackend {
             self.half_mse_grad(n, pred[1], target, g1, metrics, slots[1]);
             return;
         }
-        let (p, g) = ([&pred[0].raw, &pred[1].raw], [&grad[0].raw, &grad[1].raw]);
-        if self.critic_loss_with_target(n, p, &target.raw, g, &metrics.raw, slots) {
-            return;
+        // The target: given, or formed in this pass by the held-back combine that writes it.
+        let held = self.take_target_for(&target.raw, n);
+        let mut w = vec![u32_of(n, "n"), u32_of(slots[0], "slot"), u32_of(slots[1], "slot")];
+        let mut spec = vec![("WG", self.opts.reduce_wg.into())];
+        let mut bufs = vec![
+            (1, Access::Read, &pred[0].raw),
+            (3, Access::Read, &pred[1].raw),
+            (5, Access::ReadWrite, &grad[0].raw),
+            (6, Access::ReadWrite, &metrics.raw),
+            (7, Access::ReadWrite, &grad[1].raw),
+        ];
+        match &held {
+            Some(t) => {
+                w.extend(t.words());
+                spec.extend(t.spec());
+                bufs.extend(t.bindings());
+            }
+            None => {
+                w.extend([0; 5]);
+                bufs.push((2, Access::Read, &target.raw));
+            }
         }
-        let w = [u32_of(n, "n"), u32_of(slots[0], "slot"), u32_of(slots[1], "slot"), 0, 0, 0, 0, 0];
-        self.dispatch(
-            "reduce.wgsl",
-            "half_mse_grad_pair",
-            &[("WG", self.opts.reduce_wg.into())],
-            &words(&w),
-            &[
-                (1, Access::Read, &pred[0].raw),
-                (2, Access::Read, &target.raw),
-                (3, Access::Read, &pred[1].raw),
-                (5, Access::ReadWrite, &grad[0].raw),
-                (6, Access::ReadWrite, &metrics.raw),
-                (7, Access::ReadWrite, &grad[1].raw),
-            ],
-            (1, 1, 1),
-        );
+        self.dispatch("reduce.wgsl", "half_mse_grad_pair", &spec, &words(&w), &bufs, (1, 1, 1));
     }
 
     fn tanh_gaussian_sample(
@@ -2259,7 +2262,7 @@ impl Backend for WgpuBackend {
         let part = self.scratch(5, sets.len() * rows);
         if self.mlp_sets(net, &raws, &s2.raw, rows, &part) {
             let (r, d, y) = (r.raw.clone(), d.raw.clone(), y.raw.clone());
-            self.combine_target(HeldTarget { twin: false, rows, sets: sets.len(), gamma, part, r, d, soft: None, y });
+            self.combine_target(HeldTarget { rows, sets: sets.len(), gamma, part, r, d, soft: None, y });
             return;
         }
         let acc = self.scratch(0, rows);
@@ -2304,7 +2307,7 @@ impl Backend for WgpuBackend {
         if self.mlp_sets(net, &raws, &s2a2.raw, rows, &part) {
             let (r, d, y) = (r.raw.clone(), d.raw.clone(), y.raw.clone());
             let soft = Some((logp2.raw.clone(), alpha.raw.clone()));
-            self.combine_target(HeldTarget { twin: true, rows, sets: sets.len(), gamma, part, r, d, soft, y });
+            self.combine_target(HeldTarget { rows, sets: sets.len(), gamma, part, r, d, soft, y });
             return;
         }
         let acc = self.scratch(0, rows);
