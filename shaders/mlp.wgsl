@@ -26,7 +26,8 @@
 // input is streamed BK columns at a time). Threads: NT = 256, viewed as 64 column groups × 4 row
 // groups; thread (cg, rg) owns rows rg + 4i (i < TR) and the TC adjacent columns TC·cg + j
 // (j < TC; HMAX is 64, 128 or 256) of a layer's output, accumulating them in registers while
-// BK-deep weight tiles are staged through workgroup memory, which it reads as one vec4 per k.
+// BK-deep weight tiles are staged through workgroup memory, which it reads as one vec4 per k,
+// and reading each of its rows' activations four k at a time (HV; `mac4`).
 // Staging is software-pipelined: each thread loads its share of tile t + 1 from global memory
 // into registers before it multiplies tile t, so the load latency hides behind the arithmetic; a
 // tile wholly inside a hidden layer (the common case) is fetched without per-element bounds
@@ -43,6 +44,7 @@ const BK: u32 = 8u;      // @spec k depth of a staged weight tile (8, 16 or 32)
 const THIN: u32 = 32u;   // @spec last layers up to this width: one invocation per output
 const NP: u32 = 8u;      // @spec parameter bindings in use (1: every set reads p0, no switch per load)
 const NO: u32 = 16u;     // @spec output bindings in use (8: only o0..o7 are stored to; or 16)
+const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a time (one vec4 per row)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
@@ -95,7 +97,19 @@ struct MlpParams {
 @group(0) @binding(26) var<storage, read_write> o14: array<f32>;
 @group(0) @binding(27) var<storage, read_write> o15: array<f32>;
 
-var<workgroup> hs: array<f32, R * HMAX>; // the current layer's input activations [row][col]
+// The current layer's input activations [row][col], element i at hs_ld(i) / hs_st(i, v). With HV
+// the tile is an array of vec4s, so that the multiply loop reads a row's next four k in ONE load:
+// every lane of a warp reads the same address (a broadcast), and a broadcast costs a shared-memory
+// cycle however wide it is, so four scalar broadcasts per row and k-quad become one.
+// #if HV
+var<workgroup> hs4: array<vec4<f32>, R * HMAX / 4u>;
+fn hs_ld(i: u32) -> f32 { return hs4[i / 4u][i % 4u]; }
+fn hs_st(i: u32, v: f32) { hs4[i / 4u][i % 4u] = v; }
+// #else
+var<workgroup> hs: array<f32, R * HMAX>;
+fn hs_ld(i: u32) -> f32 { return hs[i]; }
+fn hs_st(i: u32, v: f32) { hs[i] = v; }
+// #endif
 var<workgroup> ws: array<vec4<f32>, BK * WS4>; // a weight tile [kk][out], out o in ws[kk·WS4 + o/4][o%4]
 
 // The register tile: row rg + 4i in a_i, lane j = column cg + 64j. Named vec4s, never an indexed
@@ -348,34 +362,69 @@ fn put(l: u32, lid: u32, st: Stage) {
         for (var i = 0u; i < NPX; i = i + 1u) {
             let e = lid + NT * i;
             if (e / BK < R) {
-                hs[(e / BK) * HMAX + e % BK] = st.xv[i];
+                hs_st((e / BK) * HMAX + e % BK, st.xv[i]);
             }
         }
     }
 }
 
-// acc += one k step: input column kb + kk of the tile's rows times staged weight row kk.
-fn mac(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
-    // This thread's TC columns TC·cg + j of staged row kk, in lanes j.
-    var wv: vec4<f32>;
+// This thread's TC columns TC·cg + j of staged weight row kk, in lanes j.
+fn wvec(kk: u32, cg: u32) -> vec4<f32> {
     if (TC == 4u) {
-        wv = ws[kk * WS4 + cg];
+        return ws[kk * WS4 + cg];
     } else if (TC == 2u) {
         let q = ws[kk * WS4 + cg / 2u];
-        wv = select(q.zwxy, q, cg % 2u == 0u);
-    } else {
-        wv = vec4<f32>(ws[kk * WS4 + cg / 4u][cg % 4u], 0.0, 0.0, 0.0);
+        return select(q.zwxy, q, cg % 2u == 0u);
     }
-    let hb = rg * HMAX + kb + kk;
-    (*acc).a0 = (*acc).a0 + hs[hb] * wv;
-    if (TR > 1u) { (*acc).a1 = (*acc).a1 + hs[hb + 4u * HMAX] * wv; }
-    if (TR > 2u) { (*acc).a2 = (*acc).a2 + hs[hb + 8u * HMAX] * wv; }
-    if (TR > 3u) { (*acc).a3 = (*acc).a3 + hs[hb + 12u * HMAX] * wv; }
-    if (TR > 4u) { (*acc).a4 = (*acc).a4 + hs[hb + 16u * HMAX] * wv; }
-    if (TR > 5u) { (*acc).a5 = (*acc).a5 + hs[hb + 20u * HMAX] * wv; }
-    if (TR > 6u) { (*acc).a6 = (*acc).a6 + hs[hb + 24u * HMAX] * wv; }
-    if (TR > 7u) { (*acc).a7 = (*acc).a7 + hs[hb + 28u * HMAX] * wv; }
+    return vec4<f32>(ws[kk * WS4 + cg / 4u][cg % 4u], 0.0, 0.0, 0.0);
 }
+
+// acc += one k step: input column kb + kk of the tile's rows times staged weight row kk.
+fn mac(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
+    let wv = wvec(kk, cg);
+    let hb = rg * HMAX + kb + kk;
+    (*acc).a0 = (*acc).a0 + hs_ld(hb) * wv;
+    if (TR > 1u) { (*acc).a1 = (*acc).a1 + hs_ld(hb + 4u * HMAX) * wv; }
+    if (TR > 2u) { (*acc).a2 = (*acc).a2 + hs_ld(hb + 8u * HMAX) * wv; }
+    if (TR > 3u) { (*acc).a3 = (*acc).a3 + hs_ld(hb + 12u * HMAX) * wv; }
+    if (TR > 4u) { (*acc).a4 = (*acc).a4 + hs_ld(hb + 16u * HMAX) * wv; }
+    if (TR > 5u) { (*acc).a5 = (*acc).a5 + hs_ld(hb + 20u * HMAX) * wv; }
+    if (TR > 6u) { (*acc).a6 = (*acc).a6 + hs_ld(hb + 24u * HMAX) * wv; }
+    if (TR > 7u) { (*acc).a7 = (*acc).a7 + hs_ld(hb + 28u * HMAX) * wv; }
+}
+
+// #if HV
+// One row's four k steps kk..kk+3 in k order: exactly four `mac` steps on that accumulator.
+fn quad(a: vec4<f32>, h: vec4<f32>, w0: vec4<f32>, w1: vec4<f32>, w2: vec4<f32>, w3: vec4<f32>) -> vec4<f32> {
+    var v = a + h.x * w0;
+    v = v + h.y * w1;
+    v = v + h.z * w2;
+    return v + h.w * w3;
+}
+
+// acc += four k steps kk..kk+3 (kb + kk a multiple of 4): each row's four inputs in one load.
+fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
+    let w0 = wvec(kk, cg);
+    let w1 = wvec(kk + 1u, cg);
+    let w2 = wvec(kk + 2u, cg);
+    let w3 = wvec(kk + 3u, cg);
+    let h = (rg * HMAX + kb + kk) / 4u; // row rg + 4i is at h + i·HMAX vec4s
+    (*acc).a0 = quad((*acc).a0, hs4[h], w0, w1, w2, w3);
+    if (TR > 1u) { (*acc).a1 = quad((*acc).a1, hs4[h + HMAX], w0, w1, w2, w3); }
+    if (TR > 2u) { (*acc).a2 = quad((*acc).a2, hs4[h + 2u * HMAX], w0, w1, w2, w3); }
+    if (TR > 3u) { (*acc).a3 = quad((*acc).a3, hs4[h + 3u * HMAX], w0, w1, w2, w3); }
+    if (TR > 4u) { (*acc).a4 = quad((*acc).a4, hs4[h + 4u * HMAX], w0, w1, w2, w3); }
+    if (TR > 5u) { (*acc).a5 = quad((*acc).a5, hs4[h + 5u * HMAX], w0, w1, w2, w3); }
+    if (TR > 6u) { (*acc).a6 = quad((*acc).a6, hs4[h + 6u * HMAX], w0, w1, w2, w3); }
+    if (TR > 7u) { (*acc).a7 = quad((*acc).a7, hs4[h + 7u * HMAX], w0, w1, w2, w3); }
+}
+// #else
+fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
+    for (var j = 0u; j < 4u; j = j + 1u) {
+        mac(acc, kk + j, kb, rg, cg);
+    }
+}
+// #endif
 
 // Row rg + 4i of a layer's output tile: bias, then ReLU on hidden layers, into hs (where the next
 // layer reads it and `emit_tile` stores it).
@@ -388,7 +437,7 @@ fn finish_row(sel: u32, rg: u32, cg: u32, i: u32, nout: u32, boff: u32, last: bo
             if (!last) {
                 v = max(v, 0.0);
             }
-            hs[r * HMAX + o] = v;
+            hs_st(r * HMAX + o, v);
         }
     }
 }
@@ -403,7 +452,7 @@ fn emit_tile(jb: Job, s: u32, l: u32, r0: u32, nout: u32, lid: u32) {
         let r = e / nout;
         let o = e % nout;
         if (r0 + r < u.rows) {
-            emit(jb, s, l, r0 + r, o, nout, hs[r * HMAX + o]);
+            emit(jb, s, l, r0 + r, o, nout, hs_ld(r * HMAX + o));
         }
     }
 }
@@ -429,19 +478,19 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
     var k = 0u;
     if (staged) {
         for (; k + 8u <= kin; k = k + 8u) {
-            let h0 = hs[hb + k]; let h1 = hs[hb + k + 1u]; let h2 = hs[hb + k + 2u]; let h3 = hs[hb + k + 3u];
-            let h4 = hs[hb + k + 4u]; let h5 = hs[hb + k + 5u]; let h6 = hs[hb + k + 6u]; let h7 = hs[hb + k + 7u];
+            let h0 = hs_ld(hb + k); let h1 = hs_ld(hb + k + 1u); let h2 = hs_ld(hb + k + 2u); let h3 = hs_ld(hb + k + 3u);
+            let h4 = hs_ld(hb + k + 4u); let h5 = hs_ld(hb + k + 5u); let h6 = hs_ld(hb + k + 6u); let h7 = hs_ld(hb + k + 7u);
             let w0 = wsf(wb + k); let w1 = wsf(wb + k + 1u); let w2 = wsf(wb + k + 2u); let w3 = wsf(wb + k + 3u);
             let w4 = wsf(wb + k + 4u); let w5 = wsf(wb + k + 5u); let w6 = wsf(wb + k + 6u); let w7 = wsf(wb + k + 7u);
             acc = acc + h0 * w0; acc = acc + h1 * w1; acc = acc + h2 * w2; acc = acc + h3 * w3;
             acc = acc + h4 * w4; acc = acc + h5 * w5; acc = acc + h6 * w6; acc = acc + h7 * w7;
         }
         for (; k < kin; k = k + 1u) {
-            acc = acc + hs[hb + k] * wsf(wb + k);
+            acc = acc + hs_ld(hb + k) * wsf(wb + k);
         }
     } else {
         for (; k < kin; k = k + 1u) {
-            acc = acc + hs[hb + k] * load_p(sel, off + wb + k);
+            acc = acc + hs_ld(hb + k) * load_p(sel, off + wb + k);
         }
     }
     return acc;
@@ -494,8 +543,8 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                 }
                 let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
                 if (k0 + BK <= kin) {
-                    for (var kk = 0u; kk < BK; kk = kk + 1u) {
-                        mac(&acc, kk, kb, rg, cg);
+                    for (var kk = 0u; kk < BK; kk = kk + 4u) {
+                        mac4(&acc, kk, kb, rg, cg); // (BK and kb are multiples of 4)
                     }
                 } else {
                     for (var kk = 0u; kk < kin - k0; kk = kk + 1u) {

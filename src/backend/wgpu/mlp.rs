@@ -363,6 +363,7 @@ impl WgpuBackend {
                 ("THIN", (MLP_THIN as u32).into()),
                 ("NP", (ps.len() as u32).into()),
                 ("NO", (if outs.len() <= 8 { 8u32 } else { 16 }).into()),
+                ("HV", u32::from(self.opts.mlp_quad && !self.tune.no_mlp_quad).into()),
             ],
             &words(&w),
             &refs,

@@ -105,18 +105,21 @@ pub struct WgpuOptions {
     /// Let independent fused MLP forwards recorded one after another share one dispatch (the
     /// K target sets, the critics and the policy and value networks of a step; see `mlp.rs`).
     pub merge: bool,
+    /// The fused MLP kernel reads its activation tile four k at a time, one vec4 per row
+    /// (`mlp.wgsl` `HV`); `false` reads one element per k. The same values either way.
+    pub mlp_quad: bool,
 }
 
 impl Default for WgpuOptions {
     fn default() -> Self {
-        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true, mlp_tile: None, merge: true }
+        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true, mlp_tile: None, merge: true, mlp_quad: true }
     }
 }
 
 impl WgpuOptions {
     /// The simple reference kernels everywhere: naive dense, sequential reductions, no fusion.
     pub fn simple() -> Self {
-        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false, mlp_tile: None, merge: false }
+        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false, mlp_tile: None, merge: false, mlp_quad: false }
     }
 }
 
@@ -272,7 +275,8 @@ const THIN_MIN_K: usize = 32;
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
-/// `ASAC_MLP_BK=8|16|32`, `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
+/// `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (the fused MLP's activations read one k at a time),
+/// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
 /// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared),
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
@@ -282,6 +286,7 @@ struct Tune {
     dense_bk: Option<u32>,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
+    no_mlp_quad: bool,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -301,6 +306,7 @@ impl Tune {
             dense_bk: num("ASAC_DENSE_BK"),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
+            no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
