@@ -45,9 +45,11 @@ const THIN: u32 = 32u;   // @spec last layers up to this width: one invocation p
 const NP: u32 = 8u;      // @spec parameter bindings in use (1: every set reads p0, no switch per load)
 const NO: u32 = 16u;     // @spec output bindings in use (8: only o0..o7 are stored to; or 16)
 const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a time (one vec4 per row)
+const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
+const HS: u32 = HMAX + HPAD; // row stride of the activation tile (a multiple of 4)
 const NPF: u32 = HMAX * BK / NT; // weights each thread stages per tile (≤ 32: 8 vec4)
 const NPX: u32 = (R * BK + NT - 1u) / NT; // input elements each thread stages per tile (≤ 4)
 
@@ -100,15 +102,19 @@ struct MlpParams {
 // The current layer's input activations [row][col], element i at hs_ld(i) / hs_st(i, v). With HV
 // the tile is an array of vec4s, so that the multiply loop reads a row's next four k in ONE load:
 // every lane of a warp reads the same address (a broadcast), and a broadcast costs a shared-memory
-// cycle however wide it is, so four scalar broadcasts per row and k-quad become one.
+// cycle however wide it is, so four scalar broadcasts per row and k-quad become one. Rows are
+// HS = HMAX + HPAD floats apart: padded, the thin head's invocations (one per row, each reading
+// its own row) hit different banks instead of all the same one.
 // #if HV
-var<workgroup> hs4: array<vec4<f32>, R * HMAX / 4u>;
+var<workgroup> hs4: array<vec4<f32>, R * HS / 4u>;
 fn hs_ld(i: u32) -> f32 { return hs4[i / 4u][i % 4u]; }
 fn hs_st(i: u32, v: f32) { hs4[i / 4u][i % 4u] = v; }
+fn hs_quad(i: u32) -> vec4<f32> { return hs4[i / 4u]; } // elements i..i+3, i a multiple of 4
 // #else
-var<workgroup> hs: array<f32, R * HMAX>;
+var<workgroup> hs: array<f32, R * HS>;
 fn hs_ld(i: u32) -> f32 { return hs[i]; }
 fn hs_st(i: u32, v: f32) { hs[i] = v; }
+fn hs_quad(i: u32) -> vec4<f32> { return vec4<f32>(hs[i], hs[i + 1u], hs[i + 2u], hs[i + 3u]); }
 // #endif
 var<workgroup> ws: array<vec4<f32>, BK * WS4>; // a weight tile [kk][out], out o in ws[kk·WS4 + o/4][o%4]
 
@@ -362,7 +368,7 @@ fn put(l: u32, lid: u32, st: Stage) {
         for (var i = 0u; i < NPX; i = i + 1u) {
             let e = lid + NT * i;
             if (e / BK < R) {
-                hs_st((e / BK) * HMAX + e % BK, st.xv[i]);
+                hs_st((e / BK) * HS + e % BK, st.xv[i]);
             }
         }
     }
@@ -382,15 +388,15 @@ fn wvec(kk: u32, cg: u32) -> vec4<f32> {
 // acc += one k step: input column kb + kk of the tile's rows times staged weight row kk.
 fn mac(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
     let wv = wvec(kk, cg);
-    let hb = rg * HMAX + kb + kk;
+    let hb = rg * HS + kb + kk;
     (*acc).a0 = (*acc).a0 + hs_ld(hb) * wv;
-    if (TR > 1u) { (*acc).a1 = (*acc).a1 + hs_ld(hb + 4u * HMAX) * wv; }
-    if (TR > 2u) { (*acc).a2 = (*acc).a2 + hs_ld(hb + 8u * HMAX) * wv; }
-    if (TR > 3u) { (*acc).a3 = (*acc).a3 + hs_ld(hb + 12u * HMAX) * wv; }
-    if (TR > 4u) { (*acc).a4 = (*acc).a4 + hs_ld(hb + 16u * HMAX) * wv; }
-    if (TR > 5u) { (*acc).a5 = (*acc).a5 + hs_ld(hb + 20u * HMAX) * wv; }
-    if (TR > 6u) { (*acc).a6 = (*acc).a6 + hs_ld(hb + 24u * HMAX) * wv; }
-    if (TR > 7u) { (*acc).a7 = (*acc).a7 + hs_ld(hb + 28u * HMAX) * wv; }
+    if (TR > 1u) { (*acc).a1 = (*acc).a1 + hs_ld(hb + 4u * HS) * wv; }
+    if (TR > 2u) { (*acc).a2 = (*acc).a2 + hs_ld(hb + 8u * HS) * wv; }
+    if (TR > 3u) { (*acc).a3 = (*acc).a3 + hs_ld(hb + 12u * HS) * wv; }
+    if (TR > 4u) { (*acc).a4 = (*acc).a4 + hs_ld(hb + 16u * HS) * wv; }
+    if (TR > 5u) { (*acc).a5 = (*acc).a5 + hs_ld(hb + 20u * HS) * wv; }
+    if (TR > 6u) { (*acc).a6 = (*acc).a6 + hs_ld(hb + 24u * HS) * wv; }
+    if (TR > 7u) { (*acc).a7 = (*acc).a7 + hs_ld(hb + 28u * HS) * wv; }
 }
 
 // #if HV
@@ -408,15 +414,15 @@ fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
     let w1 = wvec(kk + 1u, cg);
     let w2 = wvec(kk + 2u, cg);
     let w3 = wvec(kk + 3u, cg);
-    let h = (rg * HMAX + kb + kk) / 4u; // row rg + 4i is at h + i·HMAX vec4s
+    let h = (rg * HS + kb + kk) / 4u; // row rg + 4i is at h + i·HS vec4s
     (*acc).a0 = quad((*acc).a0, hs4[h], w0, w1, w2, w3);
-    if (TR > 1u) { (*acc).a1 = quad((*acc).a1, hs4[h + HMAX], w0, w1, w2, w3); }
-    if (TR > 2u) { (*acc).a2 = quad((*acc).a2, hs4[h + 2u * HMAX], w0, w1, w2, w3); }
-    if (TR > 3u) { (*acc).a3 = quad((*acc).a3, hs4[h + 3u * HMAX], w0, w1, w2, w3); }
-    if (TR > 4u) { (*acc).a4 = quad((*acc).a4, hs4[h + 4u * HMAX], w0, w1, w2, w3); }
-    if (TR > 5u) { (*acc).a5 = quad((*acc).a5, hs4[h + 5u * HMAX], w0, w1, w2, w3); }
-    if (TR > 6u) { (*acc).a6 = quad((*acc).a6, hs4[h + 6u * HMAX], w0, w1, w2, w3); }
-    if (TR > 7u) { (*acc).a7 = quad((*acc).a7, hs4[h + 7u * HMAX], w0, w1, w2, w3); }
+    if (TR > 1u) { (*acc).a1 = quad((*acc).a1, hs4[h + HS], w0, w1, w2, w3); }
+    if (TR > 2u) { (*acc).a2 = quad((*acc).a2, hs4[h + 2u * HS], w0, w1, w2, w3); }
+    if (TR > 3u) { (*acc).a3 = quad((*acc).a3, hs4[h + 3u * HS], w0, w1, w2, w3); }
+    if (TR > 4u) { (*acc).a4 = quad((*acc).a4, hs4[h + 4u * HS], w0, w1, w2, w3); }
+    if (TR > 5u) { (*acc).a5 = quad((*acc).a5, hs4[h + 5u * HS], w0, w1, w2, w3); }
+    if (TR > 6u) { (*acc).a6 = quad((*acc).a6, hs4[h + 6u * HS], w0, w1, w2, w3); }
+    if (TR > 7u) { (*acc).a7 = quad((*acc).a7, hs4[h + 7u * HS], w0, w1, w2, w3); }
 }
 // #else
 fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
@@ -437,7 +443,7 @@ fn finish_row(sel: u32, rg: u32, cg: u32, i: u32, nout: u32, boff: u32, last: bo
             if (!last) {
                 v = max(v, 0.0);
             }
-            hs_st(r * HMAX + o, v);
+            hs_st(r * HS + o, v);
         }
     }
 }
@@ -452,7 +458,7 @@ fn emit_tile(jb: Job, s: u32, l: u32, r0: u32, nout: u32, lid: u32) {
         let r = e / nout;
         let o = e % nout;
         if (r0 + r < u.rows) {
-            emit(jb, s, l, r0 + r, o, nout, hs_ld(r * HMAX + o));
+            emit(jb, s, l, r0 + r, o, nout, hs_ld(r * HS + o));
         }
     }
 }
@@ -473,13 +479,15 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
         }
         return acc;
     }
-    let hb = r * HMAX;
+    let hb = r * HS;
     let wb = j * kin;
     var k = 0u;
     if (staged) {
         for (; k + 8u <= kin; k = k + 8u) {
-            let h0 = hs_ld(hb + k); let h1 = hs_ld(hb + k + 1u); let h2 = hs_ld(hb + k + 2u); let h3 = hs_ld(hb + k + 3u);
-            let h4 = hs_ld(hb + k + 4u); let h5 = hs_ld(hb + k + 5u); let h6 = hs_ld(hb + k + 6u); let h7 = hs_ld(hb + k + 7u);
+            let ha = hs_quad(hb + k);
+            let hc = hs_quad(hb + k + 4u);
+            let h0 = ha.x; let h1 = ha.y; let h2 = ha.z; let h3 = ha.w;
+            let h4 = hc.x; let h5 = hc.y; let h6 = hc.z; let h7 = hc.w;
             let w0 = wsf(wb + k); let w1 = wsf(wb + k + 1u); let w2 = wsf(wb + k + 2u); let w3 = wsf(wb + k + 3u);
             let w4 = wsf(wb + k + 4u); let w5 = wsf(wb + k + 5u); let w6 = wsf(wb + k + 6u); let w7 = wsf(wb + k + 7u);
             acc = acc + h0 * w0; acc = acc + h1 * w1; acc = acc + h2 * w2; acc = acc + h3 * w3;

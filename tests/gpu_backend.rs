@@ -50,12 +50,15 @@ fn fused_mlp_every_tiling() {
             testsuite::averaged_twin_q_target(&b);
         }
     }
-    // The activation tile read one k at a time (`HV` off) at the default tiling.
-    let Some(b) = WgpuBackend::for_tests(WgpuOptions { mlp_quad: false, ..WgpuOptions::default() }) else {
-        return;
-    };
-    testsuite::mlp_forward_tapes(&b);
-    testsuite::averaged_value_target(&b);
+    // The activation tile read one k at a time (`HV` off) and unpadded (`HPAD` 0) at the default
+    // tiling.
+    for (mlp_quad, mlp_pad) in [(false, true), (true, false), (false, false)] {
+        let Some(b) = WgpuBackend::for_tests(WgpuOptions { mlp_quad, mlp_pad, ..WgpuOptions::default() }) else {
+            return;
+        };
+        testsuite::mlp_forward_tapes(&b);
+        testsuite::averaged_value_target(&b);
+    }
 }
 
 /// The forwards of `mlp_forwards_in_sequence` merge where they may: the policy/value pair alone

@@ -38,6 +38,8 @@ const O_AT: u32 = P_AT + MLP_PARAM_BINDINGS as u32;
 pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
 pub const MLP_BKS: [u32; 3] = [8, 16, 32];
 const MLP_DEFAULT_BK: u32 = 16;
+/// Padding of the activation tile's rows, in floats (`HPAD`; the weight tile's rows have one vec4).
+const MLP_HPAD: u32 = 4;
 
 /// How the fused MLP kernel is specialised for one dispatch on this device.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -164,7 +166,7 @@ impl WgpuBackend {
             return None; // the kernel's register tile holds 4 adjacent columns per thread (TC ≤ 4)
         }
         // Workgroup memory: the activation tile and the weight tile, rows padded by one vec4.
-        let fits = |r: u32, bk: u32| 4 * (r * hmax + bk * (hmax + 4)) <= l.max_compute_workgroup_storage_size;
+        let fits = |r: u32, bk: u32| 4 * (r + bk) * (hmax + MLP_HPAD) <= l.max_compute_workgroup_storage_size;
         let maxd = l.max_compute_workgroups_per_dimension as usize;
         let ok = |r: u32, bk: u32| fits(r, bk) && rows.div_ceil(r as usize) <= maxd;
         if let Some((r, bk)) = self.opts.mlp_tile {
@@ -364,6 +366,7 @@ impl WgpuBackend {
                 ("NP", (ps.len() as u32).into()),
                 ("NO", (if outs.len() <= 8 { 8u32 } else { 16 }).into()),
                 ("HV", u32::from(self.opts.mlp_quad && !self.tune.no_mlp_quad).into()),
+                ("HPAD", (if self.opts.mlp_pad && !self.tune.no_mlp_pad { MLP_HPAD } else { 0 }).into()),
             ],
             &words(&w),
             &refs,

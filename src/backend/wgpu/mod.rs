@@ -108,18 +108,37 @@ pub struct WgpuOptions {
     /// The fused MLP kernel reads its activation tile four k at a time, one vec4 per row
     /// (`mlp.wgsl` `HV`); `false` reads one element per k. The same values either way.
     pub mlp_quad: bool,
+    /// The fused MLP's activation rows padded by four floats (`mlp.wgsl` `HPAD`), so that the
+    /// thin head's per-row reads do not all fall in one bank. The same values either way.
+    pub mlp_pad: bool,
 }
 
 impl Default for WgpuOptions {
     fn default() -> Self {
-        Self { dense: DenseChoice::Auto, reduce_wg: 256, fuse: true, mlp_tile: None, merge: true, mlp_quad: true }
+        Self {
+            dense: DenseChoice::Auto,
+            reduce_wg: 256,
+            fuse: true,
+            mlp_tile: None,
+            merge: true,
+            mlp_quad: true,
+            mlp_pad: true,
+        }
     }
 }
 
 impl WgpuOptions {
     /// The simple reference kernels everywhere: naive dense, sequential reductions, no fusion.
     pub fn simple() -> Self {
-        Self { dense: DenseChoice::Naive, reduce_wg: 1, fuse: false, mlp_tile: None, merge: false, mlp_quad: false }
+        Self {
+            dense: DenseChoice::Naive,
+            reduce_wg: 1,
+            fuse: false,
+            mlp_tile: None,
+            merge: false,
+            mlp_quad: false,
+            mlp_pad: false,
+        }
     }
 }
 
@@ -276,6 +295,7 @@ const THIN_MIN_K: usize = 32;
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (the fused MLP's activations read one k at a time),
+/// `ASAC_MLP_PAD=0` (its activation rows unpadded),
 /// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
 /// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared),
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
@@ -287,6 +307,7 @@ struct Tune {
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     no_mlp_quad: bool,
+    no_mlp_pad: bool,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -307,6 +328,7 @@ impl Tune {
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
+            no_mlp_pad: num("ASAC_MLP_PAD") == Some(0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
