@@ -16,8 +16,9 @@
 // Two entry points with identical results up to float summation order:
 //   dense_naive  one invocation per output, a plain k loop (the readable reference);
 //   dense_tiled  a BM×BN output tile per workgroup, BK-deep tiles of A and B staged in workgroup
-//                memory, each invocation accumulating a TM×TN register tile (rows ty + i·TY,
-//                columns tx + j·TX, so neighbouring invocations touch neighbouring columns).
+//                memory, each invocation accumulating a TM×TN register tile (rows ty + i·TY, or
+//                TM·ty + i with AV; columns tx + j·TX, so neighbouring invocations touch
+//                neighbouring columns).
 //
 // Paired variant (PAIR = 1, the twin critics as one ensemble dispatch): grid z selects member
 // 0 or 1; member 1 reads a1, b1, bias1, mask1 and writes c1 (bindings 6–10) with the same shape
@@ -61,6 +62,7 @@ const SUM: u32 = 0u;   // @spec 1 (with PAIR, dense_naive): store the sum of bot
 const DUAL: u32 = 0u;  // @spec 1: two jobs (weight and data gradient of a layer), binding 11 (12)
 const BESIDE: u32 = 0u; // @spec 1 (with DUAL): a third job, a data gradient beside (bindings 13–18)
 const TWO: u32 = 0u;   // @spec 1 (with PAIR and DUAL): member 1 has its own jobs (pu.j0b, …)
+const AV: u32 = 0u;    // @spec 1 (TM ≥ 2, BM a multiple of 4): an invocation's TM rows adjacent, read as one load per k
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -415,7 +417,18 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
     finish(mm, nn, naive_dot(mm, nn));
 }
 
-var<workgroup> a_tile: array<f32, BK * BM>; // [kk][mm]
+// A's tile [kk][mm], element i at a_ld(i) / a_st(i, v). With AV it is an array of vec4s and an
+// invocation's TM rows are adjacent (rows TM·ty + i), so the multiply loop reads them for one k in
+// one load (half a vec4 at TM = 2, two at TM = 8) — the lanes of a warp share ty, so that load is a
+// broadcast, which costs one shared-memory cycle however wide; without AV the rows are ty + i·TY,
+// one scalar load each.
+// #if AV
+var<workgroup> a_tile4: array<vec4<f32>, BK * BM / 4u>;
+fn a_st(i: u32, v: f32) { a_tile4[i / 4u][i % 4u] = v; }
+// #else
+var<workgroup> a_tile: array<f32, BK * BM>;
+fn a_st(i: u32, v: f32) { a_tile[i] = v; }
+// #endif
 var<workgroup> b_tile: array<f32, BK * BN>; // [kk][nn]
 
 // The register tile lives in named vec4 accumulators, row i of the invocation in acc_i (lane j =
@@ -433,9 +446,17 @@ fn b_vec(kk: u32, tx: u32) -> vec4<f32> {
     return v;
 }
 
-// Row ty + i·TY of the tile: the epilogue for its TN columns.
+// Row i of the invocation's register tile within the workgroup's tile.
+fn tile_row(ty: u32, i: u32) -> u32 {
+    if (AV == 1u) {
+        return TM * ty + i;
+    }
+    return ty + i * TY;
+}
+
+// Row i of the invocation: the epilogue for its TN columns.
 fn finish_row(m0: u32, n0: u32, ty: u32, tx: u32, i: u32, v: vec4<f32>) {
-    let gm = m0 + ty + i * TY;
+    let gm = m0 + tile_row(ty, i);
     for (var j = 0u; j < TN; j = j + 1u) {
         let gn = n0 + tx + j * TX;
         if (gm < p.m && gn < p.n) {
@@ -527,7 +548,7 @@ fn put_a(lid: u32, q: u32, v: vec4<f32>) {
         let e = lid + NT * i;
         if (i < NA && e < BM * BK) {
             let t = a_pos(e);
-            a_tile[t.y * BM + t.x] = v[j];
+            a_st(t.y * BM + t.x, v[j]);
         }
     }
 }
@@ -606,6 +627,26 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         for (var kk = 0u; kk < BK; kk = kk + 1u) {
             // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.
             let bv = b_vec(kk, tx);
+            // #if AV
+            let q = a_tile4[(kk * BM + TM * ty) / 4u];
+            if (TM == 2u) {
+                let h = select(q.zw, q.xy, ty % 2u == 0u);
+                acc0 = acc0 + h.x * bv;
+                acc1 = acc1 + h.y * bv;
+            } else {
+                acc0 = acc0 + q.x * bv;
+                acc1 = acc1 + q.y * bv;
+                acc2 = acc2 + q.z * bv;
+                acc3 = acc3 + q.w * bv;
+                if (TM > 4u) {
+                    let q2 = a_tile4[(kk * BM + TM * ty) / 4u + 1u];
+                    acc4 = acc4 + q2.x * bv;
+                    acc5 = acc5 + q2.y * bv;
+                    acc6 = acc6 + q2.z * bv;
+                    acc7 = acc7 + q2.w * bv;
+                }
+            }
+            // #else
             let ab = kk * BM + ty;
             acc0 = acc0 + a_tile[ab] * bv;
             if (TM > 1u) { acc1 = acc1 + a_tile[ab + TY] * bv; }
@@ -615,6 +656,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             if (TM > 5u) { acc5 = acc5 + a_tile[ab + 5u * TY] * bv; }
             if (TM > 6u) { acc6 = acc6 + a_tile[ab + 6u * TY] * bv; }
             if (TM > 7u) { acc7 = acc7 + a_tile[ab + 7u * TY] * bv; }
+            // #endif
         }
     }
     if (summed && mb == 0u) {

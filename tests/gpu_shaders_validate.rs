@@ -45,6 +45,8 @@ fn specialisations_validate() {
     let cases: Vec<(&str, Vec<(&str, SpecValue)>)> = vec![
         ("rng_fill.wgsl", vec![("WG", u(256))]),
         ("dense.wgsl", vec![("ACT", u(1)), ("BM", u(32)), ("BN", u(32)), ("BK", u(8)), ("TM", u(2)), ("TN", u(4))]),
+        ("dense.wgsl", vec![("BM", u(32)), ("BN", u(32)), ("BK", u(8)), ("TM", u(2)), ("TN", u(4)), ("AV", u(1))]),
+        ("dense.wgsl", vec![("BM", u(64)), ("BN", u(64)), ("BK", u(16)), ("TM", u(4)), ("TN", u(4)), ("AV", u(1))]),
         (
             "dense.wgsl",
             vec![
@@ -54,6 +56,7 @@ fn specialisations_validate() {
                 ("BK", u(8)),
                 ("TM", u(8)),
                 ("TN", u(4)),
+                ("AV", u(1)),
                 ("A_KC", u(0)),
                 ("B_KC", u(0)),
             ],

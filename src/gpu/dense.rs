@@ -48,6 +48,12 @@ impl Tiling {
         (self.bm / self.tm) * (self.bn / self.tn)
     }
 
+    /// Whether `dense_tiled` gives each invocation adjacent rows, read together (`AV`): at
+    /// `tm` 2, 4 or 8 with `bm` a multiple of 4 (the A tile is then an array of vec4s).
+    pub fn adjacent_rows(&self) -> bool {
+        matches!(self.tm, 2 | 4 | 8) && self.bm.is_multiple_of(4)
+    }
+
     fn check(&self, limits: &wgpu::Limits) -> Result<()> {
         let t = self;
         // The kernel keeps the register tile in eight vec4 accumulators (shaders/dense.wgsl).
@@ -305,6 +311,7 @@ impl DensePlan {
                     ("TN", t.tn.into()),
                     ("A_KC", u32::from(gemm.a_sk == 1 || gemm.a_sm != 1).into()),
                     ("B_KC", u32::from(gemm.b_sk == 1 || gemm.b_sn != 1).into()),
+                    ("AV", u32::from(t.adjacent_rows()).into()),
                 ];
                 ("dense_tiled", spec, (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1))
             }

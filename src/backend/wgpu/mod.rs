@@ -294,6 +294,7 @@ const THIN_MIN_K: usize = 32;
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
+/// `ASAC_DENSE_AV=0` (the tiles' register rows strided, one load each; see `Tiling::adjacent_rows`),
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (the fused MLP's activations read one k at a time),
 /// `ASAC_MLP_PAD=0` (its activation rows unpadded),
 /// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
@@ -304,6 +305,7 @@ const THIN_MIN_K: usize = 32;
 struct Tune {
     dense_tile: Option<u32>,
     dense_bk: Option<u32>,
+    no_dense_av: bool,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     no_mlp_quad: bool,
@@ -325,6 +327,7 @@ impl Tune {
         Self {
             dense_tile: num("ASAC_DENSE_TILE"),
             dense_bk: num("ASAC_DENSE_BK"),
+            no_dense_av: num("ASAC_DENSE_AV") == Some(0),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
@@ -814,8 +817,7 @@ impl WgpuBackend {
         if g.m == 0 || g.n == 0 {
             return;
         }
-        let plan = DensePlan::new(&self.ctx.limits, self.dense_kernel(&g, 1), act, &g)
-            .unwrap_or_else(|e| gpu_fail("dense plan", e));
+        let plan = self.dense_plan(self.dense_kernel(&g, 1), act, &g);
         let bias = bias.unwrap_or(a);
         let mask = mask.unwrap_or(a);
         self.dispatch(
@@ -879,7 +881,7 @@ impl WgpuBackend {
             (true, _) => DenseKernel::Naive,
             (false, k) => k,
         };
-        let plan = DensePlan::new(&self.ctx.limits, kernel, act, &g).unwrap_or_else(|e| gpu_fail("dense plan", e));
+        let plan = self.dense_plan(kernel, act, &g);
         let mut spec = plan.spec.clone();
         spec.push(("PAIR", 1u32.into()));
         if sum {
@@ -1108,14 +1110,22 @@ impl WgpuBackend {
 
     /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
     /// load orders as runtime flags, and each of `on`'s flags that is set.
+    /// The product's plan on this device (`ASAC_DENSE_AV=0`: strided register-tile rows).
+    fn dense_plan(&self, kernel: DenseKernel, act: Activation, g: &Gemm) -> DensePlan {
+        let mut plan = DensePlan::new(&self.ctx.limits, kernel, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e));
+        if self.tune.no_dense_av {
+            plan.spec.retain(|(n, _)| *n != "AV");
+        }
+        plan
+    }
+
     fn dual_spec(
         &self,
         kernel: DenseKernel,
         g0: &Gemm,
         on: &[(&'static str, bool)],
     ) -> (&'static str, Vec<(&'static str, SpecValue)>) {
-        let plan = DensePlan::new(&self.ctx.limits, kernel, Activation::Identity, g0)
-            .unwrap_or_else(|e| gpu_fail("dense plan", e));
+        let plan = self.dense_plan(kernel, Activation::Identity, g0);
         let mut spec: Vec<(&'static str, SpecValue)> =
             plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
         if matches!(kernel, DenseKernel::Tiled(_)) {
