@@ -27,7 +27,12 @@
 // groups; thread (cg, rg) owns rows rg + 4i (i < TR) and the TC adjacent columns TC·cg + j
 // (j < TC; HMAX is 64, 128 or 256) of a layer's output, accumulating them in registers while
 // BK-deep weight tiles are staged through workgroup memory, which it reads as one vec4 per k,
-// and reading each of its rows' activations four k at a time (HV; `mac4`).
+// and reading each of its rows' activations four k at a time (HV; `mac4`). Which threads form a
+// warp decides what one shared-memory load costs (a wavefront per 128 distinct bytes; equal
+// addresses are broadcast): with WT a warp is 8 column groups × the 4 row groups (`place`), so a
+// k step's weight load is 8 distinct vec4s (one wavefront) and an activation load 4 rows (one
+// wavefront, the padded rows in distinct banks) — two per k and warp; without WT a warp is 32
+// column groups of one row group: 4 for the weights and 1 broadcast, five per k.
 // Staging is software-pipelined: each thread loads its share of tile t + 1 from global memory
 // into registers before it multiplies tile t, so the load latency hides behind the arithmetic; a
 // tile wholly inside a hidden layer (the common case) is fetched without per-element bounds
@@ -46,6 +51,7 @@ const NP: u32 = 8u;      // @spec parameter bindings in use (1: every set reads 
 const NO: u32 = 16u;     // @spec output bindings in use (8: only o0..o7 are stored to; or 16)
 const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a time (one vec4 per row)
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
+const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
@@ -504,6 +510,15 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
     return acc;
 }
 
+// Thread lid's (column group, row group): with WT, lid = 32w + 8a + b is column group 8w + b of
+// row group a; else column group lid % 64 of row group lid / 64.
+fn place(lid: u32) -> vec2<u32> {
+    if (WT == 1u) {
+        return vec2<u32>(lid % 8u + 8u * (lid / 32u), (lid / 8u) % 4u);
+    }
+    return vec2<u32>(lid % 64u, lid / 64u);
+}
+
 @compute @workgroup_size(NT)
 fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
@@ -512,8 +527,9 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
     let sel = sel_of(s);
     let jb = job_of(s);
     let xb = jb.a.x;
-    let cg = lid % 64u;
-    let rg = lid / 64u;
+    let g = place(lid);
+    let cg = g.x;
+    let rg = g.y;
     let nl = u.n_layers;
     var off = off_of(s); // W_l of the current layer
     for (var l = 0u; l < nl; l = l + 1u) {

@@ -50,10 +50,14 @@ fn fused_mlp_every_tiling() {
             testsuite::averaged_twin_q_target(&b);
         }
     }
-    // The activation tile read one k at a time (`HV` off) and unpadded (`HPAD` 0) at the default
-    // tiling.
-    for (mlp_quad, mlp_pad) in [(false, true), (true, false), (false, false)] {
-        let Some(b) = WgpuBackend::for_tests(WgpuOptions { mlp_quad, mlp_pad, ..WgpuOptions::default() }) else {
+    // The activation tile read one k at a time (`HV` off), unpadded (`HPAD` 0) and with warps one
+    // row group wide (`WT` off) at the default tiling.
+    for (mlp_quad, mlp_pad, mlp_warp_tile) in
+        [(false, true, true), (true, false, true), (true, true, false), (false, false, false)]
+    {
+        let Some(b) =
+            WgpuBackend::for_tests(WgpuOptions { mlp_quad, mlp_pad, mlp_warp_tile, ..WgpuOptions::default() })
+        else {
             return;
         };
         testsuite::mlp_forward_tapes(&b);

@@ -367,6 +367,7 @@ impl WgpuBackend {
                 ("NO", (if outs.len() <= 8 { 8u32 } else { 16 }).into()),
                 ("HV", u32::from(self.opts.mlp_quad && !self.tune.no_mlp_quad).into()),
                 ("HPAD", (if self.opts.mlp_pad && !self.tune.no_mlp_pad { MLP_HPAD } else { 0 }).into()),
+                ("WT", u32::from(self.opts.mlp_warp_tile && !self.tune.no_mlp_wt).into()),
             ],
             &words(&w),
             &refs,

@@ -111,6 +111,9 @@ pub struct WgpuOptions {
     /// The fused MLP's activation rows padded by four floats (`mlp.wgsl` `HPAD`), so that the
     /// thin head's per-row reads do not all fall in one bank. The same values either way.
     pub mlp_pad: bool,
+    /// The fused MLP's warps span 8 column groups × 4 row groups (`mlp.wgsl` `WT`) instead of
+    /// 32 × 1: fewer shared-memory cycles per k. The same values either way.
+    pub mlp_warp_tile: bool,
 }
 
 impl Default for WgpuOptions {
@@ -123,6 +126,7 @@ impl Default for WgpuOptions {
             merge: true,
             mlp_quad: true,
             mlp_pad: true,
+            mlp_warp_tile: true,
         }
     }
 }
@@ -138,6 +142,7 @@ impl WgpuOptions {
             merge: false,
             mlp_quad: false,
             mlp_pad: false,
+            mlp_warp_tile: false,
         }
     }
 }
@@ -296,7 +301,7 @@ const THIN_MIN_K: usize = 32;
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
 /// `ASAC_DENSE_AV=0` (the tiles' register rows strided, one load each; see `Tiling::adjacent_rows`),
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (the fused MLP's activations read one k at a time),
-/// `ASAC_MLP_PAD=0` (its activation rows unpadded),
+/// `ASAC_MLP_PAD=0` (its activation rows unpadded), `ASAC_MLP_WT=0` (its warps one row group wide),
 /// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
 /// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared),
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
@@ -310,6 +315,7 @@ struct Tune {
     mlp_bk: Option<u32>,
     no_mlp_quad: bool,
     no_mlp_pad: bool,
+    no_mlp_wt: bool,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -332,6 +338,7 @@ impl Tune {
             mlp_bk: num("ASAC_MLP_BK"),
             no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
             no_mlp_pad: num("ASAC_MLP_PAD") == Some(0),
+            no_mlp_wt: num("ASAC_MLP_WT") == Some(0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
