@@ -17,8 +17,8 @@
 //   dense_naive  one invocation per output, a plain k loop (the readable reference);
 //   dense_tiled  a BM×BN output tile per workgroup, BK-deep tiles of A and B staged in workgroup
 //                memory, each invocation accumulating a TM×TN register tile (rows ty + i·TY, or
-//                TM·ty + i with AV; columns tx + j·TX, so neighbouring invocations touch
-//                neighbouring columns).
+//                TM·ty + i with AV; columns tx + j·TX, or TN·tx + j with BV; which invocations
+//                share a warp: DW).
 //
 // Paired variant (PAIR = 1, the twin critics as one ensemble dispatch): grid z selects member
 // 0 or 1; member 1 reads a1, b1, bias1, mask1 and writes c1 (bindings 6–10) with the same shape
@@ -63,6 +63,8 @@ const DUAL: u32 = 0u;  // @spec 1: two jobs (weight and data gradient of a layer
 const BESIDE: u32 = 0u; // @spec 1 (with DUAL): a third job, a data gradient beside (bindings 13–18)
 const TWO: u32 = 0u;   // @spec 1 (with PAIR and DUAL): member 1 has its own jobs (pu.j0b, …)
 const AV: u32 = 0u;    // @spec 1 (TM ≥ 2, BM a multiple of 4): an invocation's TM rows adjacent, read as one load per k
+const BV: u32 = 0u;    // @spec 1 (TN = 4, BN a multiple of 4): an invocation's 4 columns adjacent, read as one vec4 per k
+const DW: u32 = 0u;    // @spec 1 (TX a multiple of 8, TY of 4): a warp is 8 × 4 invocations (else TX-major rows)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -429,21 +431,54 @@ fn a_st(i: u32, v: f32) { a_tile4[i / 4u][i % 4u] = v; }
 var<workgroup> a_tile: array<f32, BK * BM>;
 fn a_st(i: u32, v: f32) { a_tile[i] = v; }
 // #endif
-var<workgroup> b_tile: array<f32, BK * BN>; // [kk][nn]
+// B's tile [kk][nn]; with BV an array of vec4s, an invocation's TN = 4 columns TN·tx + j one
+// load per k (without BV columns tx + j·TX, one scalar load each).
+// #if BV
+var<workgroup> b_tile4: array<vec4<f32>, BK * BN / 4u>;
+fn b_st(i: u32, v: f32) { b_tile4[i / 4u][i % 4u] = v; }
+// #else
+var<workgroup> b_tile: array<f32, BK * BN>;
+fn b_st(i: u32, v: f32) { b_tile[i] = v; }
+// #endif
 
 // The register tile lives in named vec4 accumulators, row i of the invocation in acc_i (lane j =
 // column j), never in an indexed array: with a dynamically indexed array a driver that does not
 // unroll the loops keeps the tile in local memory (measured: ~0.1 TFLOP/s on an H200). TM ≤ 8 and
 // TN ≤ 4 (Tiling::check); the `TM > i` / `TN > j` tests are constants.
 
-// B(kk, tx + j·TX) for the invocation's TN columns (lanes ≥ TN are 0 and never stored).
+// B(kk, tile_col(tx, j)) for the invocation's TN columns (lanes ≥ TN are 0 and never stored).
 fn b_vec(kk: u32, tx: u32) -> vec4<f32> {
+    // #if BV
+    return b_tile4[(kk * BN + TN * tx) / 4u];
+    // #else
     let base = kk * BN + tx;
     var v = vec4<f32>(b_tile[base], 0.0, 0.0, 0.0);
     if (TN > 1u) { v.y = b_tile[base + TX]; }
     if (TN > 2u) { v.z = b_tile[base + 2u * TX]; }
     if (TN > 3u) { v.w = b_tile[base + 3u * TX]; }
     return v;
+    // #endif
+}
+
+// Column j of the invocation's register tile within the workgroup's tile.
+fn tile_col(tx: u32, j: u32) -> u32 {
+    if (BV == 1u) {
+        return TN * tx + j;
+    }
+    return tx + j * TX;
+}
+
+// The invocation's (tx, ty) from its index. With DW, lid = 32w + 8a + b is tx = b + 8·(w mod
+// TX/8), ty = a + 4·(w div TX/8): a warp covers 8 columns of invocations × 4 rows, so a k step's
+// B load (8 distinct vec4s with BV) and A load (4 rows, adjacent with AV) are one shared-memory
+// wavefront each; otherwise the warp is TX-major (lid = ty·TX + tx) as the workgroup's shape.
+fn place(lid: u32) -> vec2<u32> {
+    if (DW == 1u) {
+        let w = lid / 32u;
+        let gx = max(TX / 8u, 1u); // warps along x (the max keeps the constant nonzero when DW = 0)
+        return vec2<u32>(lid % 8u + 8u * (w % gx), (lid / 8u) % 4u + 4u * (w / gx));
+    }
+    return vec2<u32>(lid % TX, lid / TX);
 }
 
 // Row i of the invocation's register tile within the workgroup's tile.
@@ -458,7 +493,7 @@ fn tile_row(ty: u32, i: u32) -> u32 {
 fn finish_row(m0: u32, n0: u32, ty: u32, tx: u32, i: u32, v: vec4<f32>) {
     let gm = m0 + tile_row(ty, i);
     for (var j = 0u; j < TN; j = j + 1u) {
-        let gn = n0 + tx + j * TX;
+        let gn = n0 + tile_col(tx, j);
         if (gm < p.m && gn < p.n) {
             finish(gm, gn, v[j]);
         }
@@ -559,7 +594,7 @@ fn put_b(lid: u32, q: u32, v: vec4<f32>) {
         let e = lid + NT * i;
         if (i < NB && e < BN * BK) {
             let t = b_pos(e);
-            b_tile[t.y * BN + t.x] = v[j];
+            b_st(t.y * BN + t.x, v[j]);
         }
     }
 }
@@ -577,7 +612,6 @@ fn put_tiles(lid: u32, s: Stage) {
 
 @compute @workgroup_size(TX, TY)
 fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
-               @builtin(local_invocation_id) lid3: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
     var m0 = wid.y * BM;
     var n0 = wid.x * BN;
@@ -590,8 +624,9 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         n0 = t.x * BN;
         m0 = t.y * BM;
     }
-    let tx = lid3.x;
-    let ty = lid3.y;
+    let g = place(lid);
+    let tx = g.x;
+    let ty = g.y;
     var acc0 = vec4<f32>(0.0);
     var acc1 = vec4<f32>(0.0);
     var acc2 = vec4<f32>(0.0);

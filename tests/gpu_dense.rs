@@ -72,9 +72,13 @@ const TILINGS: &[Tiling] = &[
     // Deep k tiles: eight and sixteen staged elements per invocation (two and four vec4).
     Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
     Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4 },
-    // Register rows strided, one load each (not `adjacent_rows`: the others at tm ≥ 2 are).
+    // Register rows / columns strided, one load each (not `adjacent_rows` / `adjacent_cols`, which
+    // the others at tm ≥ 2 / tn = 4 are).
     Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4 },
     Tiling { bm: 48, bn: 32, bk: 16, tm: 3, tn: 2 },
+    // Warps TX-major (not `warp_tiles`: 4 invocations wide; 2 high).
+    Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4 },
+    Tiling { bm: 16, bn: 64, bk: 8, tm: 8, tn: 4 },
 ];
 
 fn kernels() -> Vec<DenseKernel> {

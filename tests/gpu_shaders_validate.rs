@@ -49,6 +49,10 @@ fn specialisations_validate() {
         ("dense.wgsl", vec![("BM", u(64)), ("BN", u(64)), ("BK", u(16)), ("TM", u(4)), ("TN", u(4)), ("AV", u(1))]),
         (
             "dense.wgsl",
+            vec![("BM", u(32)), ("BN", u(64)), ("TM", u(2)), ("TN", u(4)), ("AV", u(1)), ("BV", u(1)), ("DW", u(1))],
+        ),
+        (
+            "dense.wgsl",
             vec![
                 ("ACT", u(0)),
                 ("BM", u(128)),
@@ -84,6 +88,9 @@ fn specialisations_validate() {
                 ("TWO", u(two)),
                 ("A_KC", u(2)),
                 ("B_KC", u(2)),
+                ("AV", u(1)),
+                ("BV", u(1)),
+                ("DW", u(1)),
             ],
         ));
     }

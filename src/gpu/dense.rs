@@ -54,6 +54,18 @@ impl Tiling {
         matches!(self.tm, 2 | 4 | 8) && self.bm.is_multiple_of(4)
     }
 
+    /// Whether each invocation's columns are adjacent, read as one vec4 (`BV`): at `tn` 4
+    /// (`bn` is then a multiple of 4).
+    pub fn adjacent_cols(&self) -> bool {
+        self.tn == 4
+    }
+
+    /// Whether a warp is 8 × 4 invocations (`DW`): the workgroup is a multiple of 8 invocations
+    /// wide and of 4 high.
+    pub fn warp_tiles(&self) -> bool {
+        (self.bn / self.tn).is_multiple_of(8) && (self.bm / self.tm).is_multiple_of(4)
+    }
+
     fn check(&self, limits: &wgpu::Limits) -> Result<()> {
         let t = self;
         // The kernel keeps the register tile in eight vec4 accumulators (shaders/dense.wgsl).
@@ -312,6 +324,8 @@ impl DensePlan {
                     ("A_KC", u32::from(gemm.a_sk == 1 || gemm.a_sm != 1).into()),
                     ("B_KC", u32::from(gemm.b_sk == 1 || gemm.b_sn != 1).into()),
                     ("AV", u32::from(t.adjacent_rows()).into()),
+                    ("BV", u32::from(t.adjacent_cols()).into()),
+                    ("DW", u32::from(t.warp_tiles()).into()),
                 ];
                 ("dense_tiled", spec, (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1))
             }

@@ -299,7 +299,8 @@ const THIN_MIN_K: usize = 32;
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
 /// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
-/// `ASAC_DENSE_AV=0` (the tiles' register rows strided, one load each; see `Tiling::adjacent_rows`),
+/// `ASAC_DENSE_AV=0` / `ASAC_DENSE_BV=0` (the tiles' register rows / columns strided, one load
+/// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`),
 /// `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (the fused MLP's activations read one k at a time),
 /// `ASAC_MLP_PAD=0` (its activation rows unpadded), `ASAC_MLP_WT=0` (its warps one row group wide),
 /// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
@@ -311,6 +312,8 @@ struct Tune {
     dense_tile: Option<u32>,
     dense_bk: Option<u32>,
     no_dense_av: bool,
+    no_dense_bv: bool,
+    no_dense_dw: bool,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     no_mlp_quad: bool,
@@ -334,6 +337,8 @@ impl Tune {
             dense_tile: num("ASAC_DENSE_TILE"),
             dense_bk: num("ASAC_DENSE_BK"),
             no_dense_av: num("ASAC_DENSE_AV") == Some(0),
+            no_dense_bv: num("ASAC_DENSE_BV") == Some(0),
+            no_dense_dw: num("ASAC_DENSE_DW") == Some(0),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
@@ -1117,12 +1122,12 @@ impl WgpuBackend {
 
     /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
     /// load orders as runtime flags, and each of `on`'s flags that is set.
-    /// The product's plan on this device (`ASAC_DENSE_AV=0`: strided register-tile rows).
+    /// The product's plan on this device, less the layouts that `ASAC_DENSE_AV/BV/DW=0` turn off.
     fn dense_plan(&self, kernel: DenseKernel, act: Activation, g: &Gemm) -> DensePlan {
         let mut plan = DensePlan::new(&self.ctx.limits, kernel, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e));
-        if self.tune.no_dense_av {
-            plan.spec.retain(|(n, _)| *n != "AV");
-        }
+        let t = &self.tune;
+        let off = [("AV", t.no_dense_av), ("BV", t.no_dense_bv), ("DW", t.no_dense_dw)];
+        plan.spec.retain(|(n, _)| !off.iter().any(|(o, no)| *no && o == n));
         plan
     }
 
