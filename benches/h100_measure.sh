@@ -1,16 +1,18 @@
 #!/bin/bash
-# The GPU measurement of benches/NOTES.md and the README (run 2026-12-13 on an H100 80GB HBM3,
-# device tool, ~2 minutes): GPU tests with the parity messages, the wgpu update throughput of
-# this build against a previous one (asac-gpu-base) and the batch/K sweep, a per-kernel profile,
-# the dispatch floor (tiny networks), end-to-end Hopper-v5 with 64 envs, then the jitted-JAX
-# anchor in the same call, at its default precision (TF32) and in float32.
+# The GPU measurement of benches/NOTES.md and the README (device tool, one H100, ≈ 8 minutes):
+# this build against OFF (the same binary with session 8's six layout knobs off: the kernels of
+# 534c030) and a base build, alternating; each knob alone; the jitted-JAX anchor in the same call,
+# at its default precision (TF32) and in float32; the GPU learner tests; the batch/K sweep; end to
+# end Hopper-v5 with 64 envs (with and without the early submits); a per-kernel profile.
+# Most important first; every part is written under $OUT as it finishes, so a call cut short
+# still returns the first parts.
 #
 # Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
 #   cargo build --release && strip -o .device/h100/asac-gpu target/release/asac-gpu
-#   (the build to compare against, stripped, as .device/h100/asac-gpu-base)
-#   cargo test --release --no-run --test gpu_backend --test learner_gpu --test gpu_dense --test gpu_backend_parity
-#   for t in gpu_backend learner_gpu gpu_dense gpu_backend_parity; do
-#     strip -o .device/h100/$t "$(ls -t target/release/deps/$t-* | grep -v '\.d$' | head -1)"; done
+#   (the build to compare against, stripped, as .device/h100/asac-gpu-base: b028d89 until a
+#    later build has been measured; build it in a `git worktree` with the same CARGO_TARGET_DIR)
+#   cargo test --release --no-run --test learner_gpu
+#   strip -o .device/h100/learner_gpu "$(ls -t target/release/deps/learner_gpu-* | grep -v '\.d$' | head -1)"
 #   mkdir -p .device/anchors && cp ../shared/anchors/gpu/jax_sac.py .device/anchors/
 #   cp benches/h100_measure.sh .device/c.sh
 # Run (device tool): command `bash .device/c.sh`, carry
@@ -20,29 +22,51 @@ export VK_DRIVER_FILES=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
 export LD_LIBRARY_PATH=$PWD/.deps/mujoco/lib:${LD_LIBRARY_PATH:-}
 export XDG_RUNTIME_DIR=/tmp ASAC_DEPS_DIR=$PWD/.deps
 D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base
-{ nvidia-smi -L; $N info 2>&1 | grep -v XDG; } > $OUT/info.txt
-export ASAC_REQUIRE_GPU=1
-{ for t in gpu_dense gpu_backend learner_gpu; do echo "== $t"; timeout 60 $D/$t -q 2>&1 | grep -E "test result|FAILED|panicked"; done
-  echo "== gpu_backend_parity"; timeout 60 $D/gpu_backend_parity --nocapture --test-threads 1 2>&1 | grep -v -i "warn\|XDG" | tail -70; } > $OUT/tests.txt 2>&1
-unset ASAC_REQUIRE_GPU
-bu() { timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
+{ nvidia-smi -L; nvidia-smi --query-gpu=driver_version --format=csv; $N info 2>&1 | grep -v XDG; } > $OUT/info.txt 2>&1
+W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
+MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0"
+OFF="$MLP $DEN"
+# bench-update with the environment assignments in $1 ("X=1" for none).
+bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 {
-bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,5,10,20
-bu $B bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,10
-# Builds before session 7 push a snapshot every timed step; the same definition for this build:
-bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 1,10 --snapshot-interval 1
-bu $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
-bu $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
-bu $N bench-update --backend wgpu --steps 300 --batch-size 256 --k 10 --algo sac-v2
-echo "FLOOR (the same dispatches on 32-wide networks: launch cost, almost no arithmetic)"
-bu $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32 --k 1,10
-echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -28
+for r in 1 2; do
+echo "-- round $r this build"; bu X=1 $N bench-update $W --k 1,10
+echo "-- round $r this build, OFF"; bu "$OFF" $N bench-update $W --k 1,10
+echo "-- round $r base"; bu X=1 $B bench-update $W --k 1,10
+done
 } > $OUT/wgpu.txt 2>&1
-timeout 80 $N train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64 2>&1 | grep -v -i warn | tail -4 > $OUT/train_h64.txt
-cp /tmp/h64/perf.csv $OUT/train_h64_perf.csv
-# The same with the fixed 256-dispatch submits of session 6 (A/B of the early submits):
-ASAC_FIRST_SUBMIT=256 timeout 80 $N train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64b 2>&1 | grep -v -i warn | tail -4 >> $OUT/train_h64.txt
-timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax.txt
+# The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
+jx() { timeout 70 python3 - "$@" <<'PY' 2>&1 | grep jax-scan
+import sys; sys.path.insert(0, '.device/anchors'); cfgs = [tuple(map(int, a.split('x'))) for a in sys.argv[1:]]
+sys.argv = ['jax_sac.py', '11']
+import jax_sac as j
+for K, B in cfgs:
+    j.bench(K, B)
+PY
+}
+jx 10x256 1x256 > $OUT/jax.txt
 # The anchor's products in true float32 (its default on this card is TF32 on the tensor cores).
-JAX_DEFAULT_MATMUL_PRECISION=highest timeout 100 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax_f32.txt
+JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 > $OUT/jax_f32.txt
+{ echo "== learner_gpu"; ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/tests.txt 2>&1
+{
+for kn in "$MLP" "$DEN" ASAC_MLP_WT=0 ASAC_MLP_PAD=0 ASAC_MLP_QUAD=0 ASAC_DENSE_DW=0 ASAC_DENSE_BV=0 ASAC_DENSE_AV=0; do
+echo "-- this build, $kn"; bu "$kn" $N bench-update $W --k 10; done
+# Builds before session 7 pushed a snapshot every timed step; the same definition for this build:
+echo "-- this build, a snapshot every step"; bu X=1 $N bench-update $W --k 1,10 --snapshot-interval 1
+echo "-- this build, ASAC_TARGET_JOIN=0"; bu ASAC_TARGET_JOIN=0 $N bench-update $W --k 10
+for kn in "ASAC_MLP_ROWS=32 ASAC_MLP_BK=8" ASAC_MLP_ROWS=8 ASAC_MLP_BK=8; do echo "-- this build, $kn"; bu "$kn" $N bench-update $W --k 10; done
+} > $OUT/wgpu_knobs.txt 2>&1
+timeout 150 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax_all.txt
+{
+bu X=1 $N bench-update $W --k 5,20
+bu X=1 $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
+bu X=1 $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
+bu X=1 $N bench-update $W --k 10 --algo sac-v2
+echo "FLOOR (the same dispatches on 32-wide networks: launch cost, almost no arithmetic)"
+bu X=1 $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32 --k 1,10
+} > $OUT/wgpu_sweep.txt 2>&1
+e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
+{ echo "-- this build"; e2e $N; echo "-- ASAC_FIRST_SUBMIT=256 (session 6's fixed 256-dispatch submits)"; ASAC_FIRST_SUBMIT=256 e2e $N; } > $OUT/train_h64.txt 2>&1
+{ echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
+  echo "PROFILE OFF"; env $OFF ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24; } > $OUT/profile.txt 2>&1
 cat $OUT/*.txt | tail -150
