@@ -263,6 +263,8 @@ pub struct WgpuBackend {
     /// Dispatches recorded since the backend was built ([`Backend::dispatch_count`]).
     total_dispatches: Cell<u64>,
     tune: Tune,
+    /// The knobs set in the environment (`tune_summary`), for [`Backend::name`].
+    tuned_by: String,
     prof: Option<RefCell<Profiler>>,
     /// Scratch buffers of the multi-layer targets, grown on demand.
     scratch: RefCell<Vec<GpuBuf>>,
@@ -297,16 +299,39 @@ const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
 const THIN_MIN_K: usize = 32;
 
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
-/// defaults are the automatic choices): `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the
-/// staged k depth of those tiles), `ASAC_MLP_ROWS=4|8|16|32`,
+/// defaults are the automatic choices; none changes a value). Dense products:
+/// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
 /// `ASAC_DENSE_AV=0` / `ASAC_DENSE_BV=0` (the tiles' register rows / columns strided, one load
-/// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`),
-/// `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (the fused MLP's activations read one k at a time),
-/// `ASAC_MLP_PAD=0` (its activation rows unpadded), `ASAC_MLP_WT=0` (its warps one row group wide),
-/// `ASAC_FUSED_MLP=0` (record the per-layer chain instead of the fused
-/// MLP kernel), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared),
+/// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`).
+/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (its
+/// activations read one k at a time), `ASAC_MLP_PAD=0` (its activation rows unpadded),
+/// `ASAC_MLP_WT=0` (its warps one row group wide), `ASAC_FUSED_MLP=0` (record the per-layer chain
+/// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
+/// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
+const TUNE_KNOBS: [&str; 14] = [
+    "ASAC_DENSE_TILE",
+    "ASAC_DENSE_BK",
+    "ASAC_DENSE_AV",
+    "ASAC_DENSE_BV",
+    "ASAC_DENSE_DW",
+    "ASAC_MLP_ROWS",
+    "ASAC_MLP_BK",
+    "ASAC_MLP_QUAD",
+    "ASAC_MLP_PAD",
+    "ASAC_MLP_WT",
+    "ASAC_FUSED_MLP",
+    "ASAC_MLP_MERGE",
+    "ASAC_TARGET_JOIN",
+    "ASAC_FIRST_SUBMIT",
+];
+
+/// `NAME=value` of every knob `var` has a value for, in [`TUNE_KNOBS`] order.
+fn tune_summary(var: impl Fn(&str) -> Option<String>) -> String {
+    TUNE_KNOBS.iter().filter_map(|k| var(k).map(|v| format!("{k}={v}"))).collect::<Vec<_>>().join(" ")
+}
+
 #[derive(Clone, Copy, Debug, Default)]
 struct Tune {
     dense_tile: Option<u32>,
@@ -501,6 +526,7 @@ impl WgpuBackend {
             next_id: Cell::new(1),
             total_dispatches: Cell::new(0),
             tune,
+            tuned_by: tune_summary(|k| std::env::var(k).ok()),
             scratch: RefCell::new(Vec::new()),
             dummies: RefCell::new(Vec::new()),
             pending: RefCell::new(None),
@@ -1362,10 +1388,15 @@ impl Backend for WgpuBackend {
     type Idx = GpuIdx;
 
     fn name(&self) -> String {
-        match self.ctx.shader_checks {
-            crate::gpu::ShaderChecks::All => format!("wgpu ({})", self.ctx.summary()),
-            c => format!("wgpu ({}; shader checks {c:?})", self.ctx.summary()),
+        let mut notes = vec![];
+        if self.ctx.shader_checks != crate::gpu::ShaderChecks::All {
+            notes.push(format!("shader checks {:?}", self.ctx.shader_checks));
         }
+        if !self.tuned_by.is_empty() {
+            notes.push(format!("tuned by {}", self.tuned_by));
+        }
+        let notes: String = notes.iter().map(|n| format!("; {n}")).collect();
+        format!("wgpu ({}{notes})", self.ctx.summary())
     }
 
     fn alloc(&self, len: usize) -> GpuBuf {
@@ -2488,5 +2519,32 @@ impl Backend for WgpuBackend {
             &[tau, 1.0 - tau],
             &[(1, Access::Read, &online.raw), (6, Access::ReadWrite, &target.raw)],
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{TUNE_KNOBS, tune_summary};
+
+    #[test]
+    fn tune_summary_names_the_knobs_set_in_order() {
+        let env = |k: &str| match k {
+            "ASAC_MLP_WT" => Some("0".to_string()),
+            "ASAC_DENSE_TILE" => Some("32".to_string()),
+            _ => None,
+        };
+        assert_eq!(tune_summary(env), "ASAC_DENSE_TILE=32 ASAC_MLP_WT=0");
+        assert_eq!(tune_summary(|_| None), "");
+    }
+
+    /// Every knob `Tune::from_env` reads is listed, so that `name()` never hides one.
+    #[test]
+    fn every_knob_read_is_listed() {
+        let src = include_str!("mod.rs");
+        let read: Vec<&str> = src.split("num(\"").skip(1).filter_map(|r| r.split('"').next()).collect();
+        assert!(read.len() >= TUNE_KNOBS.len(), "{read:?}");
+        for k in read {
+            assert!(TUNE_KNOBS.contains(&k), "{k} is read by Tune::from_env but not in TUNE_KNOBS");
+        }
     }
 }
