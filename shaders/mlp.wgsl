@@ -52,6 +52,7 @@ const NO: u32 = 16u;     // @spec output bindings in use (8: only o0..o7 are sto
 const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a time (one vec4 per row)
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
+const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
@@ -280,7 +281,24 @@ fn ld4(sel: u32, i: vec4<u32>) -> vec4<f32> {
     }
 }
 
+// With WV the share's vec4 q is instead W[4·og + c, k0 + kk] (c < 4) with e = lid + NT·q,
+// og = e / BK, kk = e % BK: four adjacent outputs at one k, which `put` stores as one vec4 (the
+// transposing scalar stores of the other layout meet two to a bank at BK = 16 and 32).
+fn w_idx4(off: u32, kin: u32, nout: u32, k0: u32, lid: u32, q: u32, c: u32) -> u32 {
+    let e = lid + NT * q;
+    let o = 4u * (e / BK) + c;
+    let kk = e % BK;
+    if (e < HMAX * BK / 4u && o < nout && k0 + kk < kin) {
+        return off + o * kin + k0 + kk;
+    }
+    return NONE;
+}
+
 fn w4_at(sel: u32, off: u32, kin: u32, nout: u32, k0: u32, lid: u32, q: u32) -> vec4<f32> {
+    if (WV == 1u) {
+        return ld4(sel, vec4<u32>(w_idx4(off, kin, nout, k0, lid, q, 0u), w_idx4(off, kin, nout, k0, lid, q, 1u),
+                                  w_idx4(off, kin, nout, k0, lid, q, 2u), w_idx4(off, kin, nout, k0, lid, q, 3u)));
+    }
     let i = vec4<u32>(w_idx(off, kin, nout, k0, lid, 4u * q), w_idx(off, kin, nout, k0, lid, 4u * q + 1u),
                       w_idx(off, kin, nout, k0, lid, 4u * q + 2u), w_idx(off, kin, nout, k0, lid, 4u * q + 3u));
     return ld4(sel, i);
@@ -319,36 +337,50 @@ fn fetch(l: u32, xb: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: 
 // Element i of the share is W[o, k0 + kk] with e = lid + NT·i, o = e / BK = lid / BK + (NT/BK)·i
 // and kk = e % BK = lid % BK (NT is a multiple of 4·BK): its place in ws is a fixed vec4 component
 // of the thread plus (NT / 4BK)·i vec4s.
-fn w4_fast(sel: u32, base: u32, step: u32, q: u32) -> vec4<f32> {
+// (With WV, vec4 q is outputs 4·(lid/BK + (NT/BK)·q) + c: i0 = base + 4·(NT/BK)·kin·q, c·kin apart.)
+fn w4_fast(sel: u32, base: u32, step: u32, q: u32, kin: u32) -> vec4<f32> {
+    if (WV == 1u) {
+        let i0 = base + step * (4u * q);
+        return ld4(sel, vec4<u32>(i0, i0 + kin, i0 + 2u * kin, i0 + 3u * kin));
+    }
     let i0 = base + step * (4u * q);
     return ld4(sel, vec4<u32>(i0, i0 + step, i0 + 2u * step, i0 + 3u * step));
 }
 
 // `fetch` of a tile wholly inside a hidden layer (nout = HMAX, k0 + BK ≤ kin): the same values,
-// weight i at base + i·(NT/BK)·kin with base = off + (lid/BK)·kin + lid%BK + k0.
+// weight i at base + i·(NT/BK)·kin with base = off + (lid/BK)·kin + lid%BK + k0 (with WV, the
+// first output of the thread's vec4 q is 4·(lid/BK) + 4·(NT/BK)·q).
 fn fetch_fast(sel: u32, off: u32, kin: u32, k0: u32, lid: u32) -> Stage {
     var st: Stage;
-    let base = off + (lid / BK) * kin + lid % BK + k0;
+    let base = off + select(1u, 4u, WV == 1u) * (lid / BK) * kin + lid % BK + k0;
     let step = (NT / BK) * kin;
-    st.w0 = w4_fast(sel, base, step, 0u);
-    if (NPF > 4u) { st.w1 = w4_fast(sel, base, step, 1u); }
-    if (NPF > 8u) { st.w2 = w4_fast(sel, base, step, 2u); }
-    if (NPF > 12u) { st.w3 = w4_fast(sel, base, step, 3u); }
-    if (NPF > 16u) { st.w4 = w4_fast(sel, base, step, 4u); }
-    if (NPF > 20u) { st.w5 = w4_fast(sel, base, step, 5u); }
-    if (NPF > 24u) { st.w6 = w4_fast(sel, base, step, 6u); }
-    if (NPF > 28u) { st.w7 = w4_fast(sel, base, step, 7u); }
+    st.w0 = w4_fast(sel, base, step, 0u, kin);
+    if (NPF > 4u) { st.w1 = w4_fast(sel, base, step, 1u, kin); }
+    if (NPF > 8u) { st.w2 = w4_fast(sel, base, step, 2u, kin); }
+    if (NPF > 12u) { st.w3 = w4_fast(sel, base, step, 3u, kin); }
+    if (NPF > 16u) { st.w4 = w4_fast(sel, base, step, 4u, kin); }
+    if (NPF > 20u) { st.w5 = w4_fast(sel, base, step, 5u, kin); }
+    if (NPF > 24u) { st.w6 = w4_fast(sel, base, step, 6u, kin); }
+    if (NPF > 28u) { st.w7 = w4_fast(sel, base, step, 7u, kin); }
     return st;
 }
 
 fn fetch_tile(l: u32, xb: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: u32, lid: u32) -> Stage {
-    if (l > 0u && nout == HMAX && k0 + BK <= kin) {
+    // (At NPF < 4 — HMAX 64, BK 8 — a vec4 of the share holds fewer than four weights of the
+    // tile, and the fast path's unguarded loads would reach past the layer.)
+    if (NPF >= 4u && l > 0u && nout == HMAX && k0 + BK <= kin) {
         return fetch_fast(sel, off, kin, k0, lid);
     }
     return fetch(l, xb, sel, off, kin, nout, k0, r0, lid);
 }
 
 fn put_w4(lid: u32, q: u32, v: vec4<f32>) {
+    if (WV == 1u) {
+        if (lid + NT * q < HMAX * BK / 4u) { // (all q < NPF / 4 but at NPF = 2)
+            ws[(lid % BK) * WS4 + lid / BK + (NT / BK) * q] = v; // outputs 4·og.. of row kk
+        }
+        return;
+    }
     let o0 = lid / BK;
     let base = (lid % BK) * WS4 + o0 / 4u;
     let comp = o0 % 4u;

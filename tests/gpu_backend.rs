@@ -50,14 +50,18 @@ fn fused_mlp_every_tiling() {
             testsuite::averaged_twin_q_target(&b);
         }
     }
-    // The activation tile read one k at a time (`HV` off), unpadded (`HPAD` 0) and with warps one
-    // row group wide (`WT` off) at the default tiling.
-    for (mlp_quad, mlp_pad, mlp_warp_tile) in
-        [(false, true, true), (true, false, true), (true, true, false), (false, false, false)]
-    {
-        let Some(b) =
-            WgpuBackend::for_tests(WgpuOptions { mlp_quad, mlp_pad, mlp_warp_tile, ..WgpuOptions::default() })
-        else {
+    // The activation tile read one k at a time (`HV` off), unpadded (`HPAD` 0), with warps one
+    // row group wide (`WT` off) and weights staged by scalar stores (`WV` off), each alone and
+    // all together, at the default tiling.
+    let on = WgpuOptions::default();
+    for o in [
+        WgpuOptions { mlp_quad: false, ..on },
+        WgpuOptions { mlp_pad: false, ..on },
+        WgpuOptions { mlp_warp_tile: false, ..on },
+        WgpuOptions { mlp_vec_stage: false, ..on },
+        WgpuOptions { mlp_quad: false, mlp_pad: false, mlp_warp_tile: false, mlp_vec_stage: false, ..on },
+    ] {
+        let Some(b) = WgpuBackend::for_tests(o) else {
             return;
         };
         testsuite::mlp_forward_tapes(&b);

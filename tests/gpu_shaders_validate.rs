@@ -107,6 +107,8 @@ fn specialisations_validate() {
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("HV", u(0))]));
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("HPAD", u(0))]));
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("WT", u(0))]));
+    cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("WV", u(0))]));
+    cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64)), ("BK", u(8))]));
     for (name, spec) in cases {
         let src = shaders::compose(name, &spec).unwrap();
         validate(&format!("{name} {spec:?}"), &src);

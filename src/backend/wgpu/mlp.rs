@@ -368,6 +368,7 @@ impl WgpuBackend {
                 ("HV", u32::from(self.opts.mlp_quad && !self.tune.no_mlp_quad).into()),
                 ("HPAD", (if self.opts.mlp_pad && !self.tune.no_mlp_pad { MLP_HPAD } else { 0 }).into()),
                 ("WT", u32::from(self.opts.mlp_warp_tile && !self.tune.no_mlp_wt).into()),
+                ("WV", u32::from(self.opts.mlp_vec_stage && !self.tune.no_mlp_wv).into()),
             ],
             &words(&w),
             &refs,

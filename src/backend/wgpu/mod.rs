@@ -114,6 +114,9 @@ pub struct WgpuOptions {
     /// The fused MLP's warps span 8 column groups × 4 row groups (`mlp.wgsl` `WT`) instead of
     /// 32 × 1: fewer shared-memory cycles per k. The same values either way.
     pub mlp_warp_tile: bool,
+    /// The fused MLP stages four adjacent outputs' weights per vec4 store (`mlp.wgsl` `WV`)
+    /// instead of four scalar transposing stores. The same values either way.
+    pub mlp_vec_stage: bool,
 }
 
 impl Default for WgpuOptions {
@@ -127,6 +130,7 @@ impl Default for WgpuOptions {
             mlp_quad: true,
             mlp_pad: true,
             mlp_warp_tile: true,
+            mlp_vec_stage: true,
         }
     }
 }
@@ -143,6 +147,7 @@ impl WgpuOptions {
             mlp_quad: false,
             mlp_pad: false,
             mlp_warp_tile: false,
+            mlp_vec_stage: false,
         }
     }
 }
@@ -305,12 +310,13 @@ const THIN_MIN_K: usize = 32;
 /// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`).
 /// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (its
 /// activations read one k at a time), `ASAC_MLP_PAD=0` (its activation rows unpadded),
-/// `ASAC_MLP_WT=0` (its warps one row group wide), `ASAC_FUSED_MLP=0` (record the per-layer chain
+/// `ASAC_MLP_WT=0` (its warps one row group wide), `ASAC_MLP_WV=0` (its weights staged by scalar
+/// stores), `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 14] = [
+const TUNE_KNOBS: [&str; 15] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -321,6 +327,7 @@ const TUNE_KNOBS: [&str; 14] = [
     "ASAC_MLP_QUAD",
     "ASAC_MLP_PAD",
     "ASAC_MLP_WT",
+    "ASAC_MLP_WV",
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
@@ -344,6 +351,7 @@ struct Tune {
     no_mlp_quad: bool,
     no_mlp_pad: bool,
     no_mlp_wt: bool,
+    no_mlp_wv: bool,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -369,6 +377,7 @@ impl Tune {
             no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
             no_mlp_pad: num("ASAC_MLP_PAD") == Some(0),
             no_mlp_wt: num("ASAC_MLP_WT") == Some(0),
+            no_mlp_wv: num("ASAC_MLP_WV") == Some(0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
