@@ -65,10 +65,16 @@ const TWO: u32 = 0u;   // @spec 1 (with PAIR and DUAL): member 1 has its own job
 const AV: u32 = 0u;    // @spec 1 (TM ≥ 2, BM a multiple of 4): an invocation's TM rows adjacent, read as one load per k
 const BV: u32 = 0u;    // @spec 1 (TN = 4, BN a multiple of 4): an invocation's 4 columns adjacent, read as one vec4 per k
 const DW: u32 = 0u;    // @spec 1 (TX a multiple of 8, TY of 4): a warp is 8 × 4 invocations (else TX-major rows)
+const TPAD: u32 = 0u;  // @spec padding of the staged tiles' k rows (0 or 4 floats)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
 const NT: u32 = TX * TY; // invocations per workgroup
+// Row strides of the staged tiles (one row per k). Padded, a k-contiguous staging store — lanes
+// along k, the same m — spreads over 8 banks instead of one (16 lanes of a warp at BK = 16 met in
+// a single bank when the stride was BM = 32 or BN = 64).
+const SA: u32 = BM + TPAD;
+const SB: u32 = BN + TPAD;
 
 struct DenseParams {
     m: u32, n: u32, k: u32,
@@ -425,19 +431,19 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
 // broadcast, which costs one shared-memory cycle however wide; without AV the rows are ty + i·TY,
 // one scalar load each.
 // #if AV
-var<workgroup> a_tile4: array<vec4<f32>, BK * BM / 4u>;
+var<workgroup> a_tile4: array<vec4<f32>, BK * SA / 4u>;
 fn a_st(i: u32, v: f32) { a_tile4[i / 4u][i % 4u] = v; }
 // #else
-var<workgroup> a_tile: array<f32, BK * BM>;
+var<workgroup> a_tile: array<f32, BK * SA>;
 fn a_st(i: u32, v: f32) { a_tile[i] = v; }
 // #endif
 // B's tile [kk][nn]; with BV an array of vec4s, an invocation's TN = 4 columns TN·tx + j one
 // load per k (without BV columns tx + j·TX, one scalar load each).
 // #if BV
-var<workgroup> b_tile4: array<vec4<f32>, BK * BN / 4u>;
+var<workgroup> b_tile4: array<vec4<f32>, BK * SB / 4u>;
 fn b_st(i: u32, v: f32) { b_tile4[i / 4u][i % 4u] = v; }
 // #else
-var<workgroup> b_tile: array<f32, BK * BN>;
+var<workgroup> b_tile: array<f32, BK * SB>;
 fn b_st(i: u32, v: f32) { b_tile[i] = v; }
 // #endif
 
@@ -449,9 +455,9 @@ fn b_st(i: u32, v: f32) { b_tile[i] = v; }
 // B(kk, tile_col(tx, j)) for the invocation's TN columns (lanes ≥ TN are 0 and never stored).
 fn b_vec(kk: u32, tx: u32) -> vec4<f32> {
     // #if BV
-    return b_tile4[(kk * BN + TN * tx) / 4u];
+    return b_tile4[(kk * SB + TN * tx) / 4u];
     // #else
-    let base = kk * BN + tx;
+    let base = kk * SB + tx;
     var v = vec4<f32>(b_tile[base], 0.0, 0.0, 0.0);
     if (TN > 1u) { v.y = b_tile[base + TX]; }
     if (TN > 2u) { v.z = b_tile[base + 2u * TX]; }
@@ -505,7 +511,7 @@ fn finish_row(m0: u32, n0: u32, ty: u32, tx: u32, i: u32, v: vec4<f32>) {
 // memory into registers (four vec4 per matrix, the unused ones constant-false) while the current
 // tile is multiplied, then stores it to workgroup memory after a barrier. Tile position e of A is
 // (mm, kk) with kk fastest when A is read k-contiguous (coalesced either way), stored at
-// a_tile[kk·BM + mm]; likewise for B.
+// a_tile[kk·SA + mm]; likewise for B.
 const NA: u32 = (BM * BK + NT - 1u) / NT;
 const NB: u32 = (BN * BK + NT - 1u) / NT;
 
@@ -583,7 +589,7 @@ fn put_a(lid: u32, q: u32, v: vec4<f32>) {
         let e = lid + NT * i;
         if (i < NA && e < BM * BK) {
             let t = a_pos(e);
-            a_st(t.y * BM + t.x, v[j]);
+            a_st(t.y * SA + t.x, v[j]);
         }
     }
 }
@@ -594,7 +600,7 @@ fn put_b(lid: u32, q: u32, v: vec4<f32>) {
         let e = lid + NT * i;
         if (i < NB && e < BN * BK) {
             let t = b_pos(e);
-            b_st(t.y * BN + t.x, v[j]);
+            b_st(t.y * SB + t.x, v[j]);
         }
     }
 }
@@ -663,7 +669,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.
             let bv = b_vec(kk, tx);
             // #if AV
-            let q = a_tile4[(kk * BM + TM * ty) / 4u];
+            let q = a_tile4[(kk * SA + TM * ty) / 4u];
             if (TM == 2u) {
                 let h = select(q.zw, q.xy, ty % 2u == 0u);
                 acc0 = acc0 + h.x * bv;
@@ -674,7 +680,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                 acc2 = acc2 + q.z * bv;
                 acc3 = acc3 + q.w * bv;
                 if (TM > 4u) {
-                    let q2 = a_tile4[(kk * BM + TM * ty) / 4u + 1u];
+                    let q2 = a_tile4[(kk * SA + TM * ty) / 4u + 1u];
                     acc4 = acc4 + q2.x * bv;
                     acc5 = acc5 + q2.y * bv;
                     acc6 = acc6 + q2.z * bv;
@@ -682,7 +688,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                 }
             }
             // #else
-            let ab = kk * BM + ty;
+            let ab = kk * SA + ty;
             acc0 = acc0 + a_tile[ab] * bv;
             if (TM > 1u) { acc1 = acc1 + a_tile[ab + TY] * bv; }
             if (TM > 2u) { acc2 = acc2 + a_tile[ab + 2u * TY] * bv; }

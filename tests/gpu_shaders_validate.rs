@@ -49,7 +49,16 @@ fn specialisations_validate() {
         ("dense.wgsl", vec![("BM", u(64)), ("BN", u(64)), ("BK", u(16)), ("TM", u(4)), ("TN", u(4)), ("AV", u(1))]),
         (
             "dense.wgsl",
-            vec![("BM", u(32)), ("BN", u(64)), ("TM", u(2)), ("TN", u(4)), ("AV", u(1)), ("BV", u(1)), ("DW", u(1))],
+            vec![
+                ("BM", u(32)),
+                ("BN", u(64)),
+                ("TM", u(2)),
+                ("TN", u(4)),
+                ("AV", u(1)),
+                ("BV", u(1)),
+                ("DW", u(1)),
+                ("TPAD", u(4)),
+            ],
         ),
         (
             "dense.wgsl",
@@ -91,6 +100,7 @@ fn specialisations_validate() {
                 ("AV", u(1)),
                 ("BV", u(1)),
                 ("DW", u(1)),
+                ("TPAD", u(4)),
             ],
         ));
     }

@@ -28,6 +28,10 @@ impl Activation {
 /// Tile shape of the tiled kernel: a `bm × bn` output tile per workgroup, `bk`-deep staged tiles,
 /// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup;
 /// `tm ≤ 8`, `tn ≤ 4`).
+/// Padding of `dense_tiled`'s staged tile rows, in floats (`TPAD`; a multiple of 4 keeps the
+/// vec4 loads of `AV` / `BV` aligned).
+pub const TILE_PAD: u32 = 4;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Tiling {
     pub bm: u32,
@@ -81,7 +85,7 @@ impl Tiling {
             && t.threads() <= limits.max_compute_invocations_per_workgroup
             && t.bn / t.tn <= limits.max_compute_workgroup_size_x
             && t.bm / t.tm <= limits.max_compute_workgroup_size_y
-            && 4 * t.bk * (t.bm + t.bn) <= limits.max_compute_workgroup_storage_size
+            && 4 * t.bk * (t.bm + t.bn + 2 * TILE_PAD) <= limits.max_compute_workgroup_storage_size
             // Each invocation stages at most sixteen elements of each tile (four vec4 in flight).
             && t.bm * t.bk <= 16 * t.threads()
             && t.bn * t.bk <= 16 * t.threads();
@@ -326,6 +330,7 @@ impl DensePlan {
                     ("AV", u32::from(t.adjacent_rows()).into()),
                     ("BV", u32::from(t.adjacent_cols()).into()),
                     ("DW", u32::from(t.warp_tiles()).into()),
+                    ("TPAD", TILE_PAD.into()),
                 ];
                 ("dense_tiled", spec, (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1))
             }

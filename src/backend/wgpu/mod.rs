@@ -307,7 +307,8 @@ const THIN_MIN_K: usize = 32;
 /// defaults are the automatic choices; none changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
 /// `ASAC_DENSE_AV=0` / `ASAC_DENSE_BV=0` (the tiles' register rows / columns strided, one load
-/// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`).
+/// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`),
+/// `ASAC_DENSE_PAD=0` (the staged tiles' rows unpadded, `TILE_PAD`).
 /// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (its
 /// activations read one k at a time), `ASAC_MLP_PAD=0` (its activation rows unpadded),
 /// `ASAC_MLP_WT=0` (its warps one row group wide), `ASAC_MLP_WV=0` (its weights staged by scalar
@@ -316,12 +317,13 @@ const THIN_MIN_K: usize = 32;
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 15] = [
+const TUNE_KNOBS: [&str; 16] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
     "ASAC_DENSE_BV",
     "ASAC_DENSE_DW",
+    "ASAC_DENSE_PAD",
     "ASAC_MLP_ROWS",
     "ASAC_MLP_BK",
     "ASAC_MLP_QUAD",
@@ -346,6 +348,7 @@ struct Tune {
     no_dense_av: bool,
     no_dense_bv: bool,
     no_dense_dw: bool,
+    no_dense_pad: bool,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     no_mlp_quad: bool,
@@ -372,6 +375,7 @@ impl Tune {
             no_dense_av: num("ASAC_DENSE_AV") == Some(0),
             no_dense_bv: num("ASAC_DENSE_BV") == Some(0),
             no_dense_dw: num("ASAC_DENSE_DW") == Some(0),
+            no_dense_pad: num("ASAC_DENSE_PAD") == Some(0),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
@@ -1157,11 +1161,11 @@ impl WgpuBackend {
 
     /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
     /// load orders as runtime flags, and each of `on`'s flags that is set.
-    /// The product's plan on this device, less the layouts that `ASAC_DENSE_AV/BV/DW=0` turn off.
+    /// The product's plan on this device, less the layouts that `ASAC_DENSE_AV/BV/DW/PAD=0` turn off.
     fn dense_plan(&self, kernel: DenseKernel, act: Activation, g: &Gemm) -> DensePlan {
         let mut plan = DensePlan::new(&self.ctx.limits, kernel, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e));
         let t = &self.tune;
-        let off = [("AV", t.no_dense_av), ("BV", t.no_dense_bv), ("DW", t.no_dense_dw)];
+        let off = [("AV", t.no_dense_av), ("BV", t.no_dense_bv), ("DW", t.no_dense_dw), ("TPAD", t.no_dense_pad)];
         plan.spec.retain(|(n, _)| !off.iter().any(|(o, no)| *no && o == n));
         plan
     }
