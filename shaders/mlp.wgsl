@@ -125,7 +125,7 @@ fn hs_quad(i: u32) -> vec4<f32> { return vec4<f32>(hs[i], hs[i + 1u], hs[i + 2u]
 // #endif
 var<workgroup> ws: array<vec4<f32>, BK * WS4>; // a weight tile [kk][out], out o in ws[kk·WS4 + o/4][o%4]
 
-// The register tile: row rg + 4i in a_i, lane j = column cg + 64j. Named vec4s, never an indexed
+// The register tile: row rg + 4i in a_i, lane j = column TC·cg + j. Named vec4s, never an indexed
 // array (a driver that does not unroll keeps indexed arrays in local memory; see dense.wgsl).
 struct Acc {
     a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>,
