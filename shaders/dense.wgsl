@@ -425,7 +425,7 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
     finish(mm, nn, naive_dot(mm, nn));
 }
 
-// A's tile [kk][mm], element i at a_ld(i) / a_st(i, v). With AV it is an array of vec4s and an
+// A's tile [kk][mm] (rows SA apart), element i stored by a_st(i, v). With AV it is an array of vec4s and an
 // invocation's TM rows are adjacent (rows TM·ty + i), so the multiply loop reads them for one k in
 // one load (half a vec4 at TM = 2, two at TM = 8) — the lanes of a warp share ty, so that load is a
 // broadcast, which costs one shared-memory cycle however wide; without AV the rows are ty + i·TY,

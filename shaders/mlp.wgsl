@@ -339,12 +339,9 @@ fn fetch(l: u32, xb: u32, sel: u32, off: u32, kin: u32, nout: u32, k0: u32, r0: 
 // of the thread plus (NT / 4BK)·i vec4s.
 // (With WV, vec4 q is outputs 4·(lid/BK + (NT/BK)·q) + c: i0 = base + 4·(NT/BK)·kin·q, c·kin apart.)
 fn w4_fast(sel: u32, base: u32, step: u32, q: u32, kin: u32) -> vec4<f32> {
-    if (WV == 1u) {
-        let i0 = base + step * (4u * q);
-        return ld4(sel, vec4<u32>(i0, i0 + kin, i0 + 2u * kin, i0 + 3u * kin));
-    }
     let i0 = base + step * (4u * q);
-    return ld4(sel, vec4<u32>(i0, i0 + step, i0 + 2u * step, i0 + 3u * step));
+    let d = select(step, kin, WV == 1u); // between the vec4's components
+    return ld4(sel, vec4<u32>(i0, i0 + d, i0 + 2u * d, i0 + 3u * d));
 }
 
 // `fetch` of a tile wholly inside a hidden layer (nout = HMAX, k0 + BK ≤ kin): the same values,

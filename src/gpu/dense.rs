@@ -25,13 +25,13 @@ impl Activation {
     }
 }
 
-/// Tile shape of the tiled kernel: a `bm × bn` output tile per workgroup, `bk`-deep staged tiles,
-/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup;
-/// `tm ≤ 8`, `tn ≤ 4`).
 /// Padding of `dense_tiled`'s staged tile rows, in floats (`TPAD`; a multiple of 4 keeps the
 /// vec4 loads of `AV` / `BV` aligned).
 pub const TILE_PAD: u32 = 4;
 
+/// Tile shape of the tiled kernel: a `bm × bn` output tile per workgroup, `bk`-deep staged tiles,
+/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup;
+/// `tm ≤ 8`, `tn ≤ 4`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Tiling {
     pub bm: u32,

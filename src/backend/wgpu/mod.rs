@@ -1159,8 +1159,6 @@ impl WgpuBackend {
         self.pairs() && self.backward_dual(&layers, &params, &x, &dy, rows, &raw(grads), &raw(dx), beside)
     }
 
-    /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
-    /// load orders as runtime flags, and each of `on`'s flags that is set.
     /// The product's plan on this device, less the layouts that `ASAC_DENSE_AV/BV/DW/PAD=0` turn off.
     fn dense_plan(&self, kernel: DenseKernel, act: Activation, g: &Gemm) -> DensePlan {
         let mut plan = DensePlan::new(&self.ctx.limits, kernel, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e));
@@ -1170,6 +1168,8 @@ impl WgpuBackend {
         plan
     }
 
+    /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
+    /// load orders as runtime flags, and each of `on`'s flags that is set.
     fn dual_spec(
         &self,
         kernel: DenseKernel,
