@@ -6,7 +6,7 @@
 //! Skips with "SKIP: no wgpu adapter" when there is none.
 
 use asac_gpu::gpu::context::test_context;
-use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Tiling, dense_host};
+use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Layouts, Tiling, dense_host};
 use asac_gpu::rng::Philox;
 
 fn rand_vec(p: &mut Philox, n: usize) -> Vec<f32> {
@@ -27,7 +27,7 @@ fn scales(g: &Gemm, a: &[f32], b: &[f32], bias: &[f32], c0: &[f32]) -> Vec<f32> 
     s
 }
 
-fn check(label: &str, g: Gemm, act: Activation, kernels: &[DenseKernel], p: &mut Philox) -> f32 {
+fn check(label: &str, g: Gemm, act: Activation, kernels: &[(DenseKernel, Layouts)], p: &mut Philox) -> f32 {
     let Some(ctx) = test_context() else {
         return 0.0;
     };
@@ -42,8 +42,8 @@ fn check(label: &str, g: Gemm, act: Activation, kernels: &[DenseKernel], p: &mut
     g.reference(act, &a, &b, &bias, &mask, &mut want);
     let scale = scales(&g, &a, &b, &bias, &c0);
     let mut worst = 0.0f32;
-    for &kernel in kernels {
-        let got = dense_host(ctx, kernel, act, g, &a, &b, &bias, &mask, &c0).unwrap();
+    for &(kernel, layouts) in kernels {
+        let got = dense_host(ctx, kernel, layouts, act, g, &a, &b, &bias, &mask, &c0).unwrap();
         assert_eq!(got.len(), want.len());
         for i in 0..got.len() {
             let err = (got[i] - want[i]).abs();
@@ -51,7 +51,7 @@ fn check(label: &str, g: Gemm, act: Activation, kernels: &[DenseKernel], p: &mut
             worst = worst.max(if err == 0.0 { 0.0 } else { rel });
             assert!(
                 err <= 1e-5 * scale[i] || err == 0.0,
-                "{label} {kernel:?} {act:?}: element {i}: gpu {} ref {} (scale {})",
+                "{label} {kernel:?} {layouts:?} {act:?}: element {i}: gpu {} ref {} (scale {})",
                 got[i],
                 want[i],
                 scale[i]
@@ -81,9 +81,18 @@ const TILINGS: &[Tiling] = &[
     Tiling { bm: 16, bn: 64, bk: 8, tm: 8, tn: 4 },
 ];
 
-fn kernels() -> Vec<DenseKernel> {
-    let mut v = vec![DenseKernel::Naive];
-    v.extend(TILINGS.iter().map(|&t| DenseKernel::Tiled(t)));
+/// Tilings where every layout of `Layouts::ALL` applies (`adjacent_rows`, `adjacent_cols`,
+/// `warp_tiles`), run a second time with none of them: the kernel of before session 8.
+const TILINGS_ALL_OFF: &[Tiling] = &[
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
+    Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
+    Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+];
+
+fn kernels() -> Vec<(DenseKernel, Layouts)> {
+    let mut v = vec![(DenseKernel::Naive, Layouts::ALL)];
+    v.extend(TILINGS.iter().map(|&t| (DenseKernel::Tiled(t), Layouts::ALL)));
+    v.extend(TILINGS_ALL_OFF.iter().map(|&t| (DenseKernel::Tiled(t), Layouts::NONE)));
     v
 }
 
@@ -147,9 +156,9 @@ fn weight_gradient_with_ones_column() {
         let x = rand_vec(&mut p, eb as usize);
         let c0 = vec![0.0f32; (bias_off + out + 2) as usize];
         let mut first: Option<Vec<f32>> = None;
-        for kernel in kernels() {
-            let got = dense_host(ctx, kernel, Activation::Identity, fused, &dy, &x, &[], &[], &c0).unwrap();
-            let alone = dense_host(ctx, kernel, Activation::Identity, plain, &dy, &x, &[], &[], &c0).unwrap();
+        for (kernel, layouts) in kernels() {
+            let got = dense_host(ctx, kernel, layouts, Activation::Identity, fused, &dy, &x, &[], &[], &c0).unwrap();
+            let alone = dense_host(ctx, kernel, layouts, Activation::Identity, plain, &dy, &x, &[], &[], &c0).unwrap();
             assert_eq!(got[..bias_off as usize], alone[..bias_off as usize], "{kernel:?}: dW changed");
             // Column sums in row order, as reduce.wgsl's col_sum and the CPU backend do.
             for o in 0..out as usize {
@@ -193,9 +202,9 @@ fn naive_and_tiled_agree_closely() {
     let b = rand_vec(&mut p, (out * inp) as usize);
     let bias = rand_vec(&mut p, out as usize);
     let c0 = vec![0.0; (batch * out) as usize];
-    let naive = dense_host(ctx, DenseKernel::Naive, Activation::Relu, g, &a, &b, &bias, &[], &c0).unwrap();
-    let tiled =
-        dense_host(ctx, DenseKernel::Tiled(Tiling::default()), Activation::Relu, g, &a, &b, &bias, &[], &c0).unwrap();
+    let run = |kernel| dense_host(ctx, kernel, Layouts::ALL, Activation::Relu, g, &a, &b, &bias, &[], &c0).unwrap();
+    let naive = run(DenseKernel::Naive);
+    let tiled = run(DenseKernel::Tiled(Tiling::default()));
     let worst = naive.iter().zip(&tiled).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 1e-5, "naive vs tiled differ by {worst}");
     println!("naive vs tiled: max |difference| {worst:e}");
@@ -205,11 +214,46 @@ fn naive_and_tiled_agree_closely() {
 fn bad_shapes_are_clear_errors() {
     let Some(ctx) = test_context() else { return };
     let g = Gemm::forward(4, 4, 4);
-    let err =
-        dense_host(ctx, DenseKernel::Naive, Activation::Identity, g, &[0.0; 15], &[0.0; 16], &[], &[], &[0.0; 16]);
+    let run = |kernel, a: &[f32]| {
+        dense_host(ctx, kernel, Layouts::ALL, Activation::Identity, g, a, &[0.0; 16], &[], &[], &[0.0; 16])
+    };
+    let err = run(DenseKernel::Naive, &[0.0; 15]);
     assert!(err.unwrap_err().to_string().contains("needs 16 f32 elements"));
     let t = Tiling { bm: 64, bn: 64, bk: 16, tm: 3, tn: 4 };
-    let err =
-        dense_host(ctx, DenseKernel::Tiled(t), Activation::Identity, g, &[0.0; 16], &[0.0; 16], &[], &[], &[0.0; 16]);
-    assert!(err.is_err());
+    assert!(run(DenseKernel::Tiled(t), &[0.0; 16]).is_err());
+}
+
+/// A layout never changes a value (ARCHITECTURE.md): at the tilings where every layout applies,
+/// the product with `Layouts::ALL`, with the padding off alone (the only way to reach `TPAD` 0;
+/// the register-tile layouts off alone are the strided and TX-major tilings above) and with none
+/// is bitwise the same, in the three layouts a layer needs (forward with bias and ReLU, masked data
+/// gradient, accumulated weight gradient) and at shapes that are not multiples of the tiles.
+/// (Few variants: each is a pipeline compile, ≈ 1 s on lavapipe.)
+#[test]
+fn layouts_never_change_a_value() {
+    let Some(ctx) = test_context() else { return };
+    let mut p = Philox::new(15, 0);
+    let variants = [Layouts { pad: false, ..Layouts::ALL }, Layouts::NONE];
+    for &(batch, inp, out) in &[(65u32, 17u32, 63u32), (130, 200, 70)] {
+        let gemms = [
+            (Gemm::forward(batch, inp, out).bias(0), Activation::Relu),
+            (Gemm::data_grad(batch, inp, out).relu_mask(0), Activation::Identity),
+            (Gemm::weight_grad(batch, inp, out).alpha(0.5).accumulate(1.0), Activation::Identity),
+        ];
+        for (g, act) in gemms {
+            let (ea, eb, ec, _) = g.extents();
+            let a = rand_vec(&mut p, ea as usize);
+            let b = rand_vec(&mut p, eb as usize);
+            let bias = if g.has_bias() { rand_vec(&mut p, out as usize) } else { vec![] };
+            let mask = if g.has_mask() { rand_vec(&mut p, ec as usize) } else { vec![] };
+            let c0 = rand_vec(&mut p, ec as usize);
+            for &t in TILINGS_ALL_OFF {
+                let run = |l| dense_host(ctx, DenseKernel::Tiled(t), l, act, g, &a, &b, &bias, &mask, &c0).unwrap();
+                let want = run(Layouts::ALL);
+                for l in variants {
+                    assert!(run(l) == want, "{t:?} {g:?}: {l:?} differs from Layouts::ALL");
+                }
+            }
+        }
+    }
 }

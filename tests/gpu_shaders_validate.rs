@@ -2,6 +2,7 @@
 //! its default specialisation and with the specialisations the kernels use; and the registry in
 //! `gpu::shaders::SHADERS` lists exactly the files of the directory.
 
+use asac_gpu::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling};
 use asac_gpu::gpu::shaders::{self, SpecValue};
 use wgpu::naga;
 
@@ -42,41 +43,35 @@ fn every_shader_validates_with_defaults() {
 #[test]
 fn specialisations_validate() {
     let u = SpecValue::U32;
-    let cases: Vec<(&str, Vec<(&str, SpecValue)>)> = vec![
-        ("rng_fill.wgsl", vec![("WG", u(256))]),
-        ("dense.wgsl", vec![("ACT", u(1)), ("BM", u(32)), ("BN", u(32)), ("BK", u(8)), ("TM", u(2)), ("TN", u(4))]),
-        ("dense.wgsl", vec![("BM", u(32)), ("BN", u(32)), ("BK", u(8)), ("TM", u(2)), ("TN", u(4)), ("AV", u(1))]),
-        ("dense.wgsl", vec![("BM", u(64)), ("BN", u(64)), ("BK", u(16)), ("TM", u(4)), ("TN", u(4)), ("AV", u(1))]),
-        (
-            "dense.wgsl",
-            vec![
-                ("BM", u(32)),
-                ("BN", u(64)),
-                ("TM", u(2)),
-                ("TN", u(4)),
-                ("AV", u(1)),
-                ("BV", u(1)),
-                ("DW", u(1)),
-                ("TPAD", u(4)),
-            ],
-        ),
-        (
-            "dense.wgsl",
-            vec![
-                ("ACT", u(0)),
-                ("BM", u(128)),
-                ("BN", u(64)),
-                ("BK", u(8)),
-                ("TM", u(8)),
-                ("TN", u(4)),
-                ("AV", u(1)),
-                ("A_KC", u(0)),
-                ("B_KC", u(0)),
-            ],
-        ),
-        ("dense.wgsl", vec![("BM", u(16)), ("BN", u(16)), ("BK", u(16)), ("TM", u(1)), ("TN", u(1))]),
+    let mut cases: Vec<(&str, Vec<(&str, SpecValue)>)> = vec![("rng_fill.wgsl", vec![("WG", u(256))])];
+    // dense.wgsl: the specialisations `DensePlan` makes — the one function the backend and
+    // `DenseOp` use — at each kind of tiling, with every layout and with none, for k-contiguous
+    // and m/n-contiguous operands.
+    let tilings = [
+        Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
+        Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4 },
+        Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
+        Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+        Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
+        Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4 },
+        Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4 },
+        Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4 },
     ];
-    let mut cases = cases;
+    let gemms = [
+        (Gemm::forward(70, 33, 65).bias(0), Activation::Relu),
+        (Gemm::data_grad(70, 33, 65).relu_mask(0), Activation::Identity),
+        (Gemm::plain(33, 21, 40, (1, 33), (1, 21), (21, 1)), Activation::Identity),
+    ];
+    // wgpu's defaults, with the 48 KiB of workgroup memory the H100 and lavapipe have.
+    let limits = wgpu::Limits { max_compute_workgroup_storage_size: 48 << 10, ..wgpu::Limits::default() };
+    for kernel in std::iter::once(DenseKernel::Naive).chain(tilings.map(DenseKernel::Tiled)) {
+        for layouts in [Layouts::ALL, Layouts::NONE] {
+            for (g, act) in gemms {
+                let plan = DensePlan::with_layouts(&limits, kernel, layouts, act, &g).unwrap();
+                cases.push(("dense.wgsl", plan.spec));
+            }
+        }
+    }
     for (pair, dual, sum, beside, two) in [
         (1, 0, 0, 0, 0),
         (1, 0, 1, 0, 0),

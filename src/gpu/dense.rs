@@ -97,6 +97,28 @@ impl Tiling {
     }
 }
 
+/// The shared-memory layouts `dense_tiled` may use where a tiling allows them (session 8 of
+/// `benches/NOTES.md`). None changes a value: every output is the same one accumulator summing k
+/// in order. `ALL` is what the backend runs; the others exist so A/Bs (`ASAC_DENSE_AV/BV/DW/PAD=0`)
+/// and tests can run the older layouts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Layouts {
+    /// Adjacent register rows, one load per k (`AV`, where `Tiling::adjacent_rows`).
+    pub adjacent_rows: bool,
+    /// Adjacent register columns, one vec4 per k (`BV`, where `Tiling::adjacent_cols`).
+    pub adjacent_cols: bool,
+    /// Warps of 8 × 4 invocations (`DW`, where `Tiling::warp_tiles`).
+    pub warp_tiles: bool,
+    /// Staged tile rows padded by `TILE_PAD` floats (`TPAD`).
+    pub pad: bool,
+}
+
+impl Layouts {
+    pub const ALL: Self = Self { adjacent_rows: true, adjacent_cols: true, warp_tiles: true, pad: true };
+    /// The layouts of the kernel before session 8: strided register tiles, TX-major warps, no padding.
+    pub const NONE: Self = Self { adjacent_rows: false, adjacent_cols: false, warp_tiles: false, pad: false };
+}
+
 /// Which kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum DenseKernel {
@@ -309,7 +331,19 @@ pub struct DensePlan {
 }
 
 impl DensePlan {
+    /// The plan with every layout the tiling allows (`Layouts::ALL`).
     pub fn new(limits: &wgpu::Limits, kernel: DenseKernel, act: Activation, gemm: &Gemm) -> Result<Self> {
+        Self::with_layouts(limits, kernel, Layouts::ALL, act, gemm)
+    }
+
+    pub fn with_layouts(
+        limits: &wgpu::Limits,
+        kernel: DenseKernel,
+        layouts: Layouts,
+        act: Activation,
+        gemm: &Gemm,
+    ) -> Result<Self> {
+        let l = layouts;
         let (entry, spec, groups) = match kernel {
             DenseKernel::Naive => (
                 "dense_naive",
@@ -327,10 +361,10 @@ impl DensePlan {
                     ("TN", t.tn.into()),
                     ("A_KC", u32::from(gemm.a_sk == 1 || gemm.a_sm != 1).into()),
                     ("B_KC", u32::from(gemm.b_sk == 1 || gemm.b_sn != 1).into()),
-                    ("AV", u32::from(t.adjacent_rows()).into()),
-                    ("BV", u32::from(t.adjacent_cols()).into()),
-                    ("DW", u32::from(t.warp_tiles()).into()),
-                    ("TPAD", TILE_PAD.into()),
+                    ("AV", u32::from(l.adjacent_rows && t.adjacent_rows()).into()),
+                    ("BV", u32::from(l.adjacent_cols && t.adjacent_cols()).into()),
+                    ("DW", u32::from(l.warp_tiles && t.warp_tiles()).into()),
+                    ("TPAD", if l.pad { TILE_PAD } else { 0 }.into()),
                 ];
                 ("dense_tiled", spec, (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1))
             }
@@ -380,6 +414,7 @@ impl DenseOp {
     pub fn new(
         ctx: &GpuContext,
         kernel: DenseKernel,
+        layouts: Layouts,
         act: Activation,
         gemm: Gemm,
         a: &wgpu::Buffer,
@@ -390,7 +425,7 @@ impl DenseOp {
     ) -> Result<Self> {
         let len = |b: Option<&wgpu::Buffer>| b.map_or(0, |b| b.size() / 4);
         check_extents(&gemm, len(Some(a)), len(Some(b)), len(Some(c)), len(bias), len(mask))?;
-        let plan = DensePlan::new(&ctx.limits, kernel, act, &gemm)?;
+        let plan = DensePlan::with_layouts(&ctx.limits, kernel, layouts, act, &gemm)?;
         let pipeline = ctx.pipelines.get(ctx, "dense.wgsl", plan.entry, &plan.spec)?;
         let params = ctx.uniform_buffer("dense params", &gemm)?;
         // Unused optional operands are bound to A (read-only, never read).
@@ -416,6 +451,7 @@ impl DenseOp {
 pub fn dense_host(
     ctx: &GpuContext,
     kernel: DenseKernel,
+    layouts: Layouts,
     act: Activation,
     gemm: Gemm,
     a: &[f32],
@@ -430,7 +466,7 @@ pub fn dense_host(
     let maskb = ctx.storage_buffer_init("dense mask", mask)?;
     let cb = ctx.storage_buffer_init("dense C", c0)?;
     let opt = |v: &[f32], b| if v.is_empty() { None } else { Some(b) };
-    let op = DenseOp::new(ctx, kernel, act, gemm, &ab, &bb, opt(bias, &biasb), &cb, opt(mask, &maskb))?;
+    let op = DenseOp::new(ctx, kernel, layouts, act, gemm, &ab, &bb, opt(bias, &biasb), &cb, opt(mask, &maskb))?;
     let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("dense") });
     {
         let mut pass =

@@ -50,7 +50,7 @@ use std::sync::{Arc, Mutex};
 
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
-use crate::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Tiling};
+use crate::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling};
 use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
@@ -1161,11 +1161,14 @@ impl WgpuBackend {
 
     /// The product's plan on this device, less the layouts that `ASAC_DENSE_AV/BV/DW/PAD=0` turn off.
     fn dense_plan(&self, kernel: DenseKernel, act: Activation, g: &Gemm) -> DensePlan {
-        let mut plan = DensePlan::new(&self.ctx.limits, kernel, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e));
         let t = &self.tune;
-        let off = [("AV", t.no_dense_av), ("BV", t.no_dense_bv), ("DW", t.no_dense_dw), ("TPAD", t.no_dense_pad)];
-        plan.spec.retain(|(n, _)| !off.iter().any(|(o, no)| *no && o == n));
-        plan
+        let layouts = Layouts {
+            adjacent_rows: !t.no_dense_av,
+            adjacent_cols: !t.no_dense_bv,
+            warp_tiles: !t.no_dense_dw,
+            pad: !t.no_dense_pad,
+        };
+        DensePlan::with_layouts(&self.ctx.limits, kernel, layouts, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e))
     }
 
     /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
