@@ -39,27 +39,54 @@ struct RedParams {
 
 var<workgroup> partial: array<f32, WG>;
 
-// The sum of every invocation's `v`, valid in invocation 0. Must be called by all invocations.
-fn tree_sum(lid: u32, v: f32) -> f32 {
+// The adapter's one subgroup size (a power of two ≤ WG), or 0. With SG, the tree's last levels
+// (the SG partial sums left in `partial`) combine in registers by an xor butterfly instead of
+// through workgroup memory and a barrier each. The butterfly pairs lanes l and l ^ s; for l < s
+// that is the tree's partial[l] + partial[l + s], and for l ≥ s the same two numbers the other way
+// round (float addition commutes exactly), so every lane ends with the tree's partial[0]: bitwise
+// the plain tree (SG = 0, the simple kernel beside it), which `tests/gpu_backend.rs` checks.
+const SG: u32 = 0u; // @spec subgroup size for the tree's last levels (0: all levels in workgroup memory)
+
+// An entry point's invocation builtins: the index, and the subgroup lane where SG is set.
+struct Inv {
+    @builtin(local_invocation_index) lid: u32,
+// #if SG
+    @builtin(subgroup_invocation_id) lane: u32,
+// #endif
+}
+
+// The sum of every invocation's `v`, valid in invocation 0 (in every invocation with SG). Must be
+// called by all invocations.
+fn tree_sum(inv: Inv, v: f32) -> f32 {
+    let lid = inv.lid;
     partial[lid] = v;
     workgroupBarrier();
-    for (var s = WG / 2u; s > 0u; s = s / 2u) {
+    for (var s = WG / 2u; s > 0u && s >= SG; s = s / 2u) {
         if (lid < s) {
             partial[lid] = partial[lid] + partial[lid + s];
         }
         workgroupBarrier();
     }
+// #if SG
+    var t = partial[inv.lane];
+    for (var s = SG / 2u; s > 0u; s = s / 2u) {
+        t = t + subgroupShuffleXor(t, s);
+    }
+    return t;
+// #else
     return partial[0];
+// #endif
 }
 
 // out0[slot] = (Σ in0[..n]) / n
 @compute @workgroup_size(WG)
-fn mean(@builtin(local_invocation_index) lid: u32) {
+fn mean(inv: Inv) {
+    let lid = inv.lid;
     var s = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
         s = s + in0[i];
     }
-    let total = tree_sum(lid, s);
+    let total = tree_sum(inv, s);
     if (lid == 0u) {
         out0[p.slot] = total / f32(p.n);
     }
@@ -67,7 +94,8 @@ fn mean(@builtin(local_invocation_index) lid: u32) {
 
 // e = pred (in0) − target (in1); grad (out0) = e / n; metrics (out1)[slot] = ½·(Σe² / n)
 @compute @workgroup_size(WG)
-fn half_mse_grad(@builtin(local_invocation_index) lid: u32) {
+fn half_mse_grad(inv: Inv) {
+    let lid = inv.lid;
     let nf = f32(p.n);
     var s = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
@@ -75,7 +103,7 @@ fn half_mse_grad(@builtin(local_invocation_index) lid: u32) {
         s = s + e * e;
         out0[i] = e / nf;
     }
-    let total = tree_sum(lid, s);
+    let total = tree_sum(inv, s);
     if (lid == 0u) {
         out1[p.slot] = 0.5 * (total / nf);
     }
@@ -84,12 +112,13 @@ fn half_mse_grad(@builtin(local_invocation_index) lid: u32) {
 // logp = in0, α = in1[0], H̄ = f0; g_log_alpha = out0, metrics = out1:
 // m = Σ(logp + H̄)/n; metrics[slot] = −α·m; g[0] = −α·m.
 @compute @workgroup_size(WG)
-fn alpha_loss_grad(@builtin(local_invocation_index) lid: u32) {
+fn alpha_loss_grad(inv: Inv) {
+    let lid = inv.lid;
     var s = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
         s = s + (in0[i] + p.f0);
     }
-    let total = tree_sum(lid, s);
+    let total = tree_sum(inv, s);
     if (lid == 0u) {
         let m = total / f32(p.n);
         let al = in1[0];
@@ -167,7 +196,8 @@ fn target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
 }
 
 @compute @workgroup_size(WG)
-fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
+fn half_mse_grad_pair(inv: Inv) {
+    let lid = inv.lid;
     let nf = f32(p.n);
     var s0 = 0.0;
     for (var i = lid; i < p.n; i = i + WG) {
@@ -179,7 +209,7 @@ fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
         s0 = s0 + e * e;
         out0[i] = e / nf;
     }
-    let t0 = tree_sum(lid, s0);
+    let t0 = tree_sum(inv, s0);
     if (lid == 0u) {
         out1[p.slot] = 0.5 * (t0 / nf);
     }
@@ -190,7 +220,7 @@ fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
         s1 = s1 + e * e;
         out2[i] = e / nf;
     }
-    let t1 = tree_sum(lid, s1);
+    let t1 = tree_sum(inv, s1);
     if (lid == 0u) {
         out1[p.cols] = 0.5 * (t1 / nf);
     }
@@ -199,7 +229,8 @@ fn half_mse_grad_pair(@builtin(local_invocation_index) lid: u32) {
 // Up to three means of one length in one dispatch, each exactly as `mean`:
 // out0[slot_m] = (Σ in_m[..n]) / n for m < f0 (the count); slots p.slot, p.cols, p.off.
 @compute @workgroup_size(WG)
-fn mean3(@builtin(local_invocation_index) lid: u32) {
+fn mean3(inv: Inv) {
+    let lid = inv.lid;
     let count = u32(p.f0);
     for (var m = 0u; m < 3u; m = m + 1u) {
         if (m < count) {
@@ -213,7 +244,7 @@ fn mean3(@builtin(local_invocation_index) lid: u32) {
                     s = s + in2[i];
                 }
             }
-            let total = tree_sum(lid, s);
+            let total = tree_sum(inv, s);
             if (lid == 0u) {
                 let slot = select(select(p.off, p.cols, m == 1u), p.slot, m == 0u);
                 out0[slot] = total / f32(p.n);
@@ -234,7 +265,8 @@ const VALUE: u32 = 1u;  // @spec compute the value loss
 const POLICY: u32 = 1u; // @spec compute the policy loss
 
 @compute @workgroup_size(WG)
-fn soft_losses_grad(@builtin(local_invocation_index) lid: u32) {
+fn soft_losses_grad(inv: Inv) {
+    let lid = inv.lid;
     let nf = f32(p.n);
     let al = in4[0];
 // #if VALUE
@@ -246,7 +278,7 @@ fn soft_losses_grad(@builtin(local_invocation_index) lid: u32) {
         s = s + e * e;
         out1[i] = e / nf;
     }
-    let total = tree_sum(lid, s);
+    let total = tree_sum(inv, s);
     if (lid == 0u) {
         out2[p.slot] = 0.5 * (total / nf);
     }
@@ -263,7 +295,7 @@ fn soft_losses_grad(@builtin(local_invocation_index) lid: u32) {
         out4[i] = select(-1.0 / nf, 0.0, first);
         out5[i] = al / nf;
     }
-    let total2 = tree_sum(lid, s2);
+    let total2 = tree_sum(inv, s2);
     if (lid == 0u) {
         out2[p.cols] = total2 / nf;
     }

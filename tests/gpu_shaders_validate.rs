@@ -105,6 +105,11 @@ fn specialisations_validate() {
     for twin in [0, 1] {
         cases.push(("reduce.wgsl", vec![("SETS", u(1)), ("TWIN", u(twin))]));
     }
+    // The reductions' subgroup tail at lavapipe's and NVIDIA's subgroup sizes, and a whole
+    // workgroup of one subgroup.
+    for (wg, sg) in [(256, 8), (256, 32), (32, 32)] {
+        cases.push(("reduce.wgsl", vec![("WG", u(wg)), ("SG", u(sg)), ("SETS", u(1)), ("TWIN", u(1))]));
+    }
     cases.push(("mlp.wgsl", vec![("R", u(32)), ("HMAX", u(320)), ("BK", u(16))]));
     cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64))]));
     cases.push(("mlp.wgsl", vec![("R", u(4)), ("HMAX", u(256)), ("BK", u(32))]));

@@ -118,3 +118,40 @@ fn unchecked_shaders_give_the_same_bits() {
         }
     }
 }
+
+/// The reductions' subgroup tail (`WgpuOptions::subgroups`, `reduce.wgsl` `SG`) gives the same
+/// learner state and metrics, bitwise, as the plain tree in workgroup memory: every loss, mean
+/// and α gradient of both variants goes through it (a batch wider than the reduction's
+/// workgroup, so each invocation also sums several rows first).
+#[test]
+fn subgroup_reductions_give_the_same_bits() {
+    let Some(ctx) = asac_gpu::gpu::context::test_context() else { return };
+    let Some(sg) = ctx.subgroup_size() else {
+        println!("SKIP: this adapter has no single subgroup size; the reductions use the plain tree");
+        return;
+    };
+    for (variant, k) in [(Variant::V1, 4), (Variant::V2, 3)] {
+        let cfg = LearnerConfig {
+            variant,
+            k,
+            alpha_mode: AlphaMode::Auto,
+            snapshot_interval: 5,
+            hidden: vec![48, 40],
+            batch_size: 300,
+            replay_capacity: 400,
+            ..LearnerConfig::default()
+        };
+        let run = |subgroups: bool| {
+            let b = WgpuBackend::for_tests(WgpuOptions { subgroups, ..WgpuOptions::default() }).unwrap();
+            let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
+            let r = suite::random_replay(l.backend(), 400, 6, 3, 2);
+            l.update(&r, 30);
+            (l.state_tensors(), l.metrics())
+        };
+        let ((a, ma), (b, mb)) = (run(true), run(false));
+        assert_eq!(ma, mb, "{variant:?} K={k}: metrics differ with subgroups of {sg}");
+        for (x, y) in a.iter().zip(&b) {
+            assert!(x.1 == y.1, "{variant:?} K={k}: {} differs with subgroups of {sg}", x.0);
+        }
+    }
+}

@@ -302,9 +302,12 @@ impl GpuContext {
         // GPU timing (benchmarks only; nothing else asks for optional features).
         let ts = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
         let profile = std::env::var("ASAC_PROFILE").is_ok_and(|v| v == "1") && adapter.features().contains(ts);
+        // Subgroup operations where offered: the reductions' last tree levels use them
+        // (`reduce.wgsl` `SG`, bitwise the plain tree).
+        let sub = adapter.features() & wgpu::Features::SUBGROUP;
         let desc = wgpu::DeviceDescriptor {
             label: Some("asac-gpu"),
-            required_features: if profile { ts } else { wgpu::Features::empty() },
+            required_features: if profile { ts | sub } else { sub },
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -317,6 +320,14 @@ impl GpuContext {
         ctx.instance = Some(instance);
         ctx.adapter = Some(adapter);
         Ok(ctx)
+    }
+
+    /// The one subgroup size of this device, where it has subgroup operations enabled and its
+    /// subgroups are always that size (`subgroup_min_size == subgroup_max_size`: NVIDIA 32,
+    /// lavapipe 8); `None` otherwise.
+    pub fn subgroup_size(&self) -> Option<u32> {
+        let (lo, hi) = (self.info.subgroup_min_size, self.info.subgroup_max_size);
+        (self.device.features().contains(wgpu::Features::SUBGROUP) && lo == hi && lo.is_power_of_two()).then_some(lo)
     }
 
     /// Build a context around an existing device and queue (tests inject their own this way).

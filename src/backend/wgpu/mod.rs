@@ -38,7 +38,9 @@
 //! [`WgpuOptions::dense`]); both sum k in index order, so they agree bitwise with each other.
 //! Reductions (`reduce.wgsl`) run in one workgroup with a fixed tree, no float atomics: reruns
 //! are bitwise reproducible; with [`WgpuOptions::reduce_wg`] = 1 they sum in index order like the
-//! CPU. Randomness follows [`crate::backend::draws`] exactly (`rng_fill.wgsl`); minibatch indices
+//! CPU. Where the device has one subgroup size the tree's last levels go through subgroup
+//! shuffles instead of workgroup memory ([`WgpuOptions::subgroups`]), pairing the same numbers:
+//! the same bits. Randomness follows [`crate::backend::draws`] exactly (`rng_fill.wgsl`); minibatch indices
 //! are bit-identical to the CPU's, normals agree to a few ulp.
 //!
 //! GPU failures (validation, device loss) cannot be returned through the trait: they panic with
@@ -117,6 +119,10 @@ pub struct WgpuOptions {
     /// The fused MLP stages four adjacent outputs' weights per vec4 store (`mlp.wgsl` `WV`)
     /// instead of four scalar transposing stores. The same values either way.
     pub mlp_vec_stage: bool,
+    /// The reductions' last tree levels combine through subgroup shuffles where the device has
+    /// one subgroup size (`reduce.wgsl` `SG`, [`GpuContext::subgroup_size`]) instead of through
+    /// workgroup memory and a barrier each. The same bits either way.
+    pub subgroups: bool,
 }
 
 impl Default for WgpuOptions {
@@ -131,6 +137,7 @@ impl Default for WgpuOptions {
             mlp_pad: true,
             mlp_warp_tile: true,
             mlp_vec_stage: true,
+            subgroups: true,
         }
     }
 }
@@ -148,6 +155,7 @@ impl WgpuOptions {
             mlp_pad: false,
             mlp_warp_tile: false,
             mlp_vec_stage: false,
+            subgroups: false,
         }
     }
 }
@@ -316,8 +324,9 @@ const THIN_MIN_K: usize = 32;
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
+/// Reductions: `ASAC_SUBGROUPS=0` (every tree level in workgroup memory, [`WgpuOptions::subgroups`]).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 16] = [
+const TUNE_KNOBS: [&str; 17] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -334,6 +343,7 @@ const TUNE_KNOBS: [&str; 16] = [
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
     "ASAC_FIRST_SUBMIT",
+    "ASAC_SUBGROUPS",
 ];
 
 /// `NAME=value` of every knob `var` has a value for, in [`TUNE_KNOBS`] order.
@@ -359,6 +369,7 @@ struct Tune {
     no_mlp_merge: bool,
     no_target_join: bool,
     first_submit: Option<u32>,
+    no_subgroups: bool,
 }
 
 impl Tune {
@@ -386,6 +397,7 @@ impl Tune {
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
+            no_subgroups: num("ASAC_SUBGROUPS") == Some(0),
         }
     }
 }
@@ -1267,7 +1279,8 @@ impl WgpuBackend {
         }
         assert!(lens.iter().all(|&l| n <= l), "soft losses: n out of bounds");
         let w = [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0];
-        let spec = [("WG", self.opts.reduce_wg.into()), ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
+        let [wg, sg] = self.reduce_spec();
+        let spec = [wg, sg, ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
         self.dispatch("reduce.wgsl", "soft_losses_grad", &spec, &words(&w), &bufs, (1, 1, 1));
     }
 
@@ -1283,7 +1296,17 @@ impl WgpuBackend {
 
     fn reduce(&self, entry: &'static str, n: usize, slot: usize, f0: f32, bufs: &[(u32, Access, &Raw)]) {
         let w = [u32_of(n, "n"), u32_of(slot, "slot"), 0, 0, f(f0), 0, 0, 0];
-        self.dispatch("reduce.wgsl", entry, &[("WG", self.opts.reduce_wg.into())], &words(&w), bufs, (1, 1, 1));
+        self.dispatch("reduce.wgsl", entry, &self.reduce_spec(), &words(&w), bufs, (1, 1, 1));
+    }
+
+    /// The scalar reductions' workgroup size and subgroup tail (`reduce.wgsl` `WG`, `SG`): the
+    /// device's subgroup size where [`WgpuOptions::subgroups`] is on, `ASAC_SUBGROUPS=0` is not
+    /// set and the workgroup holds at least one whole subgroup; 0 (the plain tree) otherwise.
+    fn reduce_spec(&self) -> [(&'static str, SpecValue); 2] {
+        let wg = self.opts.reduce_wg;
+        let on = self.opts.subgroups && !self.tune.no_subgroups;
+        let sg = self.ctx.subgroup_size().filter(|&s| on && s >= 2 && s <= wg).unwrap_or(0);
+        [("WG", wg.into()), ("SG", sg.into())]
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -1793,7 +1816,7 @@ impl Backend for WgpuBackend {
             self.dispatch(
                 "reduce.wgsl",
                 "mean3",
-                &[("WG", self.opts.reduce_wg.into())],
+                &self.reduce_spec(),
                 &words(&w),
                 &[
                     (1, Access::Read, input(0)),
@@ -2138,7 +2161,7 @@ impl Backend for WgpuBackend {
         // The target: given, or formed in this pass by the held-back combine that writes it.
         let held = self.take_target_for(&target.raw, n);
         let mut w = vec![u32_of(n, "n"), u32_of(slots[0], "slot"), u32_of(slots[1], "slot")];
-        let mut spec = vec![("WG", self.opts.reduce_wg.into())];
+        let mut spec = self.reduce_spec().to_vec();
         let mut bufs = vec![
             (1, Access::Read, &pred[0].raw),
             (3, Access::Read, &pred[1].raw),
