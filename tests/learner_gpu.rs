@@ -43,6 +43,26 @@ generic!(
     tape_backwards_side_by_side
 );
 
+/// A learner with learned α and a snapshot every 5 steps.
+fn auto_alpha(
+    variant: Variant,
+    k: usize,
+    hidden: Vec<usize>,
+    batch_size: usize,
+    replay_capacity: usize,
+) -> LearnerConfig {
+    LearnerConfig {
+        variant,
+        k,
+        alpha_mode: AlphaMode::Auto,
+        snapshot_interval: 5,
+        hidden,
+        batch_size,
+        replay_capacity,
+        ..LearnerConfig::default()
+    }
+}
+
 /// Both variants, K = 1 and a full ring of K = 4, learned α: fused and unfused recordings of
 /// the same learner give the same state after 60 steps (snapshots pushed every 5 steps).
 #[test]
@@ -94,16 +114,7 @@ fn unchecked_shaders_give_the_same_bits() {
     let off = GpuContext::new(&GpuOptions { shader_checks: ShaderChecks::Off, ..GpuOptions::default() }).unwrap();
     let off = std::sync::Arc::new(off);
     for (variant, k) in [(Variant::V1, 4), (Variant::V2, 3)] {
-        let cfg = LearnerConfig {
-            variant,
-            k,
-            alpha_mode: AlphaMode::Auto,
-            snapshot_interval: 5,
-            hidden: vec![64, 40],
-            batch_size: 37,
-            replay_capacity: 300,
-            ..LearnerConfig::default()
-        };
+        let cfg = auto_alpha(variant, k, vec![64, 40], 37, 300);
         let run = |b: WgpuBackend| {
             let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
             let r = suite::random_replay(l.backend(), 300, 6, 3, 2);
@@ -131,16 +142,7 @@ fn subgroup_reductions_give_the_same_bits() {
         return;
     };
     for (variant, k) in [(Variant::V1, 4), (Variant::V2, 3)] {
-        let cfg = LearnerConfig {
-            variant,
-            k,
-            alpha_mode: AlphaMode::Auto,
-            snapshot_interval: 5,
-            hidden: vec![48, 40],
-            batch_size: 300,
-            replay_capacity: 400,
-            ..LearnerConfig::default()
-        };
+        let cfg = auto_alpha(variant, k, vec![48, 40], 300, 400);
         let run = |subgroups: bool| {
             let b = WgpuBackend::for_tests(WgpuOptions { subgroups, ..WgpuOptions::default() }).unwrap();
             let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
