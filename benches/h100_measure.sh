@@ -1,8 +1,8 @@
 #!/bin/bash
 # The GPU measurement of benches/NOTES.md and the README (device tool, one H100, ≈ 8 minutes):
 # this build against OFF (the same binary with session 8's eight layout knobs off: the kernels of
-# 534c030) and a base build, alternating; each knob alone; the jitted-JAX anchor in the same call,
-# at its default precision (TF32) and in float32; the GPU learner tests; the batch/K sweep; end to
+# 534c030) and a base build, alternating; each knob alone (session 9's ASAC_SUBGROUPS=0 too); the
+# jitted-JAX anchor in the same call, at its default precision (TF32) and in float32; the GPU learner tests; the batch/K sweep; end to
 # end Hopper-v5 with 64 envs (with and without the early submits); a per-kernel profile.
 # Most important first; every part is written under $OUT as it finishes, so a call cut short
 # still returns the first parts.
@@ -49,7 +49,7 @@ jx 10x256 1x256 > $OUT/jax.txt
 JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 > $OUT/jax_f32.txt
 { echo "== learner_gpu"; ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/tests.txt 2>&1
 {
-for kn in "$MLP" "$DEN" ASAC_MLP_WV=0 ASAC_MLP_WT=0 ASAC_MLP_PAD=0 ASAC_MLP_QUAD=0 ASAC_DENSE_PAD=0 ASAC_DENSE_DW=0 ASAC_DENSE_BV=0 ASAC_DENSE_AV=0; do
+for kn in "$MLP" "$DEN" ASAC_SUBGROUPS=0 ASAC_MLP_WV=0 ASAC_MLP_WT=0 ASAC_MLP_PAD=0 ASAC_MLP_QUAD=0 ASAC_DENSE_PAD=0 ASAC_DENSE_DW=0 ASAC_DENSE_BV=0 ASAC_DENSE_AV=0; do
 echo "-- this build, $kn"; bu "$kn" $N bench-update $W --k 10; done
 # Builds before session 7 pushed a snapshot every timed step; the same definition for this build:
 echo "-- this build, a snapshot every step"; bu X=1 $N bench-update $W --k 1,10 --snapshot-interval 1
