@@ -2,8 +2,9 @@
 # The GPU measurement of benches/NOTES.md and the README (device tool, one H100, ≈ 8 minutes):
 # this build against OFF (the same binary with session 8's eight layout knobs off: the kernels of
 # 534c030) and a base build, alternating; each knob alone (session 9's ASAC_SUBGROUPS=0 too); the
-# jitted-JAX anchor in the same call, at its default precision (TF32) and in float32; the GPU learner tests; the batch/K sweep; end to
-# end Hopper-v5 with 64 envs (with and without the early submits); a per-kernel profile.
+# jitted-JAX anchor in the same call, at its default precision (TF32) and in float32; the GPU
+# learner tests; the batch/K sweep; end to end Hopper-v5 with 64 envs (with and without the early
+# submits); a per-kernel profile.
 # Most important first; every part is written under $OUT as it finishes, so a call cut short
 # still returns the first parts.
 #
