@@ -44,7 +44,7 @@ var<workgroup> partial: array<f32, WG>;
 // through workgroup memory and a barrier each. The butterfly pairs lanes l and l ^ s; for l < s
 // that is the tree's partial[l] + partial[l + s], and for l ≥ s the same two numbers the other way
 // round (float addition commutes exactly), so every lane ends with the tree's partial[0]: bitwise
-// the plain tree (SG = 0, the simple kernel beside it), which `tests/gpu_backend.rs` checks.
+// the plain tree (SG = 0, the simple kernel beside it), which `tests/learner_gpu.rs` checks.
 const SG: u32 = 0u; // @spec subgroup size for the tree's last levels (0: all levels in workgroup memory)
 
 // An entry point's invocation builtins: the index, and the subgroup lane where SG is set.

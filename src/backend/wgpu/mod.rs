@@ -40,8 +40,8 @@
 //! are bitwise reproducible; with [`WgpuOptions::reduce_wg`] = 1 they sum in index order like the
 //! CPU. Where the device has one subgroup size the tree's last levels go through subgroup
 //! shuffles instead of workgroup memory ([`WgpuOptions::subgroups`]), pairing the same numbers:
-//! the same bits. Randomness follows [`crate::backend::draws`] exactly (`rng_fill.wgsl`); minibatch indices
-//! are bit-identical to the CPU's, normals agree to a few ulp.
+//! the same bits. Randomness follows [`crate::backend::draws`] exactly (`rng_fill.wgsl`);
+//! minibatch indices are bit-identical to the CPU's, normals agree to a few ulp.
 //!
 //! GPU failures (validation, device loss) cannot be returned through the trait: they panic with
 //! the wgpu message.
