@@ -158,7 +158,15 @@ impl AdapterSummary {
         let caps = format!(
             "subgroups: {}; cooperative matrices (wgpu {}): {}; storage buffers per stage: {}; \
              workgroup memory: {} B",
-            if f.contains(wgpu::Features::SUBGROUP) { "yes" } else { "no" },
+            if f.contains(wgpu::Features::SUBGROUP) {
+                let i = adapter.get_info();
+                match (i.subgroup_min_size, i.subgroup_max_size) {
+                    (lo, hi) if lo == hi => format!("yes, {lo} lanes"),
+                    (lo, hi) => format!("yes, {lo}–{hi} lanes"),
+                }
+            } else {
+                "no".to_string()
+            },
             if f.contains(wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX) {
                 "feature offered"
             } else {
