@@ -276,6 +276,8 @@ pub struct WgpuBackend {
     /// Dispatches recorded since the backend was built ([`Backend::dispatch_count`]).
     total_dispatches: Cell<u64>,
     tune: Tune,
+    /// The reductions' subgroup tail, 0 for none (`reduce.wgsl` `SG`, see `reduce_spec`).
+    reduce_sg: u32,
     /// The knobs set in the environment (`tune_summary`), for [`Backend::name`].
     tuned_by: String,
     prof: Option<RefCell<Profiler>>,
@@ -540,8 +542,13 @@ impl WgpuBackend {
                 })
             });
         let tune = Tune::from_env();
+        // The device's subgroup size where `WgpuOptions::subgroups` is on, `ASAC_SUBGROUPS=0` is
+        // not set and the reduction's workgroup holds at least one whole subgroup.
+        let on = opts.subgroups && !tune.no_subgroups;
+        let reduce_sg = ctx.subgroup_size().filter(|&s| on && s >= 2 && s <= opts.reduce_wg).unwrap_or(0);
         Self {
             prof,
+            reduce_sg,
             ctx,
             opts,
             arena,
@@ -1299,14 +1306,10 @@ impl WgpuBackend {
         self.dispatch("reduce.wgsl", entry, &self.reduce_spec(), &words(&w), bufs, (1, 1, 1));
     }
 
-    /// The scalar reductions' workgroup size and subgroup tail (`reduce.wgsl` `WG`, `SG`): the
-    /// device's subgroup size where [`WgpuOptions::subgroups`] is on, `ASAC_SUBGROUPS=0` is not
-    /// set and the workgroup holds at least one whole subgroup; 0 (the plain tree) otherwise.
+    /// The scalar reductions' workgroup size and subgroup tail (`reduce.wgsl` `WG`, `SG`; SG 0 is
+    /// the plain tree).
     fn reduce_spec(&self) -> [(&'static str, SpecValue); 2] {
-        let wg = self.opts.reduce_wg;
-        let on = self.opts.subgroups && !self.tune.no_subgroups;
-        let sg = self.ctx.subgroup_size().filter(|&s| on && s >= 2 && s <= wg).unwrap_or(0);
-        [("WG", wg.into()), ("SG", sg.into())]
+        [("WG", self.opts.reduce_wg.into()), ("SG", self.reduce_sg.into())]
     }
 
     #[allow(clippy::too_many_arguments)]
