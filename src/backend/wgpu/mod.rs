@@ -119,6 +119,9 @@ pub struct WgpuOptions {
     /// The fused MLP stages four adjacent outputs' weights per vec4 store (`mlp.wgsl` `WV`)
     /// instead of four scalar transposing stores. The same values either way.
     pub mlp_vec_stage: bool,
+    /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
+    /// each where the tiling allows it. The same values with any of them.
+    pub dense_layouts: Layouts,
     /// The reductions' last tree levels combine through subgroup shuffles where the device has
     /// one subgroup size (`reduce.wgsl` `SG`, [`GpuContext::subgroup_size`]) instead of through
     /// workgroup memory and a barrier each. The same bits either way.
@@ -137,6 +140,7 @@ impl Default for WgpuOptions {
             mlp_pad: true,
             mlp_warp_tile: true,
             mlp_vec_stage: true,
+            dense_layouts: Layouts::ALL,
             subgroups: true,
         }
     }
@@ -155,6 +159,7 @@ impl WgpuOptions {
             mlp_pad: false,
             mlp_warp_tile: false,
             mlp_vec_stage: false,
+            dense_layouts: Layouts::NONE,
             subgroups: false,
         }
     }
@@ -375,6 +380,25 @@ struct Tune {
 }
 
 impl Tune {
+    /// `opts` less the layouts and the subgroup tail that the `=0` knobs turn off.
+    fn apply(&self, opts: WgpuOptions) -> WgpuOptions {
+        let l = opts.dense_layouts;
+        WgpuOptions {
+            mlp_quad: opts.mlp_quad && !self.no_mlp_quad,
+            mlp_pad: opts.mlp_pad && !self.no_mlp_pad,
+            mlp_warp_tile: opts.mlp_warp_tile && !self.no_mlp_wt,
+            mlp_vec_stage: opts.mlp_vec_stage && !self.no_mlp_wv,
+            dense_layouts: Layouts {
+                adjacent_rows: l.adjacent_rows && !self.no_dense_av,
+                adjacent_cols: l.adjacent_cols && !self.no_dense_bv,
+                warp_tiles: l.warp_tiles && !self.no_dense_dw,
+                pad: l.pad && !self.no_dense_pad,
+            },
+            subgroups: opts.subgroups && !self.no_subgroups,
+            ..opts
+        }
+    }
+
     /// Dispatches before the first automatic submit after a download.
     fn first_submit(&self) -> u64 {
         self.first_submit.map_or(FIRST_SUBMIT, u64::from).clamp(1, SLOTS)
@@ -542,10 +566,10 @@ impl WgpuBackend {
                 })
             });
         let tune = Tune::from_env();
-        // The device's subgroup size where `WgpuOptions::subgroups` is on, `ASAC_SUBGROUPS=0` is
-        // not set and the reduction's workgroup holds at least one whole subgroup.
-        let on = opts.subgroups && !tune.no_subgroups;
-        let reduce_sg = ctx.subgroup_size().filter(|&s| on && s >= 2 && s <= opts.reduce_wg).unwrap_or(0);
+        let opts = tune.apply(opts);
+        // The device's subgroup size where `subgroups` is on and the reduction's workgroup holds
+        // at least one whole subgroup.
+        let reduce_sg = ctx.subgroup_size().filter(|&s| opts.subgroups && s >= 2 && s <= opts.reduce_wg).unwrap_or(0);
         Self {
             prof,
             reduce_sg,
@@ -572,6 +596,7 @@ impl WgpuBackend {
         &self.ctx
     }
 
+    /// The options as given, less what the `=0` tuning knobs turned off.
     pub fn options(&self) -> WgpuOptions {
         self.opts
     }
@@ -1178,16 +1203,10 @@ impl WgpuBackend {
         self.pairs() && self.backward_dual(&layers, &params, &x, &dy, rows, &raw(grads), &raw(dx), beside)
     }
 
-    /// The product's plan on this device, less the layouts that `ASAC_DENSE_AV/BV/DW/PAD=0` turn off.
+    /// The product's plan on this device, with the options' layouts.
     fn dense_plan(&self, kernel: DenseKernel, act: Activation, g: &Gemm) -> DensePlan {
-        let t = &self.tune;
-        let layouts = Layouts {
-            adjacent_rows: !t.no_dense_av,
-            adjacent_cols: !t.no_dense_bv,
-            warp_tiles: !t.no_dense_dw,
-            pad: !t.no_dense_pad,
-        };
-        DensePlan::with_layouts(&self.ctx.limits, kernel, layouts, act, g).unwrap_or_else(|e| gpu_fail("dense plan", e))
+        DensePlan::with_layouts(&self.ctx.limits, kernel, self.opts.dense_layouts, act, g)
+            .unwrap_or_else(|e| gpu_fail("dense plan", e))
     }
 
     /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
@@ -2566,7 +2585,39 @@ impl Backend for WgpuBackend {
 
 #[cfg(test)]
 mod tests {
-    use super::{TUNE_KNOBS, tune_summary};
+    use super::{Layouts, TUNE_KNOBS, Tune, WgpuOptions, tune_summary};
+
+    /// The `=0` knobs turn their layout (and the subgroup tail) off in the options the backend
+    /// runs with, and leave everything else as given.
+    #[test]
+    fn off_knobs_apply_to_the_options() {
+        let on = WgpuOptions::default();
+        assert_eq!(Tune::default().apply(on), on);
+        let all = Tune {
+            no_dense_av: true,
+            no_dense_bv: true,
+            no_dense_dw: true,
+            no_dense_pad: true,
+            no_mlp_quad: true,
+            no_mlp_pad: true,
+            no_mlp_wt: true,
+            no_mlp_wv: true,
+            no_subgroups: true,
+            ..Tune::default()
+        };
+        let off = WgpuOptions {
+            mlp_quad: false,
+            mlp_pad: false,
+            mlp_warp_tile: false,
+            mlp_vec_stage: false,
+            dense_layouts: Layouts::NONE,
+            subgroups: false,
+            ..on
+        };
+        assert_eq!(all.apply(on), off);
+        let pad = Tune { no_dense_pad: true, ..Tune::default() };
+        assert_eq!(pad.apply(on).dense_layouts, Layouts { pad: false, ..Layouts::ALL });
+    }
 
     #[test]
     fn tune_summary_names_the_knobs_set_in_order() {
