@@ -14,7 +14,7 @@
 use asac_gpu::backend::Backend;
 use asac_gpu::backend::wgpu::{WgpuBackend, WgpuOptions};
 use asac_gpu::learner::testsuite as suite;
-use asac_gpu::learner::{AlphaMode, Learner, LearnerConfig, Variant};
+use asac_gpu::learner::{AlphaMode, Learner, LearnerConfig, Metrics, Tensor, Variant};
 
 fn gpu(fuse: bool) -> Option<WgpuBackend> {
     WgpuBackend::for_tests(WgpuOptions { fuse, ..WgpuOptions::default() })
@@ -63,6 +63,28 @@ fn auto_alpha(
     }
 }
 
+/// A learner's state tensors, its metrics and the dispatches its backend recorded.
+type Run = (Vec<Tensor>, Metrics, u64);
+
+/// A learner of `cfg` on `b` after `steps` steps on a random 6-obs, 3-action replay of `replay` rows.
+fn train(b: WgpuBackend, cfg: &LearnerConfig, replay: usize, steps: usize) -> Run {
+    let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
+    let r = suite::random_replay(l.backend(), replay, 6, 3, 2);
+    l.update(&r, steps);
+    let d = l.backend().dispatch_count().unwrap();
+    (l.state_tensors(), l.metrics(), d)
+}
+
+/// The two runs' metrics and every state tensor are bitwise equal (`what`: how they differ).
+fn assert_same_bits(a: &Run, b: &Run, what: &str) {
+    assert_eq!(a.1, b.1, "{what}: metrics");
+    assert_eq!(a.0.len(), b.0.len());
+    for (x, y) in a.0.iter().zip(&b.0) {
+        assert_eq!(x.0, y.0);
+        assert!(x.1 == y.1, "{what}: {} differs", x.0);
+    }
+}
+
 /// Both variants, K = 1 and a full ring of K = 4, learned α: fused and unfused recordings of
 /// the same learner give the same state after 60 steps (snapshots pushed every 5 steps).
 #[test]
@@ -83,22 +105,10 @@ fn fused_kernels_match_unfused() {
             replay_capacity: 300,
             ..LearnerConfig::default()
         };
-        let run = |fuse: bool| {
-            let mut l = Learner::new(gpu(fuse).unwrap(), cfg.clone(), 6, 3, 11).unwrap();
-            let r = suite::random_replay(l.backend(), 300, 6, 3, 2);
-            l.update(&r, 60);
-            let d = l.backend().dispatch_count().unwrap();
-            (l.state_tensors(), l.metrics(), d)
-        };
-        let ((a, ma, da), (b, mb, db)) = (run(true), run(false));
-        println!("{variant:?} K={k}: {da} dispatches fused, {db} unfused");
-        assert!(da < db, "fusion must record fewer dispatches");
-        assert_eq!(ma, mb, "{variant:?} K={k}: metrics");
-        assert_eq!(a.len(), b.len());
-        for (x, y) in a.iter().zip(&b) {
-            assert_eq!(x.0, y.0);
-            assert!(x.1 == y.1, "{variant:?} K={k}: {} differs between fused and unfused kernels", x.0);
-        }
+        let (a, b) = (train(gpu(true).unwrap(), &cfg, 300, 60), train(gpu(false).unwrap(), &cfg, 300, 60));
+        println!("{variant:?} K={k}: {} dispatches fused, {} unfused", a.2, b.2);
+        assert!(a.2 < b.2, "fusion must record fewer dispatches");
+        assert_same_bits(&a, &b, &format!("{variant:?} K={k}, fused against unfused kernels"));
     }
 }
 
@@ -115,18 +125,9 @@ fn unchecked_shaders_give_the_same_bits() {
     let off = std::sync::Arc::new(off);
     for (variant, k) in [(Variant::V1, 4), (Variant::V2, 3)] {
         let cfg = auto_alpha(variant, k, vec![64, 40], 37, 300);
-        let run = |b: WgpuBackend| {
-            let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
-            let r = suite::random_replay(l.backend(), 300, 6, 3, 2);
-            l.update(&r, 40);
-            (l.state_tensors(), l.metrics())
-        };
-        let (a, ma) = run(gpu(true).unwrap());
-        let (b, mb) = run(WgpuBackend::new(off.clone(), WgpuOptions::default()));
-        assert_eq!(ma, mb, "{variant:?} K={k}: metrics");
-        for (x, y) in a.iter().zip(&b) {
-            assert!(x.1 == y.1, "{variant:?} K={k}: {} differs between checked and unchecked shaders", x.0);
-        }
+        let a = train(gpu(true).unwrap(), &cfg, 300, 40);
+        let b = train(WgpuBackend::new(off.clone(), WgpuOptions::default()), &cfg, 300, 40);
+        assert_same_bits(&a, &b, &format!("{variant:?} K={k}, checked against unchecked shaders"));
     }
 }
 
@@ -143,17 +144,10 @@ fn subgroup_reductions_give_the_same_bits() {
     };
     for (variant, k) in [(Variant::V1, 4), (Variant::V2, 3)] {
         let cfg = auto_alpha(variant, k, vec![48, 40], 300, 400);
-        let run = |subgroups: bool| {
+        let run = |subgroups| {
             let b = WgpuBackend::for_tests(WgpuOptions { subgroups, ..WgpuOptions::default() }).unwrap();
-            let mut l = Learner::new(b, cfg.clone(), 6, 3, 11).unwrap();
-            let r = suite::random_replay(l.backend(), 400, 6, 3, 2);
-            l.update(&r, 30);
-            (l.state_tensors(), l.metrics())
+            train(b, &cfg, 400, 30)
         };
-        let ((a, ma), (b, mb)) = (run(true), run(false));
-        assert_eq!(ma, mb, "{variant:?} K={k}: metrics differ with subgroups of {sg}");
-        for (x, y) in a.iter().zip(&b) {
-            assert!(x.1 == y.1, "{variant:?} K={k}: {} differs with subgroups of {sg}", x.0);
-        }
+        assert_same_bits(&run(true), &run(false), &format!("{variant:?} K={k}, subgroups of {sg} against none"));
     }
 }
