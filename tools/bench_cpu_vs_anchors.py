@@ -16,18 +16,10 @@ import re
 import subprocess
 import sys
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import anchor_runs  # noqa: E402
+
 KS = (1, 10)
-
-JAX_SNIPPET = r"""
-import sys
-path = sys.argv[1]
-sys.argv = ["jax_sac.py", "11"]
-src = open(path).read().split("if __name__")[0]
-exec(src)
-for K in (%s,):
-    bench(K, 256, n=200, reps=3)
-""" % ", ".join(map(str, KS))
-
 
 TORCH_SNIPPET = r"""
 import sys
@@ -46,7 +38,7 @@ def has(module):
 def torch_eager(anchor):
     out = subprocess.run([sys.executable, "-c", TORCH_SNIPPET, anchor], capture_output=True, text=True,
                          check=True).stdout
-    return {int(k): float(v) for k, v in re.findall(r"K=\s*(\d+) B=\s*256\s+updates/s=\s*([\d.]+)", out)}
+    return {k: v for (k, _), v in anchor_runs.parse_jax(out).items()}
 
 
 def sb3(script):
@@ -56,18 +48,13 @@ def sb3(script):
 
 
 def ours(binary, threads):
-    env = dict(os.environ, ASAC_CPU_THREADS=str(threads))
-    out = subprocess.run(
-        [binary, "bench-update", "--backend", "cpu", "--k", ",".join(map(str, KS)), "--steps", "200", "--reps", "3"],
-        env=env, capture_output=True, text=True, check=True).stdout
-    return {int(k): float(v) for k, v in re.findall(r"K=(\d+): ([\d.]+) gradient steps/s", out)}
+    got, _ = anchor_runs.ours(binary, "cpu", KS, 256, 200, env={"ASAC_CPU_THREADS": str(threads)})
+    return {k: v for (k, _), v in got.items()}
 
 
 def jax(anchor):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", JAX_SNIPPET, anchor], env=env, capture_output=True, text=True,
-                         check=True).stdout
-    return {int(k): float(v) for k, v in re.findall(r"K=\s*(\d+) B=\s*256\s+updates/s=\s*([\d.]+)", out)}
+    got, _ = anchor_runs.jax(anchor, [(k, 256, 200) for k in KS], platform="cpu")
+    return {k: v for (k, _), v in got.items()}
 
 
 def main():
