@@ -85,7 +85,7 @@ impl RunDir {
     pub fn resume(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         if !path.exists() {
-            bail!("run directory {} does not exist (nothing to resume)", path.display());
+            bail!("run directory {} does not exist (no run there: check the path)", path.display());
         }
         if !path.is_dir() {
             bail!("run directory {} is not a directory", path.display());
