@@ -11,11 +11,13 @@
 # Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
 #   cargo build --release && strip -o .device/h100/asac-gpu target/release/asac-gpu
 #   (the build to compare against, stripped, as .device/h100/asac-gpu-base: b028d89 until a
-#    later build has been measured; build it in a `git worktree` with the same CARGO_TARGET_DIR)
+#    later build has been measured; build it in a `git worktree`, with `ln -s <repo>/.deps .deps`
+#    there so that mujoco-rs finds the library, and its own CARGO_TARGET_DIR)
 #   cargo test --release --no-run --test learner_gpu
 #   strip -o .device/h100/learner_gpu "$(ls -t target/release/deps/learner_gpu-* | grep -v '\.d$' | head -1)"
 #   mkdir -p .device/anchors && cp ../shared/anchors/gpu/jax_sac.py .device/anchors/
 #   cp benches/h100_measure.sh .device/c.sh
+# (tools/bench_gpu_vs_jax.py runs the plain this-build-vs-JAX table alone, ratios included.)
 # Run (device tool): command `bash .device/c.sh`, carry
 #   [".gl", ".device/h100", ".device/anchors", ".device/c.sh", ".deps/mujoco/lib", ".deps/assets"].
 for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig
