@@ -11,8 +11,8 @@ OURS_LINE = re.compile(r"batch (\d+) hidden \[[\d, ]+\] K=(\d+): ([\d.]+) gradie
 # jax_sac.py's bench(): "jax-scan  K=10 B=  256  updates/s=     6393  samples/s=..."
 JAX_LINE = re.compile(r"K=\s*(\d+) B=\s*(\d+)\s+updates/s=\s*([\d.]+)")
 
-# The anchor's bench() for each "K B N" argument, after its module body (everything before its
-# `if __name__` block) with obs_dim = OBS.
+# The anchor's bench(K, B, n) for each "KxBxN" argument, after its module body (everything before
+# its `if __name__` block) run with obs_dim from the second argument.
 JAX_SNIPPET = r"""
 import sys
 path, obs, cfgs = sys.argv[1], sys.argv[2], [tuple(map(int, c.split("x"))) for c in sys.argv[3:]]
@@ -36,6 +36,11 @@ def parse_ours(text):
 
 def parse_jax(text):
     return {(int(k), int(b)): float(v) for k, b, v in JAX_LINE.findall(text)}
+
+
+def by_k(got):
+    """{(K, batch): v} at one batch -> {K: v}."""
+    return {k: v for (k, _), v in got.items()}
 
 
 def ours(binary, backend, ks, batch, steps, reps=3, env=None):

@@ -38,7 +38,7 @@ def has(module):
 def torch_eager(anchor):
     out = subprocess.run([sys.executable, "-c", TORCH_SNIPPET, anchor], capture_output=True, text=True,
                          check=True).stdout
-    return {k: v for (k, _), v in anchor_runs.parse_jax(out).items()}
+    return anchor_runs.by_k(anchor_runs.parse_jax(out))
 
 
 def sb3(script):
@@ -49,12 +49,12 @@ def sb3(script):
 
 def ours(binary, threads):
     got, _ = anchor_runs.ours(binary, "cpu", KS, 256, 200, env={"ASAC_CPU_THREADS": str(threads)})
-    return {k: v for (k, _), v in got.items()}
+    return anchor_runs.by_k(got)
 
 
 def jax(anchor):
     got, _ = anchor_runs.jax(anchor, [(k, 256, 200) for k in KS], platform="cpu")
-    return {k: v for (k, _), v in got.items()}
+    return anchor_runs.by_k(got)
 
 
 def main():

@@ -42,8 +42,15 @@ def parse_configs(text):
 
 
 def ours_steps(batch):
-    """Timed steps per rep: ≈ 0.1 s of work at every batch on an H100 (as benches/h100_measure.sh)."""
+    """Timed steps per rep: 400 at batch 256 (as benches/h100_measure.sh), 100 from 1 024 on."""
     return max(100, 102_400 // batch)
+
+
+def record(best, label, got):
+    """Print one side's round and keep each pair's best."""
+    print(f"{label}: " + "  ".join(f"K={k} B={b} {v:.1f}" for (k, b), v in sorted(got.items())), flush=True)
+    for key, v in got.items():
+        best[key] = max(best.get(key, 0.0), v)
 
 
 def table(cfgs, best, sides):
@@ -92,18 +99,12 @@ def main():
         for b in batches:
             ks = [k for k, bb in cfgs if bb == b]
             got, name = anchor_runs.ours(a.binary, a.backend, ks, b, ours_steps(b))
-            print(f"round {r} asac-gpu {name}: " + "  ".join(f"K={k} B={bb} {v:.1f}" for (k, bb), v in
-                                                              sorted(got.items())), flush=True)
-            for key, v in got.items():
-                best["ours"][key] = max(best["ours"].get(key, 0.0), v)
+            record(best["ours"], f"round {r} asac-gpu {name}", got)
         for p, s in zip(precisions, sides):
             jcfgs = [(k, b, a.jax_steps) for k, b in cfgs]
             got, devices = anchor_runs.jax(anchor, jcfgs, platform=platform,
                                            precision=None if p == "default" else p)
-            print(f"round {r} {s} ({devices}): " + "  ".join(f"K={k} B={b} {v:.1f}" for (k, b), v in
-                                                             sorted(got.items())), flush=True)
-            for key, v in got.items():
-                best[s][key] = max(best[s].get(key, 0.0), v)
+            record(best[s], f"round {r} {s} ({devices})", got)
     print(f"\nbest of {a.rounds} rounds, gradient steps/s (SAC-v1, hidden 256x256, obs 11, act 3; "
           f"asac-gpu --backend {a.backend})")
     print("\n".join(table(cfgs, best, sides)))
