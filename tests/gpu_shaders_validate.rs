@@ -1,6 +1,7 @@
 //! Every file in `shaders/` parses and validates with naga (no GPU needed), both as composed with
 //! its default specialisation and with the specialisations the kernels use; and the registry in
-//! `gpu::shaders::SHADERS` lists exactly the files of the directory.
+//! `gpu::shaders::SHADERS` lists exactly the files of the directory. The benchmarks' own shaders
+//! (`benches/*.wgsl`, outside the trainer) validate too.
 
 use asac_gpu::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling};
 use asac_gpu::gpu::shaders::{self, SpecValue};
@@ -123,4 +124,18 @@ fn specialisations_validate() {
         let src = shaders::compose(name, &spec).unwrap();
         validate(&format!("{name} {spec:?}"), &src);
     }
+}
+
+#[test]
+fn bench_shaders_validate() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("benches");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_some_and(|x| x == "wgsl") {
+            validate(&path.display().to_string(), &std::fs::read_to_string(&path).unwrap());
+            n += 1;
+        }
+    }
+    assert!(n > 0, "no benches/*.wgsl found");
 }

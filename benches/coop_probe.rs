@@ -1,0 +1,258 @@
+//! Tensor-core probe: what a float16 precision mode could gain on the card. wgpu 30 reaches the
+//! H100's tensor cores only through `EXPERIMENTAL_COOPERATIVE_MATRIX` with float16 inputs
+//! (benches/NOTES.md "Tensor cores, checked"); this times a layer forward Y = X·Wᵀ at the
+//! learner's shapes with the cooperative-matrix kernels of `benches/coop_probe.wgsl` against
+//! `dense.wgsl`'s float32 tiled kernel (every automatic tiling; `auto` marks the trainer's pick),
+//! all compiled without runtime checks as the CLI's are, on the same device in the same run.
+//!
+//! Each row: µs per dispatch over a chain of dependent dispatches (each writes Y, so wgpu puts a
+//! barrier between them: the cost of one step of the learner's dependent chain), the GFLOP/s
+//! that implies, and the worst error of one dispatch against an f64 product of the float32
+//! inputs, relative to Σₖ|x·w| (the scale of a float32 dot product; float16 inputs alone give
+//! ≈ 2⁻¹¹ ≈ 5e-4).
+//!
+//! Run: `cargo bench --bench coop_probe` on a machine whose adapter offers the feature (or its
+//! built binary, `target/release/deps/coop_probe-*`). On an adapter without them (lavapipe) it
+//! prints the float32 rows only; with no adapter at all, `SKIP: …`.
+//! `ASAC_PROBE_REPS` (default 200) sets the chain's length.
+
+use anyhow::{Context, Result, bail};
+use asac_gpu::gpu::context::{GpuContext, ShaderChecks, info_is_software};
+use asac_gpu::gpu::dense::{Activation, DenseKernel, DenseOp, Gemm, Layouts, Tiling};
+use asac_gpu::rng::Philox;
+use std::time::Instant;
+
+/// (rows M, outputs N, inputs K): a hidden layer at batch 256, 1 024 and 4 096, the K = 10 target
+/// sets' 2 560 rows, and a 32-wide layer (the dispatch floor).
+const SHAPES: [(u32, u32, u32); 5] =
+    [(256, 256, 256), (1024, 256, 256), (4096, 256, 256), (2560, 256, 256), (32, 32, 32)];
+/// The float32 tilings the backend's automatic choice picks from (`AUTO_TILES`, largest first).
+const TILES: [Tiling; 4] = [
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
+    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4 },
+    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4 },
+    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
+];
+/// The probe's kernels and their output block (rows = columns) per workgroup.
+const COOP_ENTRIES: [(&str, u32); 4] = [("f16_1x1", 16), ("f16_2x2", 32), ("f32_1x1", 16), ("f32_2x2", 32)];
+/// The backend's rule: the largest tiling with at least this many workgroups, else the smallest.
+const AUTO_TARGET_WG: u32 = 128;
+
+fn main() -> Result<()> {
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    let instance = wgpu::Instance::new(desc);
+    let need = wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX | wgpu::Features::SHADER_F16;
+    let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+    let f16_16 = |a: &wgpu::Adapter| {
+        a.cooperative_matrix_properties().iter().any(|p| {
+            (p.m_size, p.n_size, p.k_size) == (16, 16, 16)
+                && p.ab_type == wgpu::CooperativeScalarType::F16
+                && p.cr_type == wgpu::CooperativeScalarType::F32
+        })
+    };
+    // The best adapter that offers them, else the best there is (float32 rows only: how the
+    // harness itself is checked on lavapipe).
+    let mut adapters = adapters;
+    adapters.sort_by_key(|a| info_is_software(&a.get_info()));
+    let with_coop = adapters.iter().position(|a| a.features().contains(need) && f16_16(a));
+    let coop_ok = with_coop.is_some();
+    let Some(adapter) = with_coop.map(|i| adapters.swap_remove(i)).or_else(|| adapters.into_iter().next()) else {
+        println!("SKIP: no wgpu adapter");
+        return Ok(());
+    };
+    let info = adapter.get_info();
+    println!("adapter: {} ({:?}, driver {} {})", info.name, info.backend, info.driver, info.driver_info);
+    let dd = wgpu::DeviceDescriptor {
+        label: Some("coop probe"),
+        required_features: if coop_ok { need } else { wgpu::Features::empty() },
+        required_limits: adapter.limits(),
+        // SAFETY: the experimental feature is used only by this probe's four kernels, whose every
+        // access lies inside its buffers for the shapes above (multiples of the 32×32 block).
+        experimental_features: unsafe { wgpu::ExperimentalFeatures::enabled() },
+        memory_hints: wgpu::MemoryHints::Performance,
+        trace: wgpu::Trace::Off,
+    };
+    let (device, queue) = pollster::block_on(adapter.request_device(&dd)).context("opening the device")?;
+    let mut ctx = GpuContext::from_device(device, queue, info);
+    ctx.shader_checks = ShaderChecks::Off;
+    let reps: u32 = std::env::var("ASAC_PROBE_REPS").ok().map_or(Ok(200), |v| v.parse()).context("ASAC_PROBE_REPS")?;
+    let coop = if coop_ok {
+        Some(Coop::new(&ctx)?)
+    } else {
+        println!("cooperative matrices of 16×16×16 float16 → float32: not offered here; float32 rows only");
+        None
+    };
+    println!("| M×N×K | kernel | µs/dispatch | GFLOP/s | max rel. error |");
+    println!("|---|---|---:|---:|---:|");
+    for (m, n, k) in SHAPES {
+        let mut rng = Philox::new(7, u64::from(m));
+        let x: Vec<f32> = (0..m * k).map(|_| rng.uniform_f32() * 2.0 - 1.0).collect();
+        let w: Vec<f32> = (0..n * k).map(|_| (rng.uniform_f32() * 2.0 - 1.0) * 0.1).collect();
+        let (want, scale) = reference(&x, &w, m, n, k);
+        let bufs = Bufs::new(&ctx, &x, &w, m, n, k)?;
+        let flop = 2.0 * f64::from(m) * f64::from(n) * f64::from(k);
+        let row = |name: &str, us: f64, got: Vec<f32>| {
+            let err =
+                got.iter().zip(&want).zip(&scale).map(|((g, r), s)| (f64::from(*g) - r).abs() / s).fold(0.0, f64::max);
+            println!("| {m}×{n}×{k} | {name} | {us:.2} | {:.0} | {err:.1e} |", flop / us * 1e-3);
+        };
+        let auto =
+            TILES.iter().position(|t| n.div_ceil(t.bn) * m.div_ceil(t.bm) >= AUTO_TARGET_WG).unwrap_or(TILES.len() - 1);
+        for (i, t) in TILES.iter().enumerate() {
+            let op = DenseOp::new(
+                &ctx,
+                DenseKernel::Tiled(*t),
+                Layouts::ALL,
+                Activation::Identity,
+                Gemm::forward(m, k, n),
+                &bufs.xf,
+                &bufs.wf,
+                None,
+                &bufs.y,
+                None,
+            )?;
+            let us = time(&ctx, reps, |p| op.encode(p))?;
+            let got = once(&ctx, &bufs.y, |p| op.encode(p))?;
+            let tag = if i == auto { " (auto)" } else { "" };
+            row(&format!("f32 dense {}×{}{tag}", t.bm, t.bn), us, got);
+        }
+        let coop_entries = if coop.is_some() { COOP_ENTRIES.as_slice() } else { &[] };
+        for &(entry, block) in coop_entries {
+            let coop = coop.as_ref().expect("entries only with the module");
+            let (pipeline, bind) = coop.bind(&ctx, entry, &bufs)?;
+            let groups = (n / block, m / block);
+            let enc = |p: &mut wgpu::ComputePass<'_>| {
+                p.set_pipeline(&pipeline);
+                p.set_bind_group(0, &bind, &[]);
+                p.dispatch_workgroups(groups.0, groups.1, 1);
+            };
+            let us = time(&ctx, reps, enc)?;
+            let got = once(&ctx, &bufs.y, enc)?;
+            row(&format!("coop {entry}"), us, got);
+        }
+    }
+    ctx.check()?;
+    Ok(())
+}
+
+/// The f64 product of the float32 inputs and each output's scale Σₖ|x·w|.
+fn reference(x: &[f32], w: &[f32], m: u32, n: u32, k: u32) -> (Vec<f64>, Vec<f64>) {
+    let (m, n, k) = (m as usize, n as usize, k as usize);
+    let mut y = vec![0.0; m * n];
+    let mut s = vec![0.0; m * n];
+    for i in 0..m {
+        for j in 0..n {
+            for kk in 0..k {
+                let p = f64::from(x[i * k + kk]) * f64::from(w[j * k + kk]);
+                y[i * n + j] += p;
+                s[i * n + j] += p.abs();
+            }
+        }
+    }
+    (y, s.into_iter().map(|v| v.max(1e-30)).collect())
+}
+
+struct Bufs {
+    uniform: wgpu::Buffer,
+    xh: wgpu::Buffer,
+    wh: wgpu::Buffer,
+    xf: wgpu::Buffer,
+    wf: wgpu::Buffer,
+    y: wgpu::Buffer,
+}
+
+impl Bufs {
+    fn new(ctx: &GpuContext, x: &[f32], w: &[f32], m: u32, n: u32, k: u32) -> Result<Self> {
+        let half = |v: &[f32]| v.iter().map(|&f| half::f16::from_f32(f).to_bits()).collect::<Vec<u16>>();
+        Ok(Self {
+            uniform: ctx.uniform_buffer("probe dims", &[m, n, k, 0u32])?,
+            xh: ctx.storage_buffer_init("probe x f16", &half(x))?,
+            wh: ctx.storage_buffer_init("probe w f16", &half(w))?,
+            xf: ctx.storage_buffer_init("probe x", x)?,
+            wf: ctx.storage_buffer_init("probe w", w)?,
+            y: ctx.storage_buffer("probe y", u64::from(m * n) * 4)?,
+        })
+    }
+}
+
+/// The probe's shader module, compiled once.
+struct Coop(wgpu::ShaderModule);
+
+impl Coop {
+    fn new(ctx: &GpuContext) -> Result<Self> {
+        let desc = wgpu::ShaderModuleDescriptor {
+            label: Some("coop_probe.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("coop_probe.wgsl").into()),
+        };
+        let checks = ShaderChecks::Off.runtime_checks().expect("Off has a setting");
+        // SAFETY: every loop of the probe's kernels is bounded by K, and the shapes keep every
+        // access in bounds (see `SHAPES`).
+        let m = ctx
+            .scoped("compiling coop_probe.wgsl", || unsafe { ctx.device.create_shader_module_trusted(desc, checks) })?;
+        Ok(Self(m))
+    }
+
+    fn bind(&self, ctx: &GpuContext, entry: &str, b: &Bufs) -> Result<(wgpu::ComputePipeline, wgpu::BindGroup)> {
+        let pipeline = ctx.scoped(&format!("pipeline {entry}"), || {
+            ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: None,
+                module: &self.0,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        })?;
+        let (x, w) = if entry.starts_with("f16") { (&b.xh, &b.wh) } else { (&b.xf, &b.wf) };
+        let slots = if entry.starts_with("f16") { [1, 2] } else { [3, 4] };
+        let entries = [(0, &b.uniform), (slots[0], x), (slots[1], w), (5, &b.y)]
+            .map(|(binding, buf)| wgpu::BindGroupEntry { binding, resource: buf.as_entire_binding() });
+        let bind = ctx.scoped(&format!("bind group {entry}"), || {
+            ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(entry),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            })
+        })?;
+        Ok((pipeline, bind))
+    }
+}
+
+/// Best of five chains of `reps` dispatches in one pass (after one warm-up chain): µs per dispatch.
+fn time(ctx: &GpuContext, reps: u32, enc: impl Fn(&mut wgpu::ComputePass<'_>)) -> Result<f64> {
+    if reps == 0 {
+        bail!("ASAC_PROBE_REPS must be at least 1");
+    }
+    let mut best = f64::INFINITY;
+    for round in 0..6 {
+        let mut e = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("probe") });
+        {
+            let mut p =
+                e.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("probe"), timestamp_writes: None });
+            for _ in 0..reps {
+                enc(&mut p);
+            }
+        }
+        let t0 = Instant::now();
+        ctx.submit_and_wait([e.finish()])?;
+        if round > 0 {
+            best = best.min(t0.elapsed().as_secs_f64() * 1e6 / f64::from(reps));
+        }
+    }
+    Ok(best)
+}
+
+/// One dispatch into a zeroed Y, read back.
+fn once(ctx: &GpuContext, y: &wgpu::Buffer, enc: impl Fn(&mut wgpu::ComputePass<'_>)) -> Result<Vec<f32>> {
+    let mut e = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("probe once") });
+    e.clear_buffer(y, 0, None);
+    {
+        let mut p =
+            e.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("probe once"), timestamp_writes: None });
+        enc(&mut p);
+    }
+    ctx.submit_and_wait([e.finish()])?;
+    Ok(ctx.read(y)?)
+}
