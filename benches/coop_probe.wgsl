@@ -15,6 +15,10 @@
 // (x, y) owns columns from x·16·T and rows from y·16·T. M, N and K must be multiples of the block
 // (the probe only runs such shapes). coopLoadT / coopStoreT read and write row-major memory
 // (naga: row_major = true); coopLoad column-major, which is how Wᵀ (k × n, column stride K) is read.
+// A store's offset and stride are `let`s: naga 30's WGSL front end does not emit the argument
+// expressions of `coopStore` before the store, and its SPIR-V writer then panics ("Expression
+// [n] is not cached") on an inline `d.n` (seen on the H200; gpu_shaders_validate now writes the
+// SPIR-V of these shaders, so it fails here, without a GPU).
 // The 2×2 kernels spell their four stores out rather than share a function: whether a driver
 // takes cooperative matrices as function arguments is one more thing a single card call would
 // have to find out.
@@ -50,7 +54,9 @@ fn f16_1x1(@builtin(workgroup_id) g: vec3<u32>) {
         let b = coopLoad<coop_mat16x16<f16, B>>(&wh[n0 * d.k + k0], d.k);
         c = coopMultiplyAdd(a, b, c);
     }
-    coopStoreT(c, &y[m0 * d.n + n0], d.n);
+    let n = d.n;
+    let o = m0 * n + n0;
+    coopStoreT(c, &y[o], n);
 }
 
 @compute @workgroup_size(32)
@@ -71,10 +77,15 @@ fn f16_2x2(@builtin(workgroup_id) g: vec3<u32>) {
         c10 = coopMultiplyAdd(a1, b0, c10);
         c11 = coopMultiplyAdd(a1, b1, c11);
     }
-    coopStoreT(c00, &y[m0 * d.n + n0], d.n);
-    coopStoreT(c01, &y[m0 * d.n + n0 + 16u], d.n);
-    coopStoreT(c10, &y[(m0 + 16u) * d.n + n0], d.n);
-    coopStoreT(c11, &y[(m0 + 16u) * d.n + n0 + 16u], d.n);
+    let n = d.n;
+    let o00 = m0 * n + n0;
+    let o01 = o00 + 16u;
+    let o10 = o00 + 16u * n;
+    let o11 = o10 + 16u;
+    coopStoreT(c00, &y[o00], n);
+    coopStoreT(c01, &y[o01], n);
+    coopStoreT(c10, &y[o10], n);
+    coopStoreT(c11, &y[o11], n);
 }
 
 // Stage rows [m0, m0 + rows) of X and [n0, n0 + rows) of W, columns [k0, k0 + 16), as float16:
@@ -101,7 +112,9 @@ fn f32_1x1(@builtin(workgroup_id) g: vec3<u32>, @builtin(local_invocation_index)
         c = coopMultiplyAdd(a, b, c);
         workgroupBarrier();
     }
-    coopStoreT(c, &y[m0 * d.n + n0], d.n);
+    let n = d.n;
+    let o = m0 * n + n0;
+    coopStoreT(c, &y[o], n);
 }
 
 @compute @workgroup_size(32)
@@ -125,8 +138,13 @@ fn f32_2x2(@builtin(workgroup_id) g: vec3<u32>, @builtin(local_invocation_index)
         c11 = coopMultiplyAdd(a1, b1, c11);
         workgroupBarrier();
     }
-    coopStoreT(c00, &y[m0 * d.n + n0], d.n);
-    coopStoreT(c01, &y[m0 * d.n + n0 + 16u], d.n);
-    coopStoreT(c10, &y[(m0 + 16u) * d.n + n0], d.n);
-    coopStoreT(c11, &y[(m0 + 16u) * d.n + n0 + 16u], d.n);
+    let n = d.n;
+    let o00 = m0 * n + n0;
+    let o01 = o00 + 16u;
+    let o10 = o00 + 16u * n;
+    let o11 = o10 + 16u;
+    coopStoreT(c00, &y[o00], n);
+    coopStoreT(c01, &y[o01], n);
+    coopStoreT(c10, &y[o10], n);
+    coopStoreT(c11, &y[o11], n);
 }

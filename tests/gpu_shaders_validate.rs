@@ -133,7 +133,19 @@ fn bench_shaders_validate() {
     for e in std::fs::read_dir(&dir).unwrap() {
         let path = e.unwrap().path();
         if path.extension().is_some_and(|x| x == "wgsl") {
-            validate(&path.display().to_string(), &std::fs::read_to_string(&path).unwrap());
+            let src = std::fs::read_to_string(&path).unwrap();
+            let label = path.display().to_string();
+            validate(&label, &src);
+            // Also through naga's SPIR-V writer, which wgpu runs on a Vulkan device: the probe's
+            // cooperative-matrix kernels run on no adapter here, and the writer has panicked on
+            // input that validates.
+            let module = naga::front::wgsl::parse_str(&src).unwrap();
+            let info =
+                naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+                    .validate(&module)
+                    .unwrap();
+            naga::back::spv::write_vec(&module, &info, &naga::back::spv::Options::default(), None)
+                .unwrap_or_else(|e| panic!("{label}: SPIR-V: {e}"));
             n += 1;
         }
     }
