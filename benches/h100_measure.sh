@@ -52,7 +52,7 @@ jx 10x256 1x256 > $OUT/jax.txt
 JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 > $OUT/jax_f32.txt
 { echo "== learner_gpu"; ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/tests.txt 2>&1
 {
-for kn in "$MLP" "$DEN" ASAC_SUBGROUPS=0 ASAC_MLP_WV=0 ASAC_MLP_WT=0 ASAC_MLP_PAD=0 ASAC_MLP_QUAD=0 ASAC_DENSE_PAD=0 ASAC_DENSE_DW=0 ASAC_DENSE_BV=0 ASAC_DENSE_AV=0; do
+for kn in "$MLP" "$DEN" ASAC_SUBGROUPS=0 ASAC_MLP_WV=0 ASAC_MLP_WT=0 ASAC_MLP_PAD=0 ASAC_MLP_QUAD=1 ASAC_DENSE_PAD=0 ASAC_DENSE_DW=0 ASAC_DENSE_BV=0 ASAC_DENSE_AV=1; do
 echo "-- this build, $kn"; bu "$kn" $N bench-update $W --k 10; done
 # Builds before session 7 pushed a snapshot every timed step; the same definition for this build:
 echo "-- this build, a snapshot every step"; bu X=1 $N bench-update $W --k 1,10 --snapshot-interval 1

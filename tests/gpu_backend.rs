@@ -50,16 +50,18 @@ fn fused_mlp_every_tiling() {
             testsuite::averaged_twin_q_target(&b);
         }
     }
-    // The activation tile read one k at a time (`HV` off), unpadded (`HPAD` 0), with warps one
-    // row group wide (`WT` off) and weights staged by scalar stores (`WV` off), each alone and
-    // all together, at the default tiling.
-    let on = WgpuOptions::default();
+    // Each layout the other way from the default — the activation tile read four k at a time or
+    // one (`HV`), padded or not (`HPAD`), warps four row groups wide or one (`WT`), weights staged
+    // by vec4 or scalar stores (`WV`) — and all of them off and all on, at the default tiling.
+    let d = WgpuOptions::default();
+    let (quad, pad, wt, wv) = (d.mlp_quad, d.mlp_pad, d.mlp_warp_tile, d.mlp_vec_stage);
     for o in [
-        WgpuOptions { mlp_quad: false, ..on },
-        WgpuOptions { mlp_pad: false, ..on },
-        WgpuOptions { mlp_warp_tile: false, ..on },
-        WgpuOptions { mlp_vec_stage: false, ..on },
-        WgpuOptions { mlp_quad: false, mlp_pad: false, mlp_warp_tile: false, mlp_vec_stage: false, ..on },
+        WgpuOptions { mlp_quad: !quad, ..d },
+        WgpuOptions { mlp_pad: !pad, ..d },
+        WgpuOptions { mlp_warp_tile: !wt, ..d },
+        WgpuOptions { mlp_vec_stage: !wv, ..d },
+        WgpuOptions { mlp_quad: false, mlp_pad: false, mlp_warp_tile: false, mlp_vec_stage: false, ..d },
+        WgpuOptions { mlp_quad: true, mlp_pad: true, mlp_warp_tile: true, mlp_vec_stage: true, ..d },
     ] {
         let Some(b) = WgpuBackend::for_tests(o) else {
             return;

@@ -99,8 +99,8 @@ impl Tiling {
 
 /// The shared-memory layouts `dense_tiled` may use where a tiling allows them (session 8 of
 /// `benches/NOTES.md`). None changes a value: every output is the same one accumulator summing k
-/// in order. `ALL` is what the backend runs; the others exist so A/Bs (`ASAC_DENSE_AV/BV/DW/PAD=0`)
-/// and tests can run the older layouts.
+/// in order. `DEFAULT` is what the backend runs; the others exist so A/Bs
+/// (`ASAC_DENSE_AV/BV/DW/PAD=0|1`) and tests can run every layout.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Layouts {
     /// Adjacent register rows, one load per k (`AV`, where `Tiling::adjacent_rows`).
@@ -115,6 +115,9 @@ pub struct Layouts {
 
 impl Layouts {
     pub const ALL: Self = Self { adjacent_rows: true, adjacent_cols: true, warp_tiles: true, pad: true };
+    /// The backend's: all but adjacent register rows, which measured slower on an H200 (turning
+    /// them off: +1.6 % at K = 10, batch 256, +1.2 % at 1 024; benches/NOTES.md session 11).
+    pub const DEFAULT: Self = Self { adjacent_rows: false, ..Self::ALL };
     /// The layouts of the kernel before session 8: strided register tiles, TX-major warps, no padding.
     pub const NONE: Self = Self { adjacent_rows: false, adjacent_cols: false, warp_tiles: false, pad: false };
 }

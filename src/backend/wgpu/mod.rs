@@ -108,7 +108,8 @@ pub struct WgpuOptions {
     /// K target sets, the critics and the policy and value networks of a step; see `mlp.rs`).
     pub merge: bool,
     /// The fused MLP kernel reads its activation tile four k at a time, one vec4 per row
-    /// (`mlp.wgsl` `HV`); `false` reads one element per k. The same values either way.
+    /// (`mlp.wgsl` `HV`); `false` (the default: +0.7 % at K = 10, batch 256, on an H200)
+    /// reads one element per k. The same values either way.
     pub mlp_quad: bool,
     /// The fused MLP's activation rows padded by four floats (`mlp.wgsl` `HPAD`), so that the
     /// thin head's per-row reads do not all fall in one bank. The same values either way.
@@ -120,7 +121,8 @@ pub struct WgpuOptions {
     /// instead of four scalar transposing stores. The same values either way.
     pub mlp_vec_stage: bool,
     /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
-    /// each where the tiling allows it. The same values with any of them.
+    /// each where the tiling allows it (default [`Layouts::DEFAULT`]). The same values with any
+    /// of them.
     pub dense_layouts: Layouts,
     /// The reductions' last tree levels combine through subgroup shuffles where the device has
     /// one subgroup size (`reduce.wgsl` `SG`, [`GpuContext::subgroup_size`]) instead of through
@@ -136,11 +138,11 @@ impl Default for WgpuOptions {
             fuse: true,
             mlp_tile: None,
             merge: true,
-            mlp_quad: true,
+            mlp_quad: false,
             mlp_pad: true,
             mlp_warp_tile: true,
             mlp_vec_stage: true,
-            dense_layouts: Layouts::ALL,
+            dense_layouts: Layouts::DEFAULT,
             subgroups: true,
         }
     }
@@ -321,17 +323,21 @@ const THIN_MIN_K: usize = 32;
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices; none changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
-/// `ASAC_DENSE_AV=0` / `ASAC_DENSE_BV=0` (the tiles' register rows / columns strided, one load
-/// each; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW=0` (warps TX-major, `Tiling::warp_tiles`),
-/// `ASAC_DENSE_PAD=0` (the staged tiles' rows unpadded, `TILE_PAD`).
-/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_QUAD=0` (its
-/// activations read one k at a time), `ASAC_MLP_PAD=0` (its activation rows unpadded),
-/// `ASAC_MLP_WT=0` (its warps one row group wide), `ASAC_MLP_WV=0` (its weights staged by scalar
+/// The layouts, each `=0` (off) or `=1` (on; unset: the default): `ASAC_DENSE_AV` (the tiles'
+/// register rows adjacent, one load each; off by default, see `Layouts::DEFAULT`) /
+/// `ASAC_DENSE_BV` (register columns adjacent; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW`
+/// (warps of 8 × 4 invocations, `Tiling::warp_tiles`), `ASAC_DENSE_PAD` (the staged tiles' rows
+/// padded, `TILE_PAD`).
+/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, and the layouts
+/// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
+/// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
+/// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// stores), `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
-/// Reductions: `ASAC_SUBGROUPS=0` (every tree level in workgroup memory, [`WgpuOptions::subgroups`]).
+/// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
+/// [`WgpuOptions::subgroups`]).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
 const TUNE_KNOBS: [&str; 17] = [
     "ASAC_DENSE_TILE",
@@ -362,39 +368,39 @@ fn tune_summary(var: impl Fn(&str) -> Option<String>) -> String {
 struct Tune {
     dense_tile: Option<u32>,
     dense_bk: Option<u32>,
-    no_dense_av: bool,
-    no_dense_bv: bool,
-    no_dense_dw: bool,
-    no_dense_pad: bool,
+    dense_av: Option<bool>,
+    dense_bv: Option<bool>,
+    dense_dw: Option<bool>,
+    dense_pad: Option<bool>,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
-    no_mlp_quad: bool,
-    no_mlp_pad: bool,
-    no_mlp_wt: bool,
-    no_mlp_wv: bool,
+    mlp_quad: Option<bool>,
+    mlp_pad: Option<bool>,
+    mlp_wt: Option<bool>,
+    mlp_wv: Option<bool>,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
     first_submit: Option<u32>,
-    no_subgroups: bool,
+    subgroups: Option<bool>,
 }
 
 impl Tune {
-    /// `opts` less the layouts and the subgroup tail that the `=0` knobs turn off.
+    /// `opts` with the layouts and the subgroup tail that the knobs set (`=0` off, `=1` on).
     fn apply(&self, opts: WgpuOptions) -> WgpuOptions {
         let l = opts.dense_layouts;
         WgpuOptions {
-            mlp_quad: opts.mlp_quad && !self.no_mlp_quad,
-            mlp_pad: opts.mlp_pad && !self.no_mlp_pad,
-            mlp_warp_tile: opts.mlp_warp_tile && !self.no_mlp_wt,
-            mlp_vec_stage: opts.mlp_vec_stage && !self.no_mlp_wv,
+            mlp_quad: self.mlp_quad.unwrap_or(opts.mlp_quad),
+            mlp_pad: self.mlp_pad.unwrap_or(opts.mlp_pad),
+            mlp_warp_tile: self.mlp_wt.unwrap_or(opts.mlp_warp_tile),
+            mlp_vec_stage: self.mlp_wv.unwrap_or(opts.mlp_vec_stage),
             dense_layouts: Layouts {
-                adjacent_rows: l.adjacent_rows && !self.no_dense_av,
-                adjacent_cols: l.adjacent_cols && !self.no_dense_bv,
-                warp_tiles: l.warp_tiles && !self.no_dense_dw,
-                pad: l.pad && !self.no_dense_pad,
+                adjacent_rows: self.dense_av.unwrap_or(l.adjacent_rows),
+                adjacent_cols: self.dense_bv.unwrap_or(l.adjacent_cols),
+                warp_tiles: self.dense_dw.unwrap_or(l.warp_tiles),
+                pad: self.dense_pad.unwrap_or(l.pad),
             },
-            subgroups: opts.subgroups && !self.no_subgroups,
+            subgroups: self.subgroups.unwrap_or(opts.subgroups),
             ..opts
         }
     }
@@ -409,21 +415,21 @@ impl Tune {
         Self {
             dense_tile: num("ASAC_DENSE_TILE"),
             dense_bk: num("ASAC_DENSE_BK"),
-            no_dense_av: num("ASAC_DENSE_AV") == Some(0),
-            no_dense_bv: num("ASAC_DENSE_BV") == Some(0),
-            no_dense_dw: num("ASAC_DENSE_DW") == Some(0),
-            no_dense_pad: num("ASAC_DENSE_PAD") == Some(0),
+            dense_av: num("ASAC_DENSE_AV").map(|v| v != 0),
+            dense_bv: num("ASAC_DENSE_BV").map(|v| v != 0),
+            dense_dw: num("ASAC_DENSE_DW").map(|v| v != 0),
+            dense_pad: num("ASAC_DENSE_PAD").map(|v| v != 0),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
-            no_mlp_quad: num("ASAC_MLP_QUAD") == Some(0),
-            no_mlp_pad: num("ASAC_MLP_PAD") == Some(0),
-            no_mlp_wt: num("ASAC_MLP_WT") == Some(0),
-            no_mlp_wv: num("ASAC_MLP_WV") == Some(0),
+            mlp_quad: num("ASAC_MLP_QUAD").map(|v| v != 0),
+            mlp_pad: num("ASAC_MLP_PAD").map(|v| v != 0),
+            mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
+            mlp_wv: num("ASAC_MLP_WV").map(|v| v != 0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
-            no_subgroups: num("ASAC_SUBGROUPS") == Some(0),
+            subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
         }
     }
 }
@@ -2587,22 +2593,22 @@ impl Backend for WgpuBackend {
 mod tests {
     use super::{Layouts, TUNE_KNOBS, Tune, WgpuOptions, tune_summary};
 
-    /// The `=0` knobs turn their layout (and the subgroup tail) off in the options the backend
-    /// runs with, and leave everything else as given.
+    /// The layout knobs (`=0` off, `=1` on) set their layout (and the subgroup tail) in the
+    /// options the backend runs with, and leave everything else as given.
     #[test]
-    fn off_knobs_apply_to_the_options() {
+    fn layout_knobs_apply_to_the_options() {
         let on = WgpuOptions::default();
         assert_eq!(Tune::default().apply(on), on);
-        let all = Tune {
-            no_dense_av: true,
-            no_dense_bv: true,
-            no_dense_dw: true,
-            no_dense_pad: true,
-            no_mlp_quad: true,
-            no_mlp_pad: true,
-            no_mlp_wt: true,
-            no_mlp_wv: true,
-            no_subgroups: true,
+        let set = |v: bool| Tune {
+            dense_av: Some(v),
+            dense_bv: Some(v),
+            dense_dw: Some(v),
+            dense_pad: Some(v),
+            mlp_quad: Some(v),
+            mlp_pad: Some(v),
+            mlp_wt: Some(v),
+            mlp_wv: Some(v),
+            subgroups: Some(v),
             ..Tune::default()
         };
         let off = WgpuOptions {
@@ -2614,9 +2620,23 @@ mod tests {
             subgroups: false,
             ..on
         };
-        assert_eq!(all.apply(on), off);
-        let pad = Tune { no_dense_pad: true, ..Tune::default() };
-        assert_eq!(pad.apply(on).dense_layouts, Layouts { pad: false, ..Layouts::ALL });
+        assert_eq!(set(false).apply(on), off);
+        let all = WgpuOptions {
+            mlp_quad: true,
+            mlp_pad: true,
+            mlp_warp_tile: true,
+            mlp_vec_stage: true,
+            dense_layouts: Layouts::ALL,
+            subgroups: true,
+            ..on
+        };
+        assert_eq!(set(true).apply(off), all);
+        let pad = Tune { dense_pad: Some(false), ..Tune::default() };
+        assert_eq!(pad.apply(on).dense_layouts, Layouts { pad: false, ..on.dense_layouts });
+        // The layouts off by default (measured slower, benches/NOTES.md session 11) turn on.
+        let av = Tune { dense_av: Some(true), mlp_quad: Some(true), ..Tune::default() };
+        assert!(!on.dense_layouts.adjacent_rows && !on.mlp_quad);
+        assert!(av.apply(on).dense_layouts.adjacent_rows && av.apply(on).mlp_quad);
     }
 
     #[test]
