@@ -2,8 +2,8 @@
 //! H100's tensor cores only through `EXPERIMENTAL_COOPERATIVE_MATRIX` with float16 inputs
 //! (benches/NOTES.md "Tensor cores, checked"); this times a layer forward Y = X·Wᵀ at the
 //! learner's shapes with the cooperative-matrix kernels of `benches/coop_probe.wgsl` against
-//! `dense.wgsl`'s float32 tiled kernel (every automatic tiling; `auto` marks the trainer's pick),
-//! all compiled without runtime checks as the CLI's are, on the same device in the same run.
+//! `dense.wgsl`'s float32 tiled kernel (every automatic tiling, with the trainer's layouts; `auto`
+//! marks the trainer's pick), all compiled without runtime checks as the CLI's are, on the same device in the same run.
 //!
 //! Each row: µs per dispatch over a chain of dependent dispatches (each writes Y, so wgpu puts a
 //! barrier between them: the cost of one step of the learner's dependent chain), the GFLOP/s
@@ -18,7 +18,7 @@
 
 use anyhow::{Context, Result, bail};
 use asac_gpu::gpu::context::{GpuContext, ShaderChecks, info_is_software};
-use asac_gpu::gpu::dense::{Activation, DenseKernel, DenseOp, Gemm, Layouts, Tiling};
+use asac_gpu::gpu::dense::{AUTO_TILES, Activation, DenseKernel, DenseOp, Gemm, Layouts, auto_tiling};
 use asac_gpu::rng::Philox;
 use std::time::Instant;
 
@@ -26,17 +26,8 @@ use std::time::Instant;
 /// sets' 2 560 rows, and a 32-wide layer (the dispatch floor).
 const SHAPES: [(u32, u32, u32); 5] =
     [(256, 256, 256), (1024, 256, 256), (4096, 256, 256), (2560, 256, 256), (32, 32, 32)];
-/// The float32 tilings the backend's automatic choice picks from (`AUTO_TILES`, largest first).
-const TILES: [Tiling; 4] = [
-    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4 },
-    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4 },
-    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
-];
 /// The probe's kernels and their output block (rows = columns) per workgroup.
 const COOP_ENTRIES: [(&str, u32); 4] = [("f16_1x1", 16), ("f16_2x2", 32), ("f32_1x1", 16), ("f32_2x2", 32)];
-/// The backend's rule: the largest tiling with at least this many workgroups, else the smallest.
-const AUTO_TARGET_WG: u32 = 128;
 
 fn main() -> Result<()> {
     let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
@@ -44,7 +35,7 @@ fn main() -> Result<()> {
     desc.backends = backends;
     let instance = wgpu::Instance::new(desc);
     let need = wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX | wgpu::Features::SHADER_F16;
-    let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+    let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
     let f16_16 = |a: &wgpu::Adapter| {
         a.cooperative_matrix_properties().iter().any(|p| {
             (p.m_size, p.n_size, p.k_size) == (16, 16, 16)
@@ -54,7 +45,6 @@ fn main() -> Result<()> {
     };
     // The best adapter that offers them, else the best there is (float32 rows only: how the
     // harness itself is checked on lavapipe).
-    let mut adapters = adapters;
     adapters.sort_by_key(|a| info_is_software(&a.get_info()));
     let with_coop = adapters.iter().position(|a| a.features().contains(need) && f16_16(a));
     let coop_ok = with_coop.is_some();
@@ -98,13 +88,12 @@ fn main() -> Result<()> {
                 got.iter().zip(&want).zip(&scale).map(|((g, r), s)| (f64::from(*g) - r).abs() / s).fold(0.0, f64::max);
             println!("| {m}×{n}×{k} | {name} | {us:.2} | {:.0} | {err:.1e} |", flop / us * 1e-3);
         };
-        let auto =
-            TILES.iter().position(|t| n.div_ceil(t.bn) * m.div_ceil(t.bm) >= AUTO_TARGET_WG).unwrap_or(TILES.len() - 1);
-        for (i, t) in TILES.iter().enumerate() {
+        let auto = auto_tiling(|t| n.div_ceil(t.bn) * m.div_ceil(t.bm));
+        for t in &AUTO_TILES {
             let op = DenseOp::new(
                 &ctx,
                 DenseKernel::Tiled(*t),
-                Layouts::ALL,
+                Layouts::DEFAULT,
                 Activation::Identity,
                 Gemm::forward(m, k, n),
                 &bufs.xf,
@@ -115,13 +104,11 @@ fn main() -> Result<()> {
             )?;
             let us = time(&ctx, reps, |p| op.encode(p))?;
             let got = once(&ctx, &bufs.y, |p| op.encode(p))?;
-            let tag = if i == auto { " (auto)" } else { "" };
+            let tag = if *t == auto { " (auto)" } else { "" };
             row(&format!("f32 dense {}×{}{tag}", t.bm, t.bn), us, got);
         }
-        let coop_entries = if coop.is_some() { COOP_ENTRIES.as_slice() } else { &[] };
-        for &(entry, block) in coop_entries {
-            let coop = coop.as_ref().expect("entries only with the module");
-            let (pipeline, bind) = coop.bind(&ctx, entry, &bufs)?;
+        for &(entry, block) in if coop.is_some() { COOP_ENTRIES.as_slice() } else { &[] } {
+            let (pipeline, bind) = coop.as_ref().expect("entries only with the module").bind(&ctx, entry, &bufs)?;
             let groups = (n / block, m / block);
             let enc = |p: &mut wgpu::ComputePass<'_>| {
                 p.set_pipeline(&pipeline);
@@ -205,9 +192,8 @@ impl Coop {
                 cache: None,
             })
         })?;
-        let (x, w) = if entry.starts_with("f16") { (&b.xh, &b.wh) } else { (&b.xf, &b.wf) };
-        let slots = if entry.starts_with("f16") { [1, 2] } else { [3, 4] };
-        let entries = [(0, &b.uniform), (slots[0], x), (slots[1], w), (5, &b.y)]
+        let (x, w) = if entry.starts_with("f16") { ((1, &b.xh), (2, &b.wh)) } else { ((3, &b.xf), (4, &b.wf)) };
+        let entries = [(0, &b.uniform), x, w, (5, &b.y)]
             .map(|(binding, buf)| wgpu::BindGroupEntry { binding, resource: buf.as_entire_binding() });
         let bind = ctx.scoped(&format!("bind group {entry}"), || {
             ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {

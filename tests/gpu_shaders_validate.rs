@@ -7,12 +7,13 @@ use asac_gpu::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, Ti
 use asac_gpu::gpu::shaders::{self, SpecValue};
 use wgpu::naga;
 
-fn validate(label: &str, src: &str) {
+fn validate(label: &str, src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let module = naga::front::wgsl::parse_str(src)
         .unwrap_or_else(|e| panic!("{label}: WGSL parse error:\n{}", e.emit_to_string(src)));
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
         .unwrap_or_else(|e| panic!("{label}: naga validation error:\n{}", e.emit_to_string(src)));
+    (module, info)
 }
 
 #[test]
@@ -135,15 +136,10 @@ fn bench_shaders_validate() {
         if path.extension().is_some_and(|x| x == "wgsl") {
             let src = std::fs::read_to_string(&path).unwrap();
             let label = path.display().to_string();
-            validate(&label, &src);
+            let (module, info) = validate(&label, &src);
             // Also through naga's SPIR-V writer, which wgpu runs on a Vulkan device: the probe's
             // cooperative-matrix kernels run on no adapter here, and the writer has panicked on
             // input that validates.
-            let module = naga::front::wgsl::parse_str(&src).unwrap();
-            let info =
-                naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-                    .validate(&module)
-                    .unwrap();
             naga::back::spv::write_vec(&module, &info, &naga::back::spv::Options::default(), None)
                 .unwrap_or_else(|e| panic!("{label}: SPIR-V: {e}"));
             n += 1;

@@ -122,6 +122,24 @@ impl Layouts {
     pub const NONE: Self = Self { adjacent_rows: false, adjacent_cols: false, warp_tiles: false, pad: false };
 }
 
+/// The tilings the backend's automatic choice picks from, largest first (256, 256, 256 and 128
+/// invocations; every invocation a full vec4 of columns).
+pub const AUTO_TILES: [Tiling; 4] = [
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
+    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4 },
+    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4 },
+    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
+];
+/// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
+pub const AUTO_TARGET_WG: u32 = 128;
+
+/// The automatic tiling of a dispatch whose grid has `workgroups(t)` workgroups at tiling `t`:
+/// the largest of [`AUTO_TILES`] that still gives [`AUTO_TARGET_WG`] (at batch 256 a 64×64 tile
+/// leaves most of a large GPU idle), the smallest otherwise.
+pub fn auto_tiling(workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
+    *AUTO_TILES.iter().find(|t| workgroups(t) >= AUTO_TARGET_WG).unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1])
+}
+
 /// Which kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum DenseKernel {

@@ -52,7 +52,7 @@ use std::sync::{Arc, Mutex};
 
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
-use crate::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling};
+use crate::gpu::dense::{AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling, auto_tiling};
 use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
@@ -303,16 +303,6 @@ pub struct WgpuBackend {
     submits: Cell<u64>,
 }
 
-/// The tilings [`DenseChoice::Auto`] picks from, largest first (256, 256, 256 and 128
-/// invocations; every invocation a full vec4 of columns).
-const AUTO_TILES: [Tiling; 4] = [
-    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4 },
-    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4 },
-    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
-];
-/// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
-const AUTO_TARGET_WG: u32 = 128;
 /// The tiling of thin products (an output dimension below 16, k ≥ [`THIN_MIN_K`]: weight
 /// gradients of the input layers and of the heads, the action gradient): one output per
 /// invocation, but k staged 64 deep through workgroup memory by the whole workgroup instead of
@@ -324,15 +314,14 @@ const THIN_MIN_K: usize = 32;
 /// defaults are the automatic choices; none changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
 /// The layouts, each `=0` (off) or `=1` (on; unset: the default): `ASAC_DENSE_AV` (the tiles'
-/// register rows adjacent, one load each; off by default, see `Layouts::DEFAULT`) /
-/// `ASAC_DENSE_BV` (register columns adjacent; see `Tiling::adjacent_rows`), `ASAC_DENSE_DW`
+/// register rows adjacent, one load each, `Tiling::adjacent_rows`; off by default, see
+/// `Layouts::DEFAULT`), `ASAC_DENSE_BV` (register columns adjacent, `Tiling::adjacent_cols`), `ASAC_DENSE_DW`
 /// (warps of 8 × 4 invocations, `Tiling::warp_tiles`), `ASAC_DENSE_PAD` (the staged tiles' rows
 /// padded, `TILE_PAD`).
 /// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, and the layouts
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
 /// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
-/// stores), `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
@@ -874,15 +863,18 @@ impl WgpuBackend {
         crate::gpu::grid_1d(groups, self.ctx.limits.max_compute_workgroups_per_dimension)
     }
 
-    /// An automatic tiling with the `ASAC_DENSE_BK` depth, if set.
-    fn tuned(&self, t: Tiling) -> Tiling {
+    /// The automatic tiling of a dispatch whose grid has `workgroups(t)` workgroups at tiling
+    /// `t` ([`auto_tiling`]), or the one `ASAC_DENSE_TILE` forces; with the `ASAC_DENSE_BK`
+    /// depth, if set.
+    fn auto_tile(&self, workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
+        let forced = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b));
+        let t = forced.copied().unwrap_or_else(|| auto_tiling(workgroups));
         Tiling { bk: self.tune.dense_bk.unwrap_or(t.bk), ..t }
     }
 
     /// The dense kernel of a product with `members` grid layers (2 for a paired dispatch).
-    /// `Auto`: naive when either output dimension is below 16; else the largest tiling of
-    /// [`AUTO_TILES`] that still gives [`AUTO_TARGET_WG`] workgroups (at batch 256 a 64×64 tile
-    /// leaves most of a large GPU idle), the smallest otherwise. Every tiling sums k in index
+    /// `Auto`: naive when either output dimension is below 16; else [`auto_tiling`] of the grid
+    /// (the largest of [`AUTO_TILES`] that still fills a large GPU). Every tiling sums k in index
     /// order, so the choice never changes a result. `ASAC_DENSE_TILE=64|32|16` forces one (for
     /// tuning on a device).
     fn dense_kernel(&self, g: &Gemm, members: u32) -> DenseKernel {
@@ -897,13 +889,7 @@ impl WgpuBackend {
                         DenseKernel::Tiled(THIN_TILE)
                     };
                 }
-                if let Some(t) = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
-                    return DenseKernel::Tiled(self.tuned(*t));
-                }
-                let wg = |t: &Tiling| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members;
-                let t =
-                    AUTO_TILES.iter().find(|t| wg(t) >= AUTO_TARGET_WG).unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]);
-                DenseKernel::Tiled(self.tuned(*t))
+                DenseKernel::Tiled(self.auto_tile(|t| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members))
             }
         }
     }
@@ -1256,13 +1242,7 @@ impl WgpuBackend {
                     (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + jobs1 * g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
                         * members
                 };
-                let t = self.tuned(match self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b)) {
-                    Some(t) => *t,
-                    None => *AUTO_TILES
-                        .iter()
-                        .find(|t| wg(t) >= AUTO_TARGET_WG)
-                        .unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1]),
-                });
+                let t = self.auto_tile(wg);
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
             _ => return None,
