@@ -44,6 +44,16 @@
 // With TWO = 1 (and PAIR, DUAL), member 1 is a different layer (π's head beside V's): its jobs
 // and split are pu.j0b, pu.j1b, pu.splitb, and the workgroups past a member's own tiles leave.
 //
+// k-split (KSPLIT = 1, a long-k product with few output tiles: the weight gradients at a large
+// batch, whose k is the batch): two dispatches. The first, dense_tiled with KSPLIT, gives each
+// workgroup one tile of one of R k ranges [r·split_k, min(k, (r + 1)·split_k)) — grid y is
+// r·split_rows + tile row — and stores the range's plain sum, no epilogue, to slab r of the
+// output binding: c[c_off + (r·m + mm)·n + nn] (member 1's to c1). The second, dense_ksum, one
+// invocation per output, adds the R slabs (read through binding 1, a1 for member 1) in range
+// order starting from slab 0 and applies the epilogue of a single dispatch to the original C.
+// So an output is a sum of range sums, each in k order: a different summation order from the
+// one-accumulator kernels, fixed by the shapes (src/gpu/dense.rs `auto_split`), never by timing.
+//
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
 
@@ -66,6 +76,7 @@ const AV: u32 = 0u;    // @spec 1 (TM ≥ 2, BM a multiple of 4): an invocation'
 const BV: u32 = 0u;    // @spec 1 (TN = 4, BN a multiple of 4): an invocation's 4 columns adjacent, read as one vec4 per k
 const DW: u32 = 0u;    // @spec 1 (TX a multiple of 8, TY of 4): a warp is 8 × 4 invocations (else TX-major rows)
 const TPAD: u32 = 0u;  // @spec padding of the staged tiles' k rows (0 or 4 floats)
+const KSPLIT: u32 = 0u; // @spec 1 (dense_tiled, no PAIR sum / DUAL): the first pass of a k-split product
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -87,8 +98,9 @@ struct DenseParams {
     beta: f32,
     mask_off: u32,
     ones_off: u32, // flag bit 3: where output column n − 1 goes (c[ones_off + m])
-    _pad1: u32,
-    _pad2: u32,
+    // A k-split product (see the top): the first pass's k per range, or dense_ksum's number of ranges.
+    split_k: u32,
+    split_rows: u32, // the first pass's tile rows per range (grid y = range · split_rows + tile row)
 }
 
 // #if DUAL
@@ -117,6 +129,7 @@ var<private> p: DenseParams;
 // The member this invocation works on (grid z; always 0 without PAIR) and its job (DUAL).
 var<private> member: u32;
 var<private> job: u32;
+var<private> k_range: u32; // KSPLIT: the workgroup's k range
 
 // #if PAIR
 @group(0) @binding(6) var<storage, read> a1: array<f32>;
@@ -336,6 +349,10 @@ fn ld_a_j(i: u32) -> f32 {
 
 // The epilogue shared by both kernels: scale, bias, accumulation, activation, store.
 fn finish(mm: u32, nn: u32, dot: f32) {
+    if (KSPLIT == 1u) {
+        wr_c(p.c_off + (k_range * p.m + mm) * p.n + nn, dot); // the range's plain sum, in its slab
+        return;
+    }
     var v = p.alpha * dot;
     if ((p.flags & 1u) != 0u) {
         v = v + ld_bias(p.bias_off + nn);
@@ -641,7 +658,16 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     var acc5 = vec4<f32>(0.0);
     var acc6 = vec4<f32>(0.0);
     var acc7 = vec4<f32>(0.0);
-    let num_k_tiles = (k_of(wid.x, wid.z) + BK - 1u) / BK;
+    var k_lo = 0u; // this workgroup's k range [k_lo, k_hi)
+    var k_hi = k_of(wid.x, wid.z);
+    if (KSPLIT == 1u) {
+        let r = wid.y / p.split_rows;
+        k_range = r;
+        m0 = (wid.y % p.split_rows) * BM;
+        k_lo = r * p.split_k;
+        k_hi = min(k_hi, k_lo + p.split_k);
+    }
+    let num_k_tiles = (k_hi - k_lo + BK - 1u) / BK;
     // SUM (with PAIR; TM = TN = 1, Tiling checked by the host): two passes, member 0 then
     // member 1, each its own accumulator; the output is acc₀ + acc₁ as in dense_naive.
     var sum0 = vec4<f32>(0.0);
@@ -654,7 +680,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             workgroupBarrier(); // member 0's last tile is read by everyone
         }
     }
-    var st = fetch(m0, n0, 0u, lid);
+    var st = fetch(m0, n0, k_lo, lid);
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
         if (t > 0u) {
             workgroupBarrier(); // every read of the previous tile is done
@@ -663,7 +689,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         workgroupBarrier();
         if (t + 1u < num_k_tiles) {
             // The next tile's loads are in flight during this tile's multiply-adds.
-            st = fetch(m0, n0, (t + 1u) * BK, lid);
+            st = fetch(m0, n0, k_lo + (t + 1u) * BK, lid);
         }
         for (var kk = 0u; kk < BK; kk = kk + 1u) {
             // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.
@@ -716,4 +742,20 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     if (TM > 5u) { finish_row(m0, n0, ty, tx, 5u, acc5); }
     if (TM > 6u) { finish_row(m0, n0, ty, tx, 6u, acc6); }
     if (TM > 7u) { finish_row(m0, n0, ty, tx, 7u, acc7); }
+}
+
+// The second pass of a k-split product (see the top): output i = mm·n + nn of member gid.z is
+// slab 0 + slab 1 + … in range order, then the single dispatch's epilogue.
+@compute @workgroup_size(64)
+fn dense_ksum(@builtin(global_invocation_id) gid: vec3<u32>) {
+    member = gid.z;
+    let i = gid.x;
+    if (i >= p.m * p.n) {
+        return;
+    }
+    var v = 0.0;
+    for (var r = 0u; r < p.split_k; r = r + 1u) {
+        v = v + ld_a(p.a_off + r * p.m * p.n + i);
+    }
+    finish(i / p.n, i % p.n, v);
 }

@@ -21,6 +21,19 @@ mod simple_kernels {
     });
 }
 
+/// With every product of k ≥ 8 split into k ranges (`dense.wgsl`'s k-split, which the default
+/// options keep for k ≥ 1 024, batches the suite does not reach): the same suite, which holds
+/// each op to the f64 / CPU references within its tolerance and to its op chain bitwise.
+mod split_products {
+    use super::*;
+    asac_gpu::backend_testsuite!(
+        match WgpuBackend::for_tests(WgpuOptions { split_min_k: 8, ..WgpuOptions::default() }) {
+            Some(b) => b,
+            None => return,
+        }
+    );
+}
+
 /// Every tiling of the fused MLP kernel (row tile × staged k depth) against the chain of layer
 /// forwards, and in the K-set targets, bitwise: they all sum k in the same order. A tiling that
 /// does not fit this device's workgroup memory is reported and skipped.

@@ -6,7 +6,7 @@
 //! Skips with "SKIP: no wgpu adapter" when there is none.
 
 use asac_gpu::gpu::context::test_context;
-use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Layouts, Tiling, dense_host};
+use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Layouts, THIN_TILE, Tiling, dense_host};
 use asac_gpu::rng::Philox;
 
 fn rand_vec(p: &mut Philox, n: usize) -> Vec<f32> {
@@ -89,10 +89,19 @@ const TILINGS_ALL_OFF: &[Tiling] = &[
     Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
 ];
 
+/// k-split products (two passes, a different summation order: checked against the f64 loop
+/// like the others): the backend's two tilings for them, and a third with ragged ranges.
+const SPLITS: &[(Tiling, u32)] = &[
+    (Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }, 3),
+    (THIN_TILE, 2),
+    (Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 }, 5),
+];
+
 fn kernels() -> Vec<(DenseKernel, Layouts)> {
     let mut v = vec![(DenseKernel::Naive, Layouts::ALL)];
     v.extend(TILINGS.iter().map(|&t| (DenseKernel::Tiled(t), Layouts::ALL)));
     v.extend(TILINGS_ALL_OFF.iter().map(|&t| (DenseKernel::Tiled(t), Layouts::NONE)));
+    v.extend(SPLITS.iter().map(|&(t, r)| (DenseKernel::Split(t, r), Layouts::DEFAULT)));
     v
 }
 
@@ -139,7 +148,8 @@ fn data_and_weight_gradients() {
 
 /// The fused bias gradient: a weight gradient with the virtual ones column writes `Σ_rows dy` at
 /// `ones_off + o`, bitwise the same from the naive and every tiled kernel (a·1 = a, k in order),
-/// and leaves dW as without it.
+/// and leaves dW as without it (a k-split product too, which sums in its own order: `check`
+/// holds it to the f64 loop).
 #[test]
 fn weight_gradient_with_ones_column() {
     let Some(ctx) = test_context() else {
@@ -160,6 +170,9 @@ fn weight_gradient_with_ones_column() {
             let got = dense_host(ctx, kernel, layouts, Activation::Identity, fused, &dy, &x, &[], &[], &c0).unwrap();
             let alone = dense_host(ctx, kernel, layouts, Activation::Identity, plain, &dy, &x, &[], &[], &c0).unwrap();
             assert_eq!(got[..bias_off as usize], alone[..bias_off as usize], "{kernel:?}: dW changed");
+            if matches!(kernel, DenseKernel::Split(..)) {
+                continue;
+            }
             // Column sums in row order, as reduce.wgsl's col_sum and the CPU backend do.
             for o in 0..out as usize {
                 let mut s = 0.0f32;

@@ -3,7 +3,7 @@
 //! `gpu::shaders::SHADERS` lists exactly the files of the directory. The benchmarks' own shaders
 //! (`benches/*.wgsl`, outside the trainer) validate too.
 
-use asac_gpu::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling};
+use asac_gpu::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_TILE, Tiling};
 use asac_gpu::gpu::shaders::{self, SpecValue};
 use wgpu::naga;
 
@@ -71,6 +71,17 @@ fn specialisations_validate() {
             for (g, act) in gemms {
                 let plan = DensePlan::with_layouts(&limits, kernel, layouts, act, &g).unwrap();
                 cases.push(("dense.wgsl", plan.spec));
+            }
+        }
+    }
+    // k-split products (`SplitPlan`): both passes' specialisations, single and paired.
+    for (t, ranges) in [(tilings[0], 3), (THIN_TILE, 2)] {
+        let g = Gemm::weight_grad(300, 33, 65).ones_column(0);
+        let sp = SplitPlan::new(&limits, t, ranges, Layouts::DEFAULT, Activation::Identity, &g).unwrap();
+        for pair in [0, 1] {
+            for mut spec in [sp.partial.spec.clone(), sp.sum.spec.clone()] {
+                spec.push(("PAIR", u(pair)));
+                cases.push(("dense.wgsl", spec));
             }
         }
     }

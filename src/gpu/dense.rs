@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use crate::gpu::context::{GpuContext, GpuError, Result};
-use crate::gpu::pipelines::Pipeline;
+use crate::gpu::pipelines::{Access, Pipeline};
 use crate::gpu::shaders::SpecValue;
 
 /// The activation applied in the epilogue.
@@ -140,6 +140,43 @@ pub fn auto_tiling(workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
     *AUTO_TILES.iter().find(|t| workgroups(t) >= AUTO_TARGET_WG).unwrap_or(&AUTO_TILES[AUTO_TILES.len() - 1])
 }
 
+/// The tiling of thin products (an output dimension below 16, k ≥ [`THIN_MIN_K`]: weight
+/// gradients of the input layers and of the heads, the action gradient): one output per
+/// invocation, but k staged 64 deep through workgroup memory by the whole workgroup instead of
+/// one dependent global load chain per output (the naive kernel).
+pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
+/// The shortest k a thin product is tiled at (below it the naive kernel).
+pub const THIN_MIN_K: u32 = 32;
+
+/// The shortest k at which [`auto_split`] splits a product (the weight gradients from batch
+/// 1 024 on).
+pub const SPLIT_MIN_K: u32 = 1024;
+/// The shortest k range [`auto_split`] gives a workgroup.
+pub const SPLIT_MIN_RANGE: u32 = 256;
+
+/// Whether to split a product's k into ranges ([`DenseKernel::Split`]), and how: `None` below
+/// `min_k` (the backend's default is [`SPLIT_MIN_K`]) or where fewer than two ranges would do;
+/// else the tiling (64 × 64, or [`THIN_TILE`] when an output dimension is below 16) and enough
+/// ranges of at least [`SPLIT_MIN_RANGE`] (`min_k / 4` if smaller) to give about twice
+/// [`AUTO_TARGET_WG`] workgroups.
+/// A function of the shapes alone, so the same product is always summed the same way.
+///
+/// Why: a weight gradient's k is the batch, its output only out × (in + 1). At batch 4 096
+/// the 256 × 257 hidden-layer gradient is 80 tiles of 16 × 64 (the only tiling with enough
+/// workgroups), each a 4 096-deep chain at one load per multiply-add per column; split, it is
+/// 20 tiles of 64 × 64 (16 multiply-adds per two loads) × 13 ranges, plus one small pass.
+pub fn auto_split(m: u32, n: u32, k: u32, min_k: u32) -> Option<(Tiling, u32)> {
+    if k < min_k.max(2) || m == 0 || n == 0 {
+        return None;
+    }
+    let t = if m < 16 || n < 16 { THIN_TILE } else { AUTO_TILES[0] };
+    let tiles = m.div_ceil(t.bm) * n.div_ceil(t.bn);
+    // (A quarter of min_k below the default, so that tests can split small products.)
+    let min_range = (min_k / 4).clamp(1, SPLIT_MIN_RANGE);
+    let ranges = (2 * AUTO_TARGET_WG).div_ceil(tiles).min(k / min_range);
+    (ranges >= 2).then_some((t, ranges))
+}
+
 /// Which kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum DenseKernel {
@@ -147,6 +184,10 @@ pub enum DenseKernel {
     Naive,
     /// Workgroup-memory and register tiling.
     Tiled(Tiling),
+    /// k split into (about) this many ranges, each summed by its own workgroups on the tiling,
+    /// then the ranges added in order by a second dispatch ([`SplitPlan`]; a different
+    /// summation order from the others).
+    Split(Tiling, u32),
 }
 
 const NAIVE_WG: (u32, u32) = (16, 16);
@@ -181,7 +222,12 @@ pub struct Gemm {
     /// gradient this yields `db = Σ_rows dy` beside `dW`, summed in row order exactly as a
     /// separate column sum (`a·1 = a`).
     pub ones_off: u32,
-    pub _pad: [u32; 2],
+    /// A k-split product's passes (see [`SplitPlan`]): the first pass's k per range, or the
+    /// second pass's number of ranges; 0 otherwise.
+    pub split_k: u32,
+    /// The first pass of a k-split product: tile rows per range (grid y = range · split_rows +
+    /// tile row); 0 otherwise.
+    pub split_rows: u32,
 }
 
 impl Gemm {
@@ -222,7 +268,8 @@ impl Gemm {
             beta: 0.0,
             mask_off: 0,
             ones_off: 0,
-            _pad: [0; 2],
+            split_k: 0,
+            split_rows: 0,
         }
     }
 
@@ -371,6 +418,9 @@ impl DensePlan {
                 vec![("ACT", act.code().into()), ("NX", NAIVE_WG.0.into()), ("NY", NAIVE_WG.1.into())],
                 (gemm.n.div_ceil(NAIVE_WG.0), gemm.m.div_ceil(NAIVE_WG.1), 1),
             ),
+            DenseKernel::Split(..) => {
+                return Err(GpuError::Invalid("a k-split product is two dispatches: plan it with SplitPlan".into()));
+            }
             DenseKernel::Tiled(t) => {
                 t.check(limits)?;
                 let spec: Vec<(&str, SpecValue)> = vec![
@@ -398,6 +448,67 @@ impl DensePlan {
     }
 }
 
+/// The two dispatches of a k-split product ([`DenseKernel::Split`]; `dense.wgsl`'s k-split):
+/// `partial` (`dense_tiled` with `KSPLIT`, on `partial_gemm`) stores range r's plain sums to
+/// slab r of a scratch buffer bound as C (member 1's as C of member 1), then `sum`
+/// (`dense_ksum`, on `sum_gemm`) reads that scratch as A (binding 1; member 1's at 6) and
+/// writes C with the product's epilogue.
+pub struct SplitPlan {
+    pub partial: DensePlan,
+    pub partial_gemm: Gemm,
+    pub sum: DensePlan,
+    pub sum_gemm: Gemm,
+    /// The k ranges (at most the number asked for: every range holds whole `bk` tiles).
+    pub ranges: u32,
+    /// Scratch f32 elements per member: ranges · m · n.
+    pub scratch: u64,
+}
+
+/// `dense_ksum`'s workgroup size.
+const KSUM_WG: u32 = 64;
+
+impl SplitPlan {
+    pub fn new(
+        limits: &wgpu::Limits,
+        t: Tiling,
+        ranges: u32,
+        layouts: Layouts,
+        act: Activation,
+        g: &Gemm,
+    ) -> Result<Self> {
+        if g.k == 0 || ranges == 0 {
+            return Err(GpuError::Invalid(format!("k-split of a product with k = {} into {ranges} ranges", g.k)));
+        }
+        let k_per = g.k.div_ceil(ranges).next_multiple_of(t.bk);
+        let ranges = g.k.div_ceil(k_per);
+        let mut pg = *g;
+        pg.flags &= 8; // the ones column still shapes B's loads; the epilogue is the second pass's
+        pg.c_off = 0;
+        (pg.c_sm, pg.c_sn) = (g.n, 1);
+        pg.split_k = k_per;
+        pg.split_rows = g.m.div_ceil(t.bm);
+        let mut partial = DensePlan::with_layouts(limits, DenseKernel::Tiled(t), layouts, Activation::Identity, &pg)?;
+        partial.spec.push(("KSPLIT", 1u32.into()));
+        partial.groups.1 *= ranges;
+        let mut sg = *g;
+        sg.a_off = 0;
+        sg.split_k = ranges;
+        let outputs = g.m as u64 * g.n as u64;
+        let sum = DensePlan {
+            entry: "dense_ksum",
+            spec: vec![("ACT", act.code().into())],
+            groups: (u32::try_from(outputs.div_ceil(KSUM_WG as u64)).unwrap_or(u32::MAX), 1, 1),
+        };
+        let maxd = limits.max_compute_workgroups_per_dimension;
+        if partial.groups.1 > maxd || sum.groups.0 > maxd || ranges as u64 * outputs > u32::MAX as u64 {
+            return Err(GpuError::Invalid(format!(
+                "k-split of {g:?} into {ranges} ranges exceeds the grid or index range"
+            )));
+        }
+        Ok(Self { partial, partial_gemm: pg, sum, sum_gemm: sg, ranges, scratch: ranges as u64 * outputs })
+    }
+}
+
 /// Check that every element `gemm` touches lies inside the bound buffers (sizes in f32 elements;
 /// `bias` and `mask` are only checked when the flags use them).
 pub fn check_extents(gemm: &Gemm, a: u64, b: u64, c: u64, bias: u64, mask: u64) -> Result<()> {
@@ -419,13 +530,20 @@ pub fn check_extents(gemm: &Gemm, a: u64, b: u64, c: u64, bias: u64, mask: u64) 
     Ok(())
 }
 
-/// One recorded product against fixed buffers.
+/// One recorded product against fixed buffers: one dispatch, or two for a k-split product
+/// (with its own scratch buffer).
 pub struct DenseOp {
+    stages: Vec<Stage>,
+    pub gemm: Gemm,
+}
+
+struct Stage {
     pipeline: Arc<Pipeline>,
     bind: wgpu::BindGroup,
-    pub params: wgpu::Buffer,
-    pub gemm: Gemm,
     groups: (u32, u32, u32),
+    /// The explicit layout's uniform offset (`dense_ksum`), or none (an automatic layout).
+    offsets: &'static [u32],
+    _params: wgpu::Buffer,
 }
 
 impl DenseOp {
@@ -446,23 +564,55 @@ impl DenseOp {
     ) -> Result<Self> {
         let len = |b: Option<&wgpu::Buffer>| b.map_or(0, |b| b.size() / 4);
         check_extents(&gemm, len(Some(a)), len(Some(b)), len(Some(c)), len(bias), len(mask))?;
-        let plan = DensePlan::with_layouts(&ctx.limits, kernel, layouts, act, &gemm)?;
-        let pipeline = ctx.pipelines.get(ctx, "dense.wgsl", plan.entry, &plan.spec)?;
-        let params = ctx.uniform_buffer("dense params", &gemm)?;
         // Unused optional operands are bound to A (read-only, never read).
         let bias = if gemm.has_bias() { bias.expect("checked above") } else { a };
         let mask = if gemm.has_mask() { mask.expect("checked above") } else { a };
-        let bind = pipeline.bind(ctx, "dense", &[&params, a, b, bias, c, mask])?;
-        Ok(Self { pipeline, bind, params, gemm, groups: plan.groups })
+        let stage = |plan: &DensePlan, g: &Gemm, bufs: [&wgpu::Buffer; 5]| -> Result<Stage> {
+            let params = ctx.uniform_buffer("dense params", g)?;
+            let [a, b, bias, c, mask] = bufs;
+            let (pipeline, offsets): (_, &'static [u32]) = if plan.entry == "dense_ksum" {
+                // dense_ksum reads no B: an explicit layout keeps the six bindings.
+                let sig = [
+                    (0, Access::UniformDynamic),
+                    (1, Access::Read),
+                    (2, Access::Read),
+                    (3, Access::Read),
+                    (4, Access::ReadWrite),
+                    (5, Access::Read),
+                ];
+                (ctx.pipelines.get_explicit(ctx, "dense.wgsl", plan.entry, &plan.spec, &sig)?, &[0])
+            } else {
+                (ctx.pipelines.get(ctx, "dense.wgsl", plan.entry, &plan.spec)?, &[])
+            };
+            let bind = pipeline.bind(ctx, "dense", &[&params, a, b, bias, c, mask])?;
+            Ok(Stage { pipeline, bind, groups: plan.groups, offsets, _params: params })
+        };
+        let stages = match kernel {
+            DenseKernel::Split(t, ranges) => {
+                let sp = SplitPlan::new(&ctx.limits, t, ranges, layouts, act, &gemm)?;
+                let scratch = ctx.storage_buffer("dense k-split scratch", 4 * sp.scratch)?;
+                vec![
+                    stage(&sp.partial, &sp.partial_gemm, [a, b, bias, &scratch, mask])?,
+                    stage(&sp.sum, &sp.sum_gemm, [&scratch, b, bias, c, mask])?,
+                ]
+            }
+            _ => {
+                let plan = DensePlan::with_layouts(&ctx.limits, kernel, layouts, act, &gemm)?;
+                vec![stage(&plan, &gemm, [a, b, bias, c, mask])?]
+            }
+        };
+        Ok(Self { stages, gemm })
     }
 
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
-        if self.groups.0 == 0 || self.groups.1 == 0 {
-            return;
+        for s in &self.stages {
+            if s.groups.0 == 0 || s.groups.1 == 0 {
+                continue;
+            }
+            pass.set_pipeline(&s.pipeline.pipeline);
+            pass.set_bind_group(0, &s.bind, s.offsets);
+            pass.dispatch_workgroups(s.groups.0, s.groups.1, s.groups.2);
         }
-        pass.set_pipeline(&self.pipeline.pipeline);
-        pass.set_bind_group(0, &self.bind, &[]);
-        pass.dispatch_workgroups(self.groups.0, self.groups.1, self.groups.2);
     }
 }
 

@@ -52,7 +52,10 @@ use std::sync::{Arc, Mutex};
 
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
-use crate::gpu::dense::{AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, Tiling, auto_tiling};
+use crate::gpu::dense::{
+    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SPLIT_MIN_K, SplitPlan, THIN_MIN_K, THIN_TILE,
+    Tiling, auto_split, auto_tiling,
+};
 use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
@@ -128,6 +131,11 @@ pub struct WgpuOptions {
     /// one subgroup size (`reduce.wgsl` `SG`, [`GpuContext::subgroup_size`]) instead of through
     /// workgroup memory and a barrier each. The same bits either way.
     pub subgroups: bool,
+    /// The shortest k at which a product (with `fuse`) is split into k ranges summed by
+    /// separate workgroups and then added in range order ([`auto_split`]; the weight gradients
+    /// from this batch size on); `u32::MAX` never splits. The one option that changes values:
+    /// a split product sums its k in a different order (fixed by the shapes).
+    pub split_min_k: u32,
 }
 
 impl Default for WgpuOptions {
@@ -144,6 +152,7 @@ impl Default for WgpuOptions {
             mlp_vec_stage: true,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
+            split_min_k: SPLIT_MIN_K,
         }
     }
 }
@@ -163,6 +172,7 @@ impl WgpuOptions {
             mlp_vec_stage: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
+            split_min_k: u32::MAX,
         }
     }
 }
@@ -303,15 +313,11 @@ pub struct WgpuBackend {
     submits: Cell<u64>,
 }
 
-/// The tiling of thin products (an output dimension below 16, k ≥ [`THIN_MIN_K`]: weight
-/// gradients of the input layers and of the heads, the action gradient): one output per
-/// invocation, but k staged 64 deep through workgroup memory by the whole workgroup instead of
-/// one dependent global load chain per output (the naive kernel).
-const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
-const THIN_MIN_K: usize = 32;
+/// The first of the two scratch buffers (one per pair member) of the k-split products.
+const SPLIT_SCRATCH: usize = 8;
 
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
-/// defaults are the automatic choices; none changes a value). Dense products:
+/// defaults are the automatic choices; none but `ASAC_SPLIT_K` changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
 /// The layouts, each `=0` (off) or `=1` (on; unset: the default): `ASAC_DENSE_AV` (the tiles'
 /// register rows adjacent, one load each, `Tiling::adjacent_rows`; off by default, see
@@ -327,8 +333,10 @@ const THIN_MIN_K: usize = 32;
 /// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
+/// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
+/// product is split at ([`WgpuOptions::split_min_k`]; `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 17] = [
+const TUNE_KNOBS: [&str; 18] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -346,6 +354,7 @@ const TUNE_KNOBS: [&str; 17] = [
     "ASAC_TARGET_JOIN",
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
+    "ASAC_SPLIT_K",
 ];
 
 /// `NAME=value` of every knob `var` has a value for, in [`TUNE_KNOBS`] order.
@@ -372,6 +381,7 @@ struct Tune {
     no_target_join: bool,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
+    split_min_k: Option<u32>,
 }
 
 impl Tune {
@@ -390,6 +400,7 @@ impl Tune {
                 pad: self.dense_pad.unwrap_or(l.pad),
             },
             subgroups: self.subgroups.unwrap_or(opts.subgroups),
+            split_min_k: self.split_min_k.map_or(opts.split_min_k, |k| if k == 0 { u32::MAX } else { k }),
             ..opts
         }
     }
@@ -419,6 +430,7 @@ impl Tune {
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
+            split_min_k: num("ASAC_SPLIT_K"),
         }
     }
 }
@@ -883,11 +895,7 @@ impl WgpuBackend {
             DenseChoice::Tiled(t) => DenseKernel::Tiled(t),
             DenseChoice::Auto => {
                 if g.m < 16 || g.n < 16 {
-                    return if (g.k as usize) < THIN_MIN_K {
-                        DenseKernel::Naive
-                    } else {
-                        DenseKernel::Tiled(THIN_TILE)
-                    };
+                    return if g.k < THIN_MIN_K { DenseKernel::Naive } else { DenseKernel::Tiled(THIN_TILE) };
                 }
                 DenseKernel::Tiled(self.auto_tile(|t| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members))
             }
@@ -921,6 +929,59 @@ impl WgpuBackend {
             ],
             plan.groups,
         );
+    }
+
+    /// Whether a weight gradient `g` (k = the batch) is split into k ranges, and how
+    /// ([`auto_split`] from [`WgpuOptions::split_min_k`], with `fuse`). Only the weight
+    /// gradients: every other product's k is a layer width, and the fused MLP forwards must stay
+    /// bitwise the chain of layer products.
+    fn split_of(&self, g: &Gemm) -> Option<(Tiling, u32)> {
+        if !self.opts.fuse || self.opts.dense != DenseChoice::Auto {
+            return None;
+        }
+        auto_split(g.m, g.n, g.k, self.opts.split_min_k)
+    }
+
+    /// Record a k-split product ([`SplitPlan`]) for one or two members (`ops[m]` = A, B, bias,
+    /// mask, C; the unused bias / mask as A): the ranges' sums into the member's scratch
+    /// buffer ([`SPLIT_SCRATCH`] + m), then their sum with the epilogue into C.
+    fn gemm_split(&self, g: Gemm, (t, ranges): (Tiling, u32), act: Activation, ops: &[[&Raw; 5]]) {
+        let sp = SplitPlan::new(&self.ctx.limits, t, ranges, self.opts.dense_layouts, act, &g)
+            .unwrap_or_else(|e| gpu_fail("k-split plan", e));
+        let pair = ops.len() == 2;
+        let scratch: Vec<Raw> = (0..ops.len()).map(|m| self.scratch(SPLIT_SCRATCH + m, sp.scratch as usize)).collect();
+        let mut spec = sp.partial.spec.clone();
+        let mut sum_spec = sp.sum.spec.clone();
+        if pair {
+            spec.push(("PAIR", 1u32.into()));
+            sum_spec.push(("PAIR", 1u32.into()));
+        }
+        let members = ops.len() as u32;
+        let mut bufs = Vec::with_capacity(10);
+        let mut sum_bufs = Vec::with_capacity(8);
+        for (m, &[a, b, bias, mask, c]) in ops.iter().enumerate() {
+            let at = 5 * m as u32;
+            let sc = &scratch[m];
+            bufs.extend([
+                (at + 1, Access::Read, a),
+                (at + 2, Access::Read, b),
+                (at + 3, Access::Read, bias),
+                (at + 4, Access::ReadWrite, sc),
+                (at + 5, Access::Read, mask),
+            ]);
+            // (dense_ksum reads no B; an unused bias or mask stays bound to A, read-only.)
+            sum_bufs.extend([
+                (at + 1, Access::Read, sc),
+                (at + 3, Access::Read, bias),
+                (at + 4, Access::ReadWrite, c),
+                (at + 5, Access::Read, mask),
+            ]);
+        }
+        let passes = [(&sp.partial, &spec, &sp.partial_gemm, &bufs), (&sp.sum, &sum_spec, &sp.sum_gemm, &sum_bufs)];
+        for (plan, spec, g, bufs) in passes {
+            let (gx, gy, _) = plan.groups;
+            self.dispatch("dense.wgsl", plan.entry, spec, bytemuck::bytes_of(g), bufs, (gx, gy, members));
+        }
     }
 
     /// Whether the paired kernels (dense `PAIR`, 10 storage bindings) are recorded.
@@ -1067,6 +1128,9 @@ impl WgpuBackend {
         }
         let jobs1 = if beside.is_some() { 2 } else { 1 }; // data-gradient jobs
         // One kernel for every job (both members'); the load orders become runtime flags.
+        if jobs.iter().any(|(g0, _)| self.split_of(g0).is_some()) {
+            return false; // a k-split weight gradient is two dispatches of its own
+        }
         let Some((bm, bn, kernel)) = self.dual_kernel(&jobs[0].0, &jobs[0].1, members as u32, jobs1) else {
             return false;
         };
@@ -1148,6 +1212,9 @@ impl WgpuBackend {
         }
         if rows == 0 || cols == 0 {
             return false; // nothing to sum; the separate ops handle the empty cases
+        }
+        if self.split_of(&g0).is_some() {
+            return false; // a k-split weight gradient is two dispatches of its own
         }
         let Some((bm, bn, kernel)) = self.dual_kernel(&g0, &g2, 2, 1) else {
             return false;
@@ -1635,6 +1702,13 @@ impl Backend for WgpuBackend {
         if self.opts.fuse {
             // db as a virtual ones column of the same product (one dispatch, same sums).
             g = g.ones_column(u32_of(layer.bias_offset(), "bias offset"));
+            if let Some(split) = self.split_of(&g) {
+                let (dy, x, grads) = (&dy.raw, &x.raw, &grads.raw);
+                crate::gpu::dense::check_extents(&g, dy.len as u64, x.len as u64, grads.len as u64, 0, 0)
+                    .unwrap_or_else(|e| panic!("wgpu backend: {e}"));
+                self.gemm_split(g, split, Activation::Identity, &[[dy, x, dy, dy, grads]]);
+                return;
+            }
         }
         self.gemm(g, Activation::Identity, &dy.raw, &x.raw, None, None, &grads.raw);
         if self.opts.fuse {
@@ -2089,6 +2163,16 @@ impl Backend for WgpuBackend {
         let g = Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
             .offsets(0, 0, u32_of(layer.offset, "offset"))
             .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        if let Some(split) = self.split_of(&g) {
+            let ops = [0, 1].map(|m| {
+                let (dy, x, grads) = (&dy[m].raw, &x[m].raw, &grads[m].raw);
+                crate::gpu::dense::check_extents(&g, dy.len as u64, x.len as u64, grads.len as u64, 0, 0)
+                    .unwrap_or_else(|e| panic!("wgpu backend (pair member {m}): {e}"));
+                [dy, x, dy, dy, grads]
+            });
+            self.gemm_split(g, split, Activation::Identity, &ops);
+            return;
+        }
         self.gemm_pair(
             g,
             Activation::Identity,
