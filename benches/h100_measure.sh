@@ -64,6 +64,14 @@ timeout 150 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/ja
 bu X=1 $N bench-update $W --k 5,20
 bu X=1 $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
 bu X=1 $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
+echo "K-SPLIT (session 12, opt-in until timed): the weight gradients split along k from 1024 / 2048"
+for r in 1 2; do
+  bu ASAC_SPLIT_K=1024 $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 1,10
+  bu X=1 $N bench-update --backend wgpu --steps 200 --batch-size 1024 --k 10
+  bu ASAC_SPLIT_K=1024 $N bench-update --backend wgpu --steps 100 --batch-size 4096 --k 1,10
+  bu ASAC_SPLIT_K=2048 $N bench-update --backend wgpu --steps 100 --batch-size 2048 --k 10
+  bu X=1 $N bench-update --backend wgpu --steps 100 --batch-size 2048 --k 10
+done
 bu X=1 $N bench-update $W --k 10 --algo sac-v2
 echo "FLOOR (the same dispatches on 32-wide networks: launch cost, almost no arithmetic)"
 bu X=1 $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32 --k 1,10
@@ -71,5 +79,7 @@ bu X=1 $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32
 e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
 { echo "-- this build"; e2e $N; echo "-- ASAC_FIRST_SUBMIT=256 (session 6's fixed 256-dispatch submits)"; ASAC_FIRST_SUBMIT=256 e2e $N; } > $OUT/train_h64.txt 2>&1
 { echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
-  echo "PROFILE OFF"; env $OFF ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24; } > $OUT/profile.txt 2>&1
+  echo "PROFILE OFF"; env $OFF ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
+  echo "PROFILE 4096"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 30 --reps 1 --batch-size 4096 --k 10 2>&1 | grep -v -i warn | tail -24
+  echo "PROFILE 4096 K-SPLIT"; ASAC_SPLIT_K=1024 ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 30 --reps 1 --batch-size 4096 --k 10 2>&1 | grep -v -i warn | tail -34; } > $OUT/profile.txt 2>&1
 cat $OUT/*.txt | tail -150

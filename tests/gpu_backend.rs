@@ -21,9 +21,10 @@ mod simple_kernels {
     });
 }
 
-/// With every product of k ≥ 8 split into k ranges (`dense.wgsl`'s k-split, which the default
-/// options keep for k ≥ 1 024, batches the suite does not reach): the same suite, which holds
-/// each op to the f64 / CPU references within its tolerance and to its op chain bitwise.
+/// With every weight gradient of k ≥ 8 split into k ranges (`dense.wgsl`'s k-split, which the
+/// default options keep for k ≥ `SPLIT_MIN_K`, batches the suite does not reach): the same suite,
+/// which holds each op to the f64 / CPU references within its tolerance and to its op chain
+/// bitwise.
 mod split_products {
     use super::*;
     asac_gpu::backend_testsuite!(

@@ -148,14 +148,15 @@ pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
 /// The shortest k a thin product is tiled at (below it the naive kernel).
 pub const THIN_MIN_K: u32 = 32;
 
-/// The shortest k at which [`auto_split`] splits a product (the weight gradients from batch
-/// 1 024 on).
+/// The shortest k from which splitting a weight gradient should pay (batch 1 024 on; the
+/// analysis in benches/NOTES.md session 12). The backend splits only when asked
+/// (`WgpuOptions::split_min_k`, `ASAC_SPLIT_K`) until a card has timed it.
 pub const SPLIT_MIN_K: u32 = 1024;
 /// The shortest k range [`auto_split`] gives a workgroup.
 pub const SPLIT_MIN_RANGE: u32 = 256;
 
 /// Whether to split a product's k into ranges ([`DenseKernel::Split`]), and how: `None` below
-/// `min_k` (the backend's default is [`SPLIT_MIN_K`]) or where fewer than two ranges would do;
+/// `min_k` (the backend's `split_min_k`, e.g. [`SPLIT_MIN_K`]) or where fewer than two ranges would do;
 /// else the tiling (64 × 64, or [`THIN_TILE`] when an output dimension is below 16) and enough
 /// ranges of at least [`SPLIT_MIN_RANGE`] (`min_k / 4` if smaller) to give about twice
 /// [`AUTO_TARGET_WG`] workgroups.

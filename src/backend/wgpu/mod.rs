@@ -53,8 +53,8 @@ use std::sync::{Arc, Mutex};
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
 use crate::gpu::dense::{
-    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SPLIT_MIN_K, SplitPlan, THIN_MIN_K, THIN_TILE,
-    Tiling, auto_split, auto_tiling,
+    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, Tiling,
+    auto_split, auto_tiling,
 };
 use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
@@ -131,10 +131,12 @@ pub struct WgpuOptions {
     /// one subgroup size (`reduce.wgsl` `SG`, [`GpuContext::subgroup_size`]) instead of through
     /// workgroup memory and a barrier each. The same bits either way.
     pub subgroups: bool,
-    /// The shortest k at which a product (with `fuse`) is split into k ranges summed by
-    /// separate workgroups and then added in range order ([`auto_split`]; the weight gradients
+    /// The shortest k at which a weight gradient (with `fuse`) is split into k ranges summed by
+    /// separate workgroups and then added in range order ([`auto_split`]: the weight gradients
     /// from this batch size on); `u32::MAX` never splits. The one option that changes values:
-    /// a split product sums its k in a different order (fixed by the shapes).
+    /// a split product sums its k in a different order (fixed by the shapes). Off by default
+    /// until a card has timed it (benches/NOTES.md session 12); `ASAC_SPLIT_K=`[`SPLIT_MIN_K`](crate::gpu::dense::SPLIT_MIN_K)
+    /// turns it on.
     pub split_min_k: u32,
 }
 
@@ -152,7 +154,7 @@ impl Default for WgpuOptions {
             mlp_vec_stage: true,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
-            split_min_k: SPLIT_MIN_K,
+            split_min_k: u32::MAX,
         }
     }
 }
@@ -334,7 +336,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
-/// product is split at ([`WgpuOptions::split_min_k`]; `0`: never).
+/// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
 const TUNE_KNOBS: [&str; 18] = [
     "ASAC_DENSE_TILE",
@@ -2701,6 +2703,11 @@ mod tests {
         let av = Tune { dense_av: Some(true), mlp_quad: Some(true), ..Tune::default() };
         assert!(!on.dense_layouts.adjacent_rows && !on.mlp_quad);
         assert!(av.apply(on).dense_layouts.adjacent_rows && av.apply(on).mlp_quad);
+        // The k-split: off by default, `ASAC_SPLIT_K=N` from k = N, `=0` off again.
+        assert_eq!(on.split_min_k, u32::MAX);
+        let split = |k| Tune { split_min_k: Some(k), ..Tune::default() };
+        assert_eq!(split(1024).apply(on).split_min_k, 1024);
+        assert_eq!(split(0).apply(split(1024).apply(on)).split_min_k, u32::MAX);
     }
 
     #[test]
