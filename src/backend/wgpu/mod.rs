@@ -941,7 +941,11 @@ impl WgpuBackend {
         if !self.opts.fuse || self.opts.dense != DenseChoice::Auto {
             return None;
         }
-        auto_split(g.m, g.n, g.k, self.opts.split_min_k)
+        let split = auto_split(g.m, g.n, g.k, self.opts.split_min_k)?;
+        // (A grid too wide for the device — outputs beyond 64 × its workgroups per dimension —
+        // stays one dispatch.)
+        let fits = SplitPlan::new(&self.ctx.limits, split.0, split.1, self.opts.dense_layouts, Activation::Identity, g);
+        fits.is_ok().then_some(split)
     }
 
     /// Record a k-split product ([`SplitPlan`]) for one or two members (`ops[m]` = A, B, bias,
