@@ -458,9 +458,9 @@ pub struct SplitPlan {
     pub partial: DensePlan,
     pub partial_gemm: Gemm,
     pub sum: DensePlan,
+    /// (`sum_gemm.split_k` is the number of ranges: at most the number asked for, every range
+    /// holding whole `bk` tiles.)
     pub sum_gemm: Gemm,
-    /// The k ranges (at most the number asked for: every range holds whole `bk` tiles).
-    pub ranges: u32,
     /// Scratch f32 elements per member: ranges · m · n.
     pub scratch: u64,
 }
@@ -506,7 +506,7 @@ impl SplitPlan {
                 "k-split of {g:?} into {ranges} ranges exceeds the grid or index range"
             )));
         }
-        Ok(Self { partial, partial_gemm: pg, sum, sum_gemm: sg, ranges, scratch: ranges as u64 * outputs })
+        Ok(Self { partial, partial_gemm: pg, sum, sum_gemm: sg, scratch: ranges as u64 * outputs })
     }
 }
 

@@ -937,23 +937,33 @@ impl WgpuBackend {
     /// ([`auto_split`] from [`WgpuOptions::split_min_k`], with `fuse`). Only the weight
     /// gradients: every other product's k is a layer width, and the fused MLP forwards must stay
     /// bitwise the chain of layer products.
-    fn split_of(&self, g: &Gemm) -> Option<(Tiling, u32)> {
+    /// `None` (no allocation) unless the split is on; a grid too wide for the device (outputs
+    /// beyond 64 × its workgroups per dimension) stays one dispatch.
+    fn split_of(&self, g: &Gemm) -> Option<SplitPlan> {
         if !self.opts.fuse || self.opts.dense != DenseChoice::Auto {
             return None;
         }
-        let split = auto_split(g.m, g.n, g.k, self.opts.split_min_k)?;
-        // (A grid too wide for the device — outputs beyond 64 × its workgroups per dimension —
-        // stays one dispatch.)
-        let fits = SplitPlan::new(&self.ctx.limits, split.0, split.1, self.opts.dense_layouts, Activation::Identity, g);
-        fits.is_ok().then_some(split)
+        let (t, ranges) = auto_split(g.m, g.n, g.k, self.opts.split_min_k)?;
+        SplitPlan::new(&self.ctx.limits, t, ranges, self.opts.dense_layouts, Activation::Identity, g).ok()
     }
 
-    /// Record a k-split product ([`SplitPlan`]) for one or two members (`ops[m]` = A, B, bias,
-    /// mask, C; the unused bias / mask as A): the ranges' sums into the member's scratch
-    /// buffer ([`SPLIT_SCRATCH`] + m), then their sum with the epilogue into C.
-    fn gemm_split(&self, g: Gemm, (t, ranges): (Tiling, u32), act: Activation, ops: &[[&Raw; 5]]) {
-        let sp = SplitPlan::new(&self.ctx.limits, t, ranges, self.opts.dense_layouts, act, &g)
-            .unwrap_or_else(|e| gpu_fail("k-split plan", e));
+    /// Record the k-split product `sp` of `g` for one or two members (`ops[m]` = A, B, bias,
+    /// mask, C; the unused bias / mask as A), after checking each member's extents: the ranges'
+    /// sums into the member's scratch buffer ([`SPLIT_SCRATCH`] + m), then their sum with the
+    /// epilogue into C.
+    fn gemm_split(&self, sp: SplitPlan, g: &Gemm, ops: &[[&Raw; 5]]) {
+        for (m, &[a, b, bias, mask, c]) in ops.iter().enumerate() {
+            let len = |r: &Raw, used: bool| if used { r.len as u64 } else { 0 };
+            crate::gpu::dense::check_extents(
+                g,
+                a.len as u64,
+                b.len as u64,
+                c.len as u64,
+                len(bias, g.has_bias()),
+                len(mask, g.has_mask()),
+            )
+            .unwrap_or_else(|e| panic!("wgpu backend (k-split member {m}): {e}"));
+        }
         let pair = ops.len() == 2;
         let scratch: Vec<Raw> = (0..ops.len()).map(|m| self.scratch(SPLIT_SCRATCH + m, sp.scratch as usize)).collect();
         let mut spec = sp.partial.spec.clone();
@@ -1708,11 +1718,8 @@ impl Backend for WgpuBackend {
         if self.opts.fuse {
             // db as a virtual ones column of the same product (one dispatch, same sums).
             g = g.ones_column(u32_of(layer.bias_offset(), "bias offset"));
-            if let Some(split) = self.split_of(&g) {
-                let (dy, x, grads) = (&dy.raw, &x.raw, &grads.raw);
-                crate::gpu::dense::check_extents(&g, dy.len as u64, x.len as u64, grads.len as u64, 0, 0)
-                    .unwrap_or_else(|e| panic!("wgpu backend: {e}"));
-                self.gemm_split(g, split, Activation::Identity, &[[dy, x, dy, dy, grads]]);
+            if let Some(sp) = self.split_of(&g) {
+                self.gemm_split(sp, &g, &[[&dy.raw, &x.raw, &dy.raw, &dy.raw, &grads.raw]]);
                 return;
             }
         }
@@ -2169,14 +2176,9 @@ impl Backend for WgpuBackend {
         let g = Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
             .offsets(0, 0, u32_of(layer.offset, "offset"))
             .ones_column(u32_of(layer.bias_offset(), "bias offset"));
-        if let Some(split) = self.split_of(&g) {
-            let ops = [0, 1].map(|m| {
-                let (dy, x, grads) = (&dy[m].raw, &x[m].raw, &grads[m].raw);
-                crate::gpu::dense::check_extents(&g, dy.len as u64, x.len as u64, grads.len as u64, 0, 0)
-                    .unwrap_or_else(|e| panic!("wgpu backend (pair member {m}): {e}"));
-                [dy, x, dy, dy, grads]
-            });
-            self.gemm_split(g, split, Activation::Identity, &ops);
+        if let Some(sp) = self.split_of(&g) {
+            let ops = [0, 1].map(|m| [&dy[m].raw, &x[m].raw, &dy[m].raw, &dy[m].raw, &grads[m].raw]);
+            self.gemm_split(sp, &g, &ops);
             return;
         }
         self.gemm_pair(
