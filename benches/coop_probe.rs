@@ -6,10 +6,13 @@
 //! marks the trainer's pick), all compiled without runtime checks as the CLI's are, on the same device in the same run.
 //!
 //! Each row: µs per dispatch over a chain of dependent dispatches (each writes Y, so wgpu puts a
-//! barrier between them: the cost of one step of the learner's dependent chain), the GFLOP/s
-//! that implies, and the worst error of one dispatch against an f64 product of the float32
-//! inputs, relative to Σₖ|x·w| (the scale of a float32 dot product; float16 inputs alone give
-//! ≈ 2⁻¹¹ ≈ 5e-4).
+//! barrier between them: the cost of one step of the learner's dependent chain) — wall clock
+//! from finishing the recorded pass to its completion, and, where the adapter has timestamp
+//! queries, the device's own time for the pass (timestamps at its two ends) and the host's
+//! (recording, finishing and submitting the chain), which tell whether a short chain is bound by
+//! the card or by the host — the GFLOP/s the wall time implies, and the worst error of one
+//! dispatch against an f64 product of the float32 inputs, relative to Σₖ|x·w| (the scale of a
+//! float32 dot product; float16 inputs alone give ≈ 2⁻¹¹ ≈ 5e-4).
 //!
 //! Run: `cargo bench --bench coop_probe` on a machine whose adapter offers the feature (or its
 //! built binary, `target/release/deps/coop_probe-*`). On an adapter without them (lavapipe) it
@@ -54,9 +57,10 @@ fn main() -> Result<()> {
     };
     let info = adapter.get_info();
     println!("adapter: {} ({:?}, driver {} {})", info.name, info.backend, info.driver, info.driver_info);
+    let ts = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
     let dd = wgpu::DeviceDescriptor {
         label: Some("coop probe"),
-        required_features: if coop_ok { need } else { wgpu::Features::empty() },
+        required_features: ts | if coop_ok { need } else { wgpu::Features::empty() },
         required_limits: adapter.limits(),
         // SAFETY: the experimental feature is used only by this probe's four kernels, whose every
         // access lies inside its buffers for the shapes above (multiples of the 32×32 block).
@@ -74,8 +78,12 @@ fn main() -> Result<()> {
         println!("cooperative matrices of 16×16×16 float16 → float32: not offered here; float32 rows only");
         None
     };
-    println!("| M×N×K | kernel | µs/dispatch | GFLOP/s | max rel. error |");
-    println!("|---|---|---:|---:|---:|");
+    let clock = (!ts.is_empty()).then(|| Clock::new(&ctx));
+    if clock.is_none() {
+        println!("timestamp queries: not offered here; wall-clock column only");
+    }
+    println!("| M×N×K | kernel | µs/dispatch | device µs | host µs | GFLOP/s | max rel. error |");
+    println!("|---|---|---:|---:|---:|---:|---:|");
     for (m, n, k) in SHAPES {
         let mut rng = Philox::new(7, u64::from(m));
         let x: Vec<f32> = (0..m * k).map(|_| rng.uniform_f32() * 2.0 - 1.0).collect();
@@ -83,10 +91,16 @@ fn main() -> Result<()> {
         let (want, scale) = reference(&x, &w, m, n, k);
         let bufs = Bufs::new(&ctx, &x, &w, m, n, k)?;
         let flop = 2.0 * f64::from(m) * f64::from(n) * f64::from(k);
-        let row = |name: &str, us: f64, got: Vec<f32>| {
+        let row = |name: &str, t: Timing, got: Vec<f32>| {
             let err =
                 got.iter().zip(&want).zip(&scale).map(|((g, r), s)| (f64::from(*g) - r).abs() / s).fold(0.0, f64::max);
-            println!("| {m}×{n}×{k} | {name} | {us:.2} | {:.0} | {err:.1e} |", flop / us * 1e-3);
+            let dev = t.device.map_or("—".into(), |d| format!("{d:.2}"));
+            println!(
+                "| {m}×{n}×{k} | {name} | {:.2} | {dev} | {:.2} | {:.0} | {err:.1e} |",
+                t.wall,
+                t.host,
+                flop / t.wall * 1e-3
+            );
         };
         let auto = auto_tiling(|t| n.div_ceil(t.bn) * m.div_ceil(t.bm));
         for t in &AUTO_TILES {
@@ -102,7 +116,7 @@ fn main() -> Result<()> {
                 &bufs.y,
                 None,
             )?;
-            let us = time(&ctx, reps, |p| op.encode(p))?;
+            let us = time(&ctx, clock.as_ref(), reps, |p| op.encode(p))?;
             let got = once(&ctx, &bufs.y, |p| op.encode(p))?;
             let tag = if *t == auto { " (auto)" } else { "" };
             row(&format!("f32 dense {}×{}{tag}", t.bm, t.bn), us, got);
@@ -115,7 +129,7 @@ fn main() -> Result<()> {
                 p.set_bind_group(0, &bind, &[]);
                 p.dispatch_workgroups(groups.0, groups.1, 1);
             };
-            let us = time(&ctx, reps, enc)?;
+            let us = time(&ctx, clock.as_ref(), reps, enc)?;
             let got = once(&ctx, &bufs.y, enc)?;
             row(&format!("coop {entry}"), us, got);
         }
@@ -206,25 +220,87 @@ impl Coop {
     }
 }
 
-/// Best of five chains of `reps` dispatches in one pass (after one warm-up chain): µs per dispatch.
-fn time(ctx: &GpuContext, reps: u32, enc: impl Fn(&mut wgpu::ComputePass<'_>)) -> Result<f64> {
+/// Per dispatch of a chain, in µs: the best of five (after one warm-up chain) of each.
+struct Timing {
+    /// Finishing the recorded pass to the work's completion, over the chain.
+    wall: f64,
+    /// The device's time for the pass (its two timestamps), where the adapter has them.
+    device: Option<f64>,
+    /// The host's: recording the chain, finishing and submitting it.
+    host: f64,
+}
+
+/// A pass's two timestamps and their way back.
+struct Clock {
+    queries: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    period_ns: f64,
+}
+
+impl Clock {
+    fn new(ctx: &GpuContext) -> Self {
+        Clock {
+            queries: ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("probe pass"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            }),
+            resolve: ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("probe resolve"),
+                size: 16,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            }),
+            period_ns: f64::from(ctx.queue.get_timestamp_period()),
+        }
+    }
+}
+
+/// Chains of `reps` dispatches in one pass: see [`Timing`].
+fn time(
+    ctx: &GpuContext,
+    clock: Option<&Clock>,
+    reps: u32,
+    enc: impl Fn(&mut wgpu::ComputePass<'_>),
+) -> Result<Timing> {
     if reps == 0 {
         bail!("ASAC_PROBE_REPS must be at least 1");
     }
-    let mut best = f64::INFINITY;
+    let per = |t: f64| t / f64::from(reps);
+    let mut best = Timing { wall: f64::INFINITY, device: clock.map(|_| f64::INFINITY), host: f64::INFINITY };
     for round in 0..6 {
+        let t_rec = Instant::now();
         let mut e = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("probe") });
         {
-            let mut p =
-                e.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("probe"), timestamp_writes: None });
+            let timestamp_writes = clock.map(|c| wgpu::ComputePassTimestampWrites {
+                query_set: &c.queries,
+                beginning_of_pass_write_index: Some(0),
+                end_of_pass_write_index: Some(1),
+            });
+            let mut p = e.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("probe"), timestamp_writes });
             for _ in 0..reps {
                 enc(&mut p);
             }
         }
+        if let Some(c) = clock {
+            e.resolve_query_set(&c.queries, 0..2, &c.resolve, 0);
+        }
         let t0 = Instant::now();
-        ctx.submit_and_wait([e.finish()])?;
+        let idx = ctx.scoped("probe submit", || ctx.queue.submit([e.finish()]))?;
+        let host = t_rec.elapsed().as_secs_f64() * 1e6;
+        ctx.wait(Some(idx))?;
+        let wall = t0.elapsed().as_secs_f64() * 1e6;
+        let device = match clock {
+            Some(c) => {
+                let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(&ctx.read_bytes(&c.resolve, 0, 16)?);
+                Some(ticks[1].saturating_sub(ticks[0]) as f64 * c.period_ns / 1e3)
+            }
+            None => None,
+        };
         if round > 0 {
-            best = best.min(t0.elapsed().as_secs_f64() * 1e6 / f64::from(reps));
+            best.wall = best.wall.min(per(wall));
+            best.host = best.host.min(per(host));
+            best.device = best.device.zip(device).map(|(b, d)| b.min(per(d)));
         }
     }
     Ok(best)

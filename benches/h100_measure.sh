@@ -4,7 +4,8 @@
 # 534c030) and a base build, alternating; each knob alone (session 9's ASAC_SUBGROUPS=0 too); the
 # jitted-JAX anchor in the same call, at its default precision (TF32) and in float32; the GPU
 # learner tests; the batch/K sweep; end to end Hopper-v5 with 64 envs (with and without the early
-# submits); a per-kernel profile.
+# submits); the device's span per step against the wall time (is a step the card's or the
+# host's?); a per-kernel profile.
 # Most important first; every part is written under $OUT as it finishes, so a call cut short
 # still returns the first parts.
 #
@@ -78,7 +79,9 @@ bu X=1 $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32
 } > $OUT/wgpu_sweep.txt 2>&1
 e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
 { echo "-- this build"; e2e $N; echo "-- ASAC_FIRST_SUBMIT=256 (session 6's fixed 256-dispatch submits)"; ASAC_FIRST_SUBMIT=256 e2e $N; } > $OUT/train_h64.txt 2>&1
-{ echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
+{ echo "SPAN 256 (the device's own time per step, two timestamps per submit)"; ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10 2>&1 | grep -E "bench-update|device"
+  echo "SPAN floor (hidden 32, batch 32)"; ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10 2>&1 | grep -E "bench-update|device"
+  echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
   echo "PROFILE OFF"; env $OFF ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
   echo "PROFILE 4096"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 30 --reps 1 --batch-size 4096 --k 10 2>&1 | grep -v -i warn | tail -24
   echo "PROFILE 4096 K-SPLIT"; ASAC_SPLIT_K=1024 ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 30 --reps 1 --batch-size 4096 --k 10 2>&1 | grep -v -i warn | tail -34; } > $OUT/profile.txt 2>&1

@@ -86,7 +86,7 @@ pub struct UpdateBench {
     /// Device dispatches per gradient step (GPU backends).
     pub dispatches_per_step: Option<f64>,
     /// Per-kernel device time per step, `(kernel, dispatches per step, µs per step)`, largest
-    /// first, when the backend profiles (`ASAC_PROFILE=1` on wgpu; timings then include the
+    /// first, when the backend profiles (`ASAC_PROFILE=1` or `=span` on wgpu; timings then include the
     /// profiler's stalls, so `steps_per_s` is not the unprofiled rate).
     pub profile: Option<Vec<(String, f64, f64)>>,
 }

@@ -475,7 +475,11 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                 );
                 if let Some(prof) = &r.profile {
                     let total: f64 = prof.iter().map(|p| p.2).sum();
-                    println!("  device time per step (ASAC_PROFILE=1): {total:.1} µs over {} kernel kinds", prof.len());
+                    let mode = std::env::var("ASAC_PROFILE").unwrap_or_default();
+                    println!(
+                        "  device time per step (ASAC_PROFILE={mode}): {total:.1} µs over {} kernel kinds",
+                        prof.len()
+                    );
                     for (k, n, t) in prof {
                         println!("  {t:9.2} µs {:5.1}%  {n:5.2}×  {k}", 100.0 * t / total);
                     }

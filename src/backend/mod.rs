@@ -338,7 +338,8 @@ pub trait Backend {
         None
     }
     /// Start (or restart) collecting per-kernel device times, where the backend can (the wgpu
-    /// backend with `ASAC_PROFILE=1`: timestamps around every dispatch; slows recording down).
+    /// backend with `ASAC_PROFILE=1`: timestamps around every dispatch, which slows it down; with
+    /// `ASAC_PROFILE=span` only each submission's device span, one entry).
     fn profile_reset(&self) {}
     /// The per-kernel device times collected since [`Backend::profile_reset`], as
     /// `(kernel, dispatches, total µs)`, largest first; `None` when not profiling.

@@ -195,6 +195,28 @@ impl std::fmt::Display for AdapterSummary {
     }
 }
 
+/// What `ASAC_PROFILE` asks of the wgpu backend: `1` a timestamp after every dispatch
+/// ([`ProfileMode::Dispatch`]), `span` one at each end of a submission ([`ProfileMode::Span`]);
+/// unset or anything else, no profiling.
+pub fn profile_mode() -> Option<ProfileMode> {
+    match std::env::var("ASAC_PROFILE").ok()?.as_str() {
+        "1" => Some(ProfileMode::Dispatch),
+        "span" => Some(ProfileMode::Span),
+        _ => None,
+    }
+}
+
+/// See [`profile_mode`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProfileMode {
+    /// Per-kernel times: a timestamp after every dispatch (each adds a stall).
+    Dispatch,
+    /// The device's busy span per submission, first dispatch to last: two timestamps, so the
+    /// span is the device's own time for the chain with hardly any profiler cost — against the
+    /// unprofiled wall time it tells whether the card or the host bounds a step.
+    Span,
+}
+
 /// Whether an adapter is a CPU implementation (lavapipe reports "llvmpipe (LLVM …)").
 pub fn info_is_software(info: &wgpu::AdapterInfo) -> bool {
     let name = info.name.to_lowercase();
@@ -306,10 +328,10 @@ impl GpuContext {
         let adapter = found.swap_remove(0);
         let info = adapter.get_info();
         let limits = adapter.limits();
-        // `ASAC_PROFILE=1`: timestamp queries inside passes, for the wgpu backend's per-dispatch
+        // `ASAC_PROFILE=1` / `=span`: timestamp queries inside passes, for the wgpu backend's
         // GPU timing (benchmarks only; nothing else asks for optional features).
         let ts = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
-        let profile = std::env::var("ASAC_PROFILE").is_ok_and(|v| v == "1") && adapter.features().contains(ts);
+        let profile = profile_mode().is_some() && adapter.features().contains(ts);
         // Subgroup operations where offered: the reductions' last tree levels use them
         // (`reduce.wgsl` `SG`, bitwise the plain tree).
         let sub = adapter.features() & wgpu::Features::SUBGROUP;

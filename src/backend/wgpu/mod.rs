@@ -30,7 +30,8 @@
 //! `gather.wgsl`; the policy sample draws its noise inline. Each keeps the summation order of the
 //! chain of simple dispatches it replaces, which `fuse: false` records instead (tests compare
 //! the two bitwise). [`Backend::dispatch_count`] counts what was recorded; `ASAC_PROFILE=1`
-//! times every dispatch with timestamp queries ([`Backend::profile_report`]).
+//! times every dispatch with timestamp queries ([`Backend::profile_report`]), `ASAC_PROFILE=span`
+//! only each submission's device span.
 //!
 //! # Kernels and determinism
 //!
@@ -437,12 +438,15 @@ impl Tune {
     }
 }
 
-/// Timestamp profiling (`ASAC_PROFILE=1` and a device with timestamp queries inside passes):
-/// a timestamp after every dispatch, read back at each submit (blocking), accumulated per
-/// kernel label. A timestamp is written when all earlier work has finished, so the time
-/// charged to a dispatch is the step from the previous timestamp to its own — its execution
-/// plus the barrier and launch gap in front of it; the sum over all dispatches is the GPU span.
+/// Timestamp profiling (`ASAC_PROFILE=1` or `=span` and a device with timestamp queries inside
+/// passes), read back at each submit (blocking). With `1`, a timestamp after every dispatch,
+/// accumulated per kernel label: a timestamp is written when all earlier work has finished, so
+/// the time charged to a dispatch is the step from the previous timestamp to its own — its
+/// execution plus the barrier and launch gap in front of it; the sum over all dispatches is the
+/// GPU span. With `span`, only the submission's first and last timestamps: one entry, the
+/// device's span without the per-dispatch stalls.
 struct Profiler {
+    span: bool,
     queries: ::wgpu::QuerySet,
     resolve: ::wgpu::Buffer,
     readback: ::wgpu::Buffer,
@@ -548,32 +552,32 @@ impl WgpuBackend {
             mapped_at_creation: false,
         });
         let ts = ::wgpu::Features::TIMESTAMP_QUERY | ::wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
-        let prof =
-            (std::env::var("ASAC_PROFILE").is_ok_and(|v| v == "1") && ctx.device.features().contains(ts)).then(|| {
-                let bytes = PROFILE_QUERIES as u64 * 8;
-                RefCell::new(Profiler {
-                    queries: ctx.device.create_query_set(&::wgpu::QuerySetDescriptor {
-                        label: Some("profile"),
-                        ty: ::wgpu::QueryType::Timestamp,
-                        count: PROFILE_QUERIES,
-                    }),
-                    resolve: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
-                        label: Some("profile resolve"),
-                        size: bytes,
-                        usage: ::wgpu::BufferUsages::QUERY_RESOLVE | ::wgpu::BufferUsages::COPY_SRC,
-                        mapped_at_creation: false,
-                    }),
-                    readback: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
-                        label: Some("profile readback"),
-                        size: bytes,
-                        usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
-                        mapped_at_creation: false,
-                    }),
-                    period_ns: ctx.queue.get_timestamp_period() as f64,
-                    labels: vec![],
-                    stats: HashMap::new(),
-                })
-            });
+        let prof = crate::gpu::context::profile_mode().filter(|_| ctx.device.features().contains(ts)).map(|mode| {
+            let bytes = PROFILE_QUERIES as u64 * 8;
+            RefCell::new(Profiler {
+                span: mode == crate::gpu::context::ProfileMode::Span,
+                queries: ctx.device.create_query_set(&::wgpu::QuerySetDescriptor {
+                    label: Some("profile"),
+                    ty: ::wgpu::QueryType::Timestamp,
+                    count: PROFILE_QUERIES,
+                }),
+                resolve: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
+                    label: Some("profile resolve"),
+                    size: bytes,
+                    usage: ::wgpu::BufferUsages::QUERY_RESOLVE | ::wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                readback: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
+                    label: Some("profile readback"),
+                    size: bytes,
+                    usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                period_ns: ctx.queue.get_timestamp_period() as f64,
+                labels: vec![],
+                stats: HashMap::new(),
+            })
+        });
         let tune = Tune::from_env();
         let opts = tune.apply(opts);
         // The device's subgroup size where `subgroups` is on and the reduction's workgroup holds
@@ -666,13 +670,19 @@ impl WgpuBackend {
     fn submit(&self) {
         self.flush_held();
         let mut rec = self.rec.borrow_mut();
+        if let (Some(prof), Some(pass)) = (&self.prof, rec.pass.as_mut()) {
+            let p = prof.borrow();
+            if p.span && !p.labels.is_empty() {
+                pass.write_timestamp(&p.queries, 1);
+            }
+        }
         drop(rec.pass.take());
         let mut profiled = 0;
         if let (Some(prof), Some(enc)) = (&self.prof, rec.encoder.as_mut()) {
             let p = prof.borrow();
             profiled = p.labels.len();
             if profiled > 0 {
-                let n = profiled as u32 + 1;
+                let n = if p.span { 2 } else { profiled as u32 + 1 };
                 enc.resolve_query_set(&p.queries, 0..n, &p.resolve, 0);
                 enc.copy_buffer_to_buffer(&p.resolve, 0, &p.readback, 0, n as u64 * 8);
             }
@@ -705,14 +715,21 @@ impl WgpuBackend {
         });
         self.ctx.wait(None).unwrap_or_else(|e| gpu_fail("profile readback", e));
         if rx.recv().map(|r| r.is_ok()).unwrap_or(false) {
+            let queries = if p.span { 2 } else { n as u64 + 1 };
             let ticks: Vec<u64> = {
-                let view =
-                    p.readback.get_mapped_range(..(n as u64 + 1) * 8).unwrap_or_else(|e| gpu_fail("profile map", e));
+                let view = p.readback.get_mapped_range(..queries * 8).unwrap_or_else(|e| gpu_fail("profile map", e));
                 bytemuck::pod_collect_to_vec(&view)
             };
             p.readback.unmap();
             let labels = std::mem::take(&mut p.labels);
             let period = p.period_ns;
+            if p.span {
+                let e =
+                    p.stats.entry("device span of the submissions (first to last dispatch)".into()).or_insert((0, 0.0));
+                e.0 += labels.len() as u64;
+                e.1 += ticks[1].saturating_sub(ticks[0]) as f64 * period / 1e3;
+                return;
+            }
             for (i, label) in labels.into_iter().enumerate() {
                 let dt = ticks[i + 1].saturating_sub(ticks[i]) as f64 * period / 1e3;
                 let e = p.stats.entry(label).or_insert((0, 0.0));
@@ -814,7 +831,7 @@ impl WgpuBackend {
             }
         };
         let full = match &self.prof {
-            Some(p) => p.borrow().labels.len() + 1 >= PROFILE_QUERIES as usize,
+            Some(p) => !p.borrow().span && p.borrow().labels.len() + 1 >= PROFILE_QUERIES as usize,
             None => false,
         };
         if self.rec.borrow().dispatches >= self.submit_at.get() || full {
@@ -845,14 +862,18 @@ impl WgpuBackend {
             rec.pass = Some(pass);
         }
         let pass = rec.pass.as_mut().unwrap();
+        pass.set_pipeline(&pipeline.pipeline);
+        pass.set_bind_group(0, &bind, &[offset as u32]);
         if let Some(prof) = &self.prof {
             let mut p = prof.borrow_mut();
             if p.labels.is_empty() {
                 pass.write_timestamp(&p.queries, 0);
             }
-            pass.set_pipeline(&pipeline.pipeline);
-            pass.set_bind_group(0, &bind, &[offset as u32]);
             pass.dispatch_workgroups(groups.0, groups.1, groups.2);
+            if p.span {
+                p.labels.push(String::new());
+                return;
+            }
             let i = p.labels.len() as u32 + 1;
             pass.write_timestamp(&p.queries, i);
             let spec: Vec<String> = spec
@@ -863,8 +884,6 @@ impl WgpuBackend {
             p.labels.push(format!("{entry}[{}] {}x{}x{}", spec.join(","), groups.0, groups.1, groups.2));
             return;
         }
-        pass.set_pipeline(&pipeline.pipeline);
-        pass.set_bind_group(0, &bind, &[offset as u32]);
         pass.dispatch_workgroups(groups.0, groups.1, groups.2);
     }
 
