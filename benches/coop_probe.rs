@@ -14,6 +14,10 @@
 //! dispatch against an f64 product of the float32 inputs, relative to Σₖ|x·w| (the scale of a
 //! float32 dot product; float16 inputs alone give ≈ 2⁻¹¹ ≈ 5e-4).
 //!
+//! Beside them, `benches/kgroup_probe.wgsl`'s float32 kernels with the k loop split over groups
+//! of invocations inside a workgroup (`KGROUPS`): whether shorter accumulator chains make the
+//! latency-bound batch-256 products faster, in float32.
+//!
 //! Run: `cargo bench --bench coop_probe` on a machine whose adapter offers the feature (or its
 //! built binary, `target/release/deps/coop_probe-*`). On an adapter without them (lavapipe) it
 //! prints the float32 rows only; with no adapter at all, `SKIP: …`.
@@ -31,6 +35,49 @@ const SHAPES: [(u32, u32, u32); 5] =
     [(256, 256, 256), (1024, 256, 256), (4096, 256, 256), (2560, 256, 256), (32, 32, 32)];
 /// The probe's kernels and their output block (rows = columns) per workgroup.
 const COOP_ENTRIES: [(&str, u32); 4] = [("f16_1x1", 16), ("f16_2x2", 32), ("f32_1x1", 16), ("f32_2x2", 32)];
+
+/// The float32 k-group kernels of `kgroup_probe.wgsl` (`(BM, BN, G, TM, TN)`: the output
+/// block, the k groups, each invocation's outputs): G = 1 is the same kernel without the split.
+const KGROUPS: [KGroups; 6] = [
+    KGroups { bm: 32, bn: 32, g: 1, tm: 2, tn: 2 },
+    KGroups { bm: 32, bn: 32, g: 4, tm: 4, tn: 4 },
+    KGroups { bm: 32, bn: 32, g: 8, tm: 4, tn: 8 },
+    KGroups { bm: 16, bn: 32, g: 8, tm: 4, tn: 4 },
+    KGroups { bm: 16, bn: 16, g: 4, tm: 2, tn: 2 },
+    KGroups { bm: 16, bn: 16, g: 16, tm: 4, tn: 4 },
+];
+
+#[derive(Clone, Copy)]
+struct KGroups {
+    bm: u32,
+    bn: u32,
+    g: u32,
+    tm: u32,
+    tn: u32,
+}
+
+impl KGroups {
+    fn name(&self) -> String {
+        format!("f32 k-groups {}×{} G={} ({}×{} each)", self.bm, self.bn, self.g, self.tm, self.tn)
+    }
+
+    /// Whether the shape divides into this kernel's blocks and k groups (four k per load).
+    fn fits(&self, m: u32, n: u32, k: u32) -> bool {
+        m.is_multiple_of(self.bm) && n.is_multiple_of(self.bn) && k.is_multiple_of(4 * self.g)
+    }
+
+    /// `kgroup_probe.wgsl` with this kernel's constants.
+    fn source(&self) -> String {
+        assert_eq!((self.bm / self.tm) * (self.bn / self.tn) * self.g, 256, "{}: not 256 invocations", self.name());
+        let mut src = include_str!("kgroup_probe.wgsl").to_string();
+        for (name, v) in [("BM", self.bm), ("BN", self.bn), ("G", self.g), ("TM", self.tm), ("TN", self.tn)] {
+            let at = src.find(&format!("const {name}: u32 = ")).expect("the probe's const lines");
+            let end = at + src[at..].find(';').expect("a const line ends");
+            src.replace_range(at..end, &format!("const {name}: u32 = {v}u"));
+        }
+        src
+    }
+}
 
 fn main() -> Result<()> {
     let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
@@ -73,11 +120,13 @@ fn main() -> Result<()> {
     ctx.shader_checks = ShaderChecks::Off;
     let reps: u32 = std::env::var("ASAC_PROBE_REPS").ok().map_or(Ok(200), |v| v.parse()).context("ASAC_PROBE_REPS")?;
     let coop = if coop_ok {
-        Some(Coop::new(&ctx)?)
+        Some(Module::new(&ctx, "coop_probe.wgsl", include_str!("coop_probe.wgsl").into())?)
     } else {
         println!("cooperative matrices of 16×16×16 float16 → float32: not offered here; float32 rows only");
         None
     };
+    let kgroups =
+        KGROUPS.iter().map(|kg| Ok((*kg, Module::new(&ctx, &kg.name(), kg.source())?))).collect::<Result<Vec<_>>>()?;
     let clock = (!ts.is_empty()).then(|| Clock::new(&ctx));
     if clock.is_none() {
         println!("timestamp queries: not offered here; wall-clock column only");
@@ -133,6 +182,20 @@ fn main() -> Result<()> {
             let got = once(&ctx, &bufs.y, enc)?;
             row(&format!("coop {entry}"), us, got);
         }
+        for (kg, module) in &kgroups {
+            if !kg.fits(m, n, k) {
+                continue;
+            }
+            let (pipeline, bind) = module.bind(&ctx, "kgroups", &bufs)?;
+            let enc = |p: &mut wgpu::ComputePass<'_>| {
+                p.set_pipeline(&pipeline);
+                p.set_bind_group(0, &bind, &[]);
+                p.dispatch_workgroups(n / kg.bn, m / kg.bm, 1);
+            };
+            let us = time(&ctx, clock.as_ref(), reps, enc)?;
+            let got = once(&ctx, &bufs.y, enc)?;
+            row(&kg.name(), us, got);
+        }
     }
     ctx.check()?;
     Ok(())
@@ -178,20 +241,18 @@ impl Bufs {
     }
 }
 
-/// The probe's shader module, compiled once.
-struct Coop(wgpu::ShaderModule);
+/// One of the probe's shader modules (`coop_probe.wgsl`, or `kgroup_probe.wgsl` specialised).
+struct Module(wgpu::ShaderModule);
 
-impl Coop {
-    fn new(ctx: &GpuContext) -> Result<Self> {
-        let desc = wgpu::ShaderModuleDescriptor {
-            label: Some("coop_probe.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(include_str!("coop_probe.wgsl").into()),
-        };
+impl Module {
+    fn new(ctx: &GpuContext, label: &str, source: String) -> Result<Self> {
+        let desc = wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(source.into()) };
         let checks = ShaderChecks::Off.runtime_checks().expect("Off has a setting");
-        // SAFETY: every loop of the probe's kernels is bounded by K, and the shapes keep every
-        // access in bounds (see `SHAPES`).
-        let m = ctx
-            .scoped("compiling coop_probe.wgsl", || unsafe { ctx.device.create_shader_module_trusted(desc, checks) })?;
+        // SAFETY: every loop of the probe's kernels is bounded by K, and the shapes it runs keep
+        // every access in bounds (see `SHAPES`, and `KGroups::fits`).
+        let m = ctx.scoped(&format!("compiling {label}"), || unsafe {
+            ctx.device.create_shader_module_trusted(desc, checks)
+        })?;
         Ok(Self(m))
     }
 
