@@ -197,12 +197,21 @@ impl std::fmt::Display for AdapterSummary {
 
 /// What `ASAC_PROFILE` asks of the wgpu backend: `1` a timestamp after every dispatch
 /// ([`ProfileMode::Dispatch`]), `span` one at each end of a submission ([`ProfileMode::Span`]);
-/// unset or anything else, no profiling.
-pub fn profile_mode() -> Option<ProfileMode> {
-    match std::env::var("ASAC_PROFILE").ok()?.as_str() {
-        "1" => Some(ProfileMode::Dispatch),
-        "span" => Some(ProfileMode::Span),
-        _ => None,
+/// unset or `0`, no profiling; anything else is an error.
+pub fn profile_mode() -> Result<Option<ProfileMode>> {
+    parse_profile_mode(std::env::var("ASAC_PROFILE").ok().as_deref())
+}
+
+/// The value of `ASAC_PROFILE` (see [`profile_mode`]).
+pub fn parse_profile_mode(v: Option<&str>) -> Result<Option<ProfileMode>> {
+    match v {
+        None | Some("0") => Ok(None),
+        Some("1") => Ok(Some(ProfileMode::Dispatch)),
+        Some("span") => Ok(Some(ProfileMode::Span)),
+        Some(v) => Err(GpuError::Invalid(format!(
+            "ASAC_PROFILE={v:?} is not a setting: use 1 (a timestamp per dispatch), span (two per submission) \
+             or 0 (or leave it unset)"
+        ))),
     }
 }
 
@@ -331,7 +340,7 @@ impl GpuContext {
         // `ASAC_PROFILE=1` / `=span`: timestamp queries inside passes, for the wgpu backend's
         // GPU timing (benchmarks only; nothing else asks for optional features).
         let ts = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
-        let profile = profile_mode().is_some() && adapter.features().contains(ts);
+        let profile = profile_mode()?.is_some() && adapter.features().contains(ts);
         // Subgroup operations where offered: the reductions' last tree levels use them
         // (`reduce.wgsl` `SG`, bitwise the plain tree).
         let sub = adapter.features() & wgpu::Features::SUBGROUP;

@@ -360,6 +360,19 @@ const TUNE_KNOBS: [&str; 18] = [
     "ASAC_SPLIT_K",
 ];
 
+/// That every knob `var` has a value for is a whole number ([`Tune::from_env`] would pass over
+/// any other value and run the default, unnoticed, in a benchmark meant to A/B it).
+fn check_knobs(var: impl Fn(&str) -> Option<String>) -> Result<(), String> {
+    for k in TUNE_KNOBS {
+        if let Some(v) = var(k).filter(|v| v.parse::<u32>().is_err()) {
+            return Err(format!(
+                "{k}={v:?} is not a whole number: give one (the knobs are listed at `Tune` in src/backend/wgpu/mod.rs) or unset it"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// `NAME=value` of every knob `var` has a value for, in [`TUNE_KNOBS`] order.
 fn tune_summary(var: impl Fn(&str) -> Option<String>) -> String {
     TUNE_KNOBS.iter().filter_map(|k| var(k).map(|v| format!("{k}={v}"))).collect::<Vec<_>>().join(" ")
@@ -529,6 +542,7 @@ impl WgpuBackend {
     /// implementing `--backend auto` should check [`GpuContext::is_software`] on
     /// [`WgpuBackend::context`] and prefer the CPU backend on a software adapter.
     pub fn open(gpu: &crate::gpu::GpuOptions, opts: WgpuOptions) -> Result<Self, crate::gpu::GpuError> {
+        check_knobs(|k| std::env::var(k).ok()).map_err(crate::gpu::GpuError::Invalid)?;
         Ok(Self::new(Arc::new(GpuContext::new(gpu)?), opts))
     }
 
@@ -552,7 +566,9 @@ impl WgpuBackend {
             mapped_at_creation: false,
         });
         let ts = ::wgpu::Features::TIMESTAMP_QUERY | ::wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
-        let prof = crate::gpu::context::profile_mode().filter(|_| ctx.device.features().contains(ts)).map(|mode| {
+        // (An invalid ASAC_PROFILE is reported when the context is opened.)
+        let mode = crate::gpu::context::profile_mode().ok().flatten();
+        let prof = mode.filter(|_| ctx.device.features().contains(ts)).map(|mode| {
             let bytes = PROFILE_QUERIES as u64 * 8;
             RefCell::new(Profiler {
                 span: mode == crate::gpu::context::ProfileMode::Span,
@@ -2682,7 +2698,7 @@ impl Backend for WgpuBackend {
 
 #[cfg(test)]
 mod tests {
-    use super::{Layouts, TUNE_KNOBS, Tune, WgpuOptions, tune_summary};
+    use super::{Layouts, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, tune_summary};
 
     /// The layout knobs (`=0` off, `=1` on) set their layout (and the subgroup tail) in the
     /// options the backend runs with, and leave everything else as given.
@@ -2733,6 +2749,27 @@ mod tests {
         let split = |k| Tune { split_min_k: Some(k), ..Tune::default() };
         assert_eq!(split(1024).apply(on).split_min_k, 1024);
         assert_eq!(split(0).apply(split(1024).apply(on)).split_min_k, u32::MAX);
+    }
+
+    #[test]
+    fn a_knob_that_is_not_a_number_is_an_error() {
+        let env = |v: &'static str| move |k: &str| (k == "ASAC_DENSE_TILE").then(|| v.to_string());
+        assert_eq!(check_knobs(env("32")), Ok(()));
+        assert_eq!(check_knobs(|_| None), Ok(()));
+        let e = check_knobs(env("big")).unwrap_err();
+        assert!(e.starts_with("ASAC_DENSE_TILE=\"big\" is not a whole number"), "{e}");
+        assert!(check_knobs(env("-1")).is_err());
+    }
+
+    #[test]
+    fn profile_mode_settings() {
+        use crate::gpu::context::{ProfileMode, parse_profile_mode};
+        assert_eq!(parse_profile_mode(None).unwrap(), None);
+        assert_eq!(parse_profile_mode(Some("0")).unwrap(), None);
+        assert_eq!(parse_profile_mode(Some("1")).unwrap(), Some(ProfileMode::Dispatch));
+        assert_eq!(parse_profile_mode(Some("span")).unwrap(), Some(ProfileMode::Span));
+        let e = parse_profile_mode(Some("spam")).unwrap_err().to_string();
+        assert!(e.contains("ASAC_PROFILE=\"spam\" is not a setting"), "{e}");
     }
 
     #[test]
