@@ -363,14 +363,21 @@ const TUNE_KNOBS: [&str; 18] = [
 /// That every knob `var` has a value for is a whole number ([`Tune::from_env`] would pass over
 /// any other value and run the default, unnoticed, in a benchmark meant to A/B it).
 fn check_knobs(var: impl Fn(&str) -> Option<String>) -> Result<(), String> {
-    for k in TUNE_KNOBS {
-        if let Some(v) = var(k).filter(|v| v.parse::<u32>().is_err()) {
-            return Err(format!(
-                "{k}={v:?} is not a whole number: give one (the knobs are listed at `Tune` in src/backend/wgpu/mod.rs) or unset it"
-            ));
-        }
-    }
-    Ok(())
+    TUNE_KNOBS.iter().try_for_each(|k| knob(&var, k).map(drop))
+}
+
+/// Knob `k`'s value (`None`: unset), or why it cannot be read.
+fn knob(var: &impl Fn(&str) -> Option<String>, k: &str) -> Result<Option<u32>, String> {
+    var(k)
+        .map(|v| {
+            v.parse::<u32>().map_err(|_| {
+                format!(
+                    "{k}={v:?} is not a whole number: give one (the knobs are listed at `Tune` in \
+                     src/backend/wgpu/mod.rs) or unset it"
+                )
+            })
+        })
+        .transpose()
 }
 
 /// `NAME=value` of every knob `var` has a value for, in [`TUNE_KNOBS`] order.
@@ -427,7 +434,9 @@ impl Tune {
     }
 
     fn from_env() -> Self {
-        let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u32>().ok());
+        // (An unreadable value was reported by `check_knobs` when the backend was opened.)
+        let env = |k: &str| std::env::var(k).ok();
+        let num = |k: &str| knob(&env, k).ok().flatten();
         Self {
             dense_tile: num("ASAC_DENSE_TILE"),
             dense_bk: num("ASAC_DENSE_BK"),
@@ -465,7 +474,7 @@ struct Profiler {
     readback: ::wgpu::Buffer,
     period_ns: f64,
     /// Labels of the dispatches recorded since the last submit (query i+1 follows dispatch i;
-    /// query 0 opens the submission).
+    /// query 0 opens the submission); empty with `span` (query 1 closes the submission).
     labels: Vec<String>,
     stats: HashMap<String, (u64, f64)>,
 }
@@ -686,17 +695,17 @@ impl WgpuBackend {
     fn submit(&self) {
         self.flush_held();
         let mut rec = self.rec.borrow_mut();
-        if let (Some(prof), Some(pass)) = (&self.prof, rec.pass.as_mut()) {
-            let p = prof.borrow();
-            if p.span && !p.labels.is_empty() {
-                pass.write_timestamp(&p.queries, 1);
-            }
+        let recorded = rec.dispatches as usize;
+        if let (Some(prof), Some(pass)) = (&self.prof, rec.pass.as_mut())
+            && prof.borrow().span
+        {
+            pass.write_timestamp(&prof.borrow().queries, 1);
         }
         drop(rec.pass.take());
         let mut profiled = 0;
         if let (Some(prof), Some(enc)) = (&self.prof, rec.encoder.as_mut()) {
             let p = prof.borrow();
-            profiled = p.labels.len();
+            profiled = if p.span { recorded } else { p.labels.len() };
             if profiled > 0 {
                 let n = if p.span { 2 } else { profiled as u32 + 1 };
                 enc.resolve_query_set(&p.queries, 0..n, &p.resolve, 0);
@@ -742,7 +751,7 @@ impl WgpuBackend {
             if p.span {
                 let e =
                     p.stats.entry("device span of the submissions (first to last dispatch)".into()).or_insert((0, 0.0));
-                e.0 += labels.len() as u64;
+                e.0 += n as u64;
                 e.1 += ticks[1].saturating_sub(ticks[0]) as f64 * period / 1e3;
                 return;
             }
@@ -877,17 +886,17 @@ impl WgpuBackend {
                 .forget_lifetime();
             rec.pass = Some(pass);
         }
+        let first = rec.dispatches == 1; // the first since the last submit
         let pass = rec.pass.as_mut().unwrap();
         pass.set_pipeline(&pipeline.pipeline);
         pass.set_bind_group(0, &bind, &[offset as u32]);
         if let Some(prof) = &self.prof {
             let mut p = prof.borrow_mut();
-            if p.labels.is_empty() {
+            if first {
                 pass.write_timestamp(&p.queries, 0);
             }
             pass.dispatch_workgroups(groups.0, groups.1, groups.2);
             if p.span {
-                p.labels.push(String::new());
                 return;
             }
             let i = p.labels.len() as u32 + 1;
