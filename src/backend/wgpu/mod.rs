@@ -333,7 +333,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
-/// `ASAC_FIRST_SUBMIT=N` (the first automatic submit after a download, see [`FIRST_SUBMIT`]).
+/// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
@@ -360,24 +360,54 @@ const TUNE_KNOBS: [&str; 18] = [
     "ASAC_SPLIT_K",
 ];
 
-/// That every knob `var` has a value for is a whole number ([`Tune::from_env`] would pass over
-/// any other value and run the default, unnoticed, in a benchmark meant to A/B it).
+/// The values a knob takes.
+#[derive(Clone, Copy, Debug)]
+enum KnobValues {
+    /// One of these.
+    OneOf(&'static [u32]),
+    /// A whole number in this range.
+    Within(u32, u32),
+    /// Any whole number.
+    Any,
+}
+
+/// The values knob `k` of [`TUNE_KNOBS`] takes (those its reader would not pass over in silence).
+fn knob_values(k: &str) -> KnobValues {
+    const SWITCH: &[u32] = &[0, 1];
+    const DENSE_TILES: &[u32] = &[64, 32, 16]; // AUTO_TILES' row counts (16: the 16 × 64 tile)
+    const DENSE_BKS: &[u32] = &[16, 32, 64];
+    match k {
+        "ASAC_DENSE_TILE" => KnobValues::OneOf(DENSE_TILES),
+        "ASAC_DENSE_BK" => KnobValues::OneOf(DENSE_BKS),
+        "ASAC_MLP_ROWS" => KnobValues::OneOf(&mlp::MLP_ROWS),
+        "ASAC_MLP_BK" => KnobValues::OneOf(&mlp::MLP_BKS),
+        "ASAC_FIRST_SUBMIT" => KnobValues::Within(1, SLOTS as u32),
+        "ASAC_SPLIT_K" => KnobValues::Any,
+        _ => KnobValues::OneOf(SWITCH),
+    }
+}
+
+/// That every knob `var` has a value for is one it takes ([`knob_values`]): [`Tune::from_env`]
+/// and the planners would pass over any other value and run the default, unnoticed, in a
+/// benchmark meant to A/B it.
 fn check_knobs(var: impl Fn(&str) -> Option<String>) -> Result<(), String> {
     TUNE_KNOBS.iter().try_for_each(|k| knob(&var, k).map(drop))
 }
 
-/// Knob `k`'s value (`None`: unset), or why it cannot be read.
+/// Knob `k`'s value (`None`: unset), or why it cannot be used.
 fn knob(var: &impl Fn(&str) -> Option<String>, k: &str) -> Result<Option<u32>, String> {
-    var(k)
-        .map(|v| {
-            v.parse::<u32>().map_err(|_| {
-                format!(
-                    "{k}={v:?} is not a whole number: give one (the knobs are listed at `Tune` in \
-                     src/backend/wgpu/mod.rs) or unset it"
-                )
-            })
-        })
-        .transpose()
+    const WHERE: &str = "(the knobs are listed at `Tune` in src/backend/wgpu/mod.rs) or unset it";
+    let Some(v) = var(k) else { return Ok(None) };
+    let n = v.parse::<u32>().map_err(|_| format!("{k}={v:?} is not a whole number: give one {WHERE}"))?;
+    let wanted = match knob_values(k) {
+        KnobValues::OneOf(ok) if !ok.contains(&n) => Some(ok.iter().map(u32::to_string).collect::<Vec<_>>().join(", ")),
+        KnobValues::Within(lo, hi) if !(lo..=hi).contains(&n) => Some(format!("{lo} to {hi}")),
+        _ => None,
+    };
+    match wanted {
+        Some(w) => Err(format!("{k}={v:?} is not a value it takes: give one of {w} {WHERE}")),
+        None => Ok(Some(n)),
+    }
 }
 
 /// `NAME=value` of every knob `var` has a value for, in [`TUNE_KNOBS`] order.
@@ -2768,6 +2798,34 @@ mod tests {
         let e = check_knobs(env("big")).unwrap_err();
         assert!(e.starts_with("ASAC_DENSE_TILE=\"big\" is not a whole number"), "{e}");
         assert!(check_knobs(env("-1")).is_err());
+    }
+
+    /// A whole number that the knob does not take (one its planner would pass over) is an
+    /// error too, naming the values it takes.
+    #[test]
+    fn a_knob_value_it_does_not_take_is_an_error() {
+        let env = |k0: &'static str, v: &'static str| move |k: &str| (k == k0).then(|| v.to_string());
+        let e = check_knobs(env("ASAC_DENSE_TILE", "48")).unwrap_err();
+        assert!(e.starts_with("ASAC_DENSE_TILE=\"48\" is not a value it takes: give one of 64, 32, 16"), "{e}");
+        assert!(check_knobs(env("ASAC_MLP_BK", "8")).is_ok());
+        assert!(check_knobs(env("ASAC_MLP_BK", "64")).is_err());
+        assert!(check_knobs(env("ASAC_MLP_ROWS", "4")).is_ok());
+        assert!(check_knobs(env("ASAC_MLP_ROWS", "5")).is_err());
+        assert!(check_knobs(env("ASAC_DENSE_AV", "2")).is_err());
+        assert!(check_knobs(env("ASAC_FUSED_MLP", "0")).is_ok());
+        let e = check_knobs(env("ASAC_FIRST_SUBMIT", "0")).unwrap_err();
+        assert!(e.contains("give one of 1 to 256"), "{e}");
+        assert!(check_knobs(env("ASAC_FIRST_SUBMIT", "256")).is_ok());
+        assert!(check_knobs(env("ASAC_SPLIT_K", "3000")).is_ok());
+        // Every listed knob takes the value its reader treats as "off" or its default.
+        for k in TUNE_KNOBS {
+            let v = match k {
+                "ASAC_DENSE_TILE" => "64",
+                "ASAC_DENSE_BK" | "ASAC_MLP_ROWS" | "ASAC_MLP_BK" | "ASAC_FIRST_SUBMIT" => "16",
+                _ => "1",
+            };
+            assert_eq!(check_knobs(env(k, v)), Ok(()), "{k}={v}");
+        }
     }
 
     #[test]
