@@ -451,6 +451,7 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
             snapshot_interval,
             unfused,
         } => {
+            let profiling = asac_gpu::gpu::context::profile_mode()?.is_some();
             for &kk in &k {
                 let mut cfg = match algo {
                     Algo::Asac => LearnerConfig::default(),
@@ -473,9 +474,17 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                     r.steps_per_s,
                     r.host_us_per_step
                 );
+                let mode = std::env::var("ASAC_PROFILE").unwrap_or_default();
+                if r.profile.is_none() && profiling {
+                    // (A benchmark asked for device times and must not take their absence for
+                    // an unprofiled run it meant to compare.)
+                    eprintln!(
+                        "note: ASAC_PROFILE={mode} gave no device times: {name} offers no timestamp queries \
+                         inside passes (the wgpu backend on an adapter with TIMESTAMP_QUERY_INSIDE_PASSES does)"
+                    );
+                }
                 if let Some(prof) = &r.profile {
                     let total: f64 = prof.iter().map(|p| p.2).sum();
-                    let mode = std::env::var("ASAC_PROFILE").unwrap_or_default();
                     println!(
                         "  device time per step (ASAC_PROFILE={mode}): {total:.1} µs over {} kernel kinds",
                         prof.len()

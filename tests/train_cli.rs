@@ -406,3 +406,23 @@ fn train_help_shows_the_defaults() {
     assert!(section("--hidden").contains("256"), "{}", section("--hidden"));
     assert!(help.contains("--resume"));
 }
+
+/// `bench-update` with `ASAC_PROFILE` set: a setting it does not know is a one-line error before
+/// anything runs; asked for device times where the backend has none (the CPU backend), it runs
+/// and says so on stderr, so that a benchmark script never takes the plain rate for a profiled one.
+#[test]
+fn bench_update_says_when_device_times_cannot_be_had() {
+    let s = Scratch::new("train_cli", "bench_profile");
+    let args = ["bench-update", "--backend", "cpu", "--batch-size", "16", "--hidden", "16,16", "--k", "1"];
+    let args = [&args[..], &["--steps", "2", "--reps", "1"]].concat();
+    let with = |v: &str| Command::new(BIN).current_dir(&s.0).args(&args).env("ASAC_PROFILE", v).output().unwrap();
+    assert_one_line_error(&with("spam"), &["ASAC_PROFILE=\"spam\" is not a setting"]);
+    let o = with("span");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("gradient steps/s"));
+    let notes: Vec<String> = stderr_lines(&o).into_iter().filter(|l| l.starts_with("note:")).collect();
+    assert_eq!(notes.len(), 1, "{notes:?}");
+    assert!(notes[0].contains("ASAC_PROFILE=span gave no device times"), "{notes:?}");
+    let o = with("0");
+    assert!(o.status.success() && stderr_lines(&o).iter().all(|l| !l.starts_with("note:")));
+}
