@@ -8,6 +8,11 @@
 # host's?); a per-kernel profile.
 # Most important first; every part is written under $OUT as it finishes, so a call cut short
 # still returns the first parts.
+# `bash .device/c.sh first` (≈ 4 min) runs only what NOTES' "What remains" asks of the next card
+# first: coop_probe (its k-group rows and device / host columns), the span against the wall at
+# batch 256 and at the 32-wide floor, this build against JAX at 256, the k-split A/B at 1 024 /
+# 4 096 and JAX there; it needs .device/h100/coop_probe too (`cargo build --release --benches`,
+# then strip the newest target/release/deps/coop_probe-*).
 #
 # Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
 #   cargo build --release && strip -o .device/h100/asac-gpu target/release/asac-gpu
@@ -32,13 +37,6 @@ MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENS
 OFF="$MLP $DEN"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
-{
-for r in 1 2; do
-echo "-- round $r this build"; bu X=1 $N bench-update $W --k 1,10
-echo "-- round $r this build, OFF"; bu "$OFF" $N bench-update $W --k 1,10
-echo "-- round $r base"; bu X=1 $B bench-update $W --k 1,10
-done
-} > $OUT/wgpu.txt 2>&1
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
 jx() { timeout 70 python3 - "$@" <<'PY' 2>&1 | grep jax-scan
 import sys; sys.path.insert(0, '.device/anchors'); cfgs = [tuple(map(int, a.split('x'))) for a in sys.argv[1:]]
@@ -48,6 +46,28 @@ for K, B in cfgs:
     j.bench(K, B)
 PY
 }
+sp() { env "$@" 2>&1 | grep -E "bench-update|device|rror|panic"; }
+if [ "${1:-}" = first ]; then
+  timeout 60 $D/coop_probe > $OUT/0probe.txt 2>&1
+  { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
+    echo "-- this build, again"; bu X=1 $N bench-update $W --k 10; } > $OUT/1headline.txt 2>&1
+  { echo "-- span 256"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
+    echo "-- floor, unprofiled"; bu X=1 $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10
+    echo "-- span floor"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
+  } > $OUT/2span.txt 2>&1
+  { for e in ASAC_SPLIT_K=0 ASAC_SPLIT_K=1024; do echo "-- $e"; bu $e $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
+      bu $e $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 10; done
+    echo "-- JAX 1024 / 4096"; jx 10x1024 10x4096; } > $OUT/3split.txt 2>&1
+  cat $OUT/*.txt | tail -200
+  exit 0
+fi
+{
+for r in 1 2; do
+echo "-- round $r this build"; bu X=1 $N bench-update $W --k 1,10
+echo "-- round $r this build, OFF"; bu "$OFF" $N bench-update $W --k 1,10
+echo "-- round $r base"; bu X=1 $B bench-update $W --k 1,10
+done
+} > $OUT/wgpu.txt 2>&1
 jx 10x256 1x256 > $OUT/jax.txt
 # The anchor's products in true float32 (its default on this card is TF32 on the tensor cores).
 JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 > $OUT/jax_f32.txt
@@ -79,8 +99,8 @@ bu X=1 $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32
 } > $OUT/wgpu_sweep.txt 2>&1
 e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
 { echo "-- this build"; e2e $N; echo "-- ASAC_FIRST_SUBMIT=256 (session 6's fixed 256-dispatch submits)"; ASAC_FIRST_SUBMIT=256 e2e $N; } > $OUT/train_h64.txt 2>&1
-{ echo "SPAN 256 (the device's own time per step, two timestamps per submit)"; ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10 2>&1 | grep -E "bench-update|device"
-  echo "SPAN floor (hidden 32, batch 32)"; ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10 2>&1 | grep -E "bench-update|device"
+{ echo "SPAN 256 (the device's own time per step, two timestamps per submit)"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
+  echo "SPAN floor (hidden 32, batch 32)"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
   echo PROFILE; ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
   echo "PROFILE OFF"; env $OFF ASAC_PROFILE=1 timeout 40 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -24
   echo "PROFILE 4096"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 30 --reps 1 --batch-size 4096 --k 10 2>&1 | grep -v -i warn | tail -24
