@@ -361,10 +361,10 @@ const TUNE_KNOBS: [&str; 18] = [
 ];
 
 /// The values a knob takes.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 enum KnobValues {
     /// One of these.
-    OneOf(&'static [u32]),
+    OneOf(Vec<u32>),
     /// A whole number in this range.
     Within(u32, u32),
     /// Any whole number.
@@ -373,17 +373,19 @@ enum KnobValues {
 
 /// The values knob `k` of [`TUNE_KNOBS`] takes (those its reader would not pass over in silence).
 fn knob_values(k: &str) -> KnobValues {
-    const SWITCH: &[u32] = &[0, 1];
-    const DENSE_TILES: &[u32] = &[64, 32, 16]; // AUTO_TILES' row counts (16: the 16 × 64 tile)
-    const DENSE_BKS: &[u32] = &[16, 32, 64];
     match k {
-        "ASAC_DENSE_TILE" => KnobValues::OneOf(DENSE_TILES),
-        "ASAC_DENSE_BK" => KnobValues::OneOf(DENSE_BKS),
-        "ASAC_MLP_ROWS" => KnobValues::OneOf(&mlp::MLP_ROWS),
-        "ASAC_MLP_BK" => KnobValues::OneOf(&mlp::MLP_BKS),
+        // The row counts `auto_tile` finds in AUTO_TILES (the first tile of each: 16 is 16 × 64).
+        "ASAC_DENSE_TILE" => {
+            let mut rows: Vec<u32> = AUTO_TILES.iter().map(|t| t.bm).collect();
+            rows.dedup();
+            KnobValues::OneOf(rows)
+        }
+        "ASAC_DENSE_BK" => KnobValues::OneOf(vec![16, 32, 64]),
+        "ASAC_MLP_ROWS" => KnobValues::OneOf(mlp::MLP_ROWS.to_vec()),
+        "ASAC_MLP_BK" => KnobValues::OneOf(mlp::MLP_BKS.to_vec()),
         "ASAC_FIRST_SUBMIT" => KnobValues::Within(1, SLOTS as u32),
         "ASAC_SPLIT_K" => KnobValues::Any,
-        _ => KnobValues::OneOf(SWITCH),
+        _ => KnobValues::OneOf(vec![0, 1]),
     }
 }
 
