@@ -70,7 +70,8 @@ impl Tiling {
         (self.bn / self.tn).is_multiple_of(8) && (self.bm / self.tm).is_multiple_of(4)
     }
 
-    fn check(&self, limits: &wgpu::Limits) -> Result<()> {
+    /// That the kernel can run this tiling on a device of `limits`.
+    pub fn check(&self, limits: &wgpu::Limits) -> Result<()> {
         let t = self;
         // The kernel keeps the register tile in eight vec4 accumulators (shaders/dense.wgsl).
         let ok = t.tm > 0

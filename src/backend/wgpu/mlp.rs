@@ -146,6 +146,80 @@ fn slot_of<'a>(list: &mut Vec<&'a Raw>, r: &'a Raw) -> usize {
     }
 }
 
+/// The row tiles a fused forward of `rows` rows, widest layer `hmax`, can have on a device.
+struct Tiles<'a> {
+    limits: &'a ::wgpu::Limits,
+    hmax: u32,
+    rows: usize,
+}
+
+impl Tiles<'_> {
+    /// Workgroup memory of tile (`r` rows, `bk` deep): the activation tile and the weight tile,
+    /// rows padded by one vec4.
+    fn bytes(&self, r: u32, bk: u32) -> u32 {
+        4 * (r + bk) * (self.hmax + MLP_HPAD)
+    }
+
+    fn fits(&self, r: u32, bk: u32) -> bool {
+        self.bytes(r, bk) <= self.limits.max_compute_workgroup_storage_size
+    }
+
+    fn ok(&self, r: u32, bk: u32) -> bool {
+        self.fits(r, bk) && self.rows.div_ceil(r as usize) <= self.limits.max_compute_workgroups_per_dimension as usize
+    }
+
+    /// What keeps tile (`r`, `bk`) off such a forward, naming the shape only as far as the reason
+    /// depends on it (so that a knob gets one note per reason, not one per shape).
+    fn why_not(&self, r: u32, bk: u32) -> String {
+        let (hmax, rows) = (self.hmax, self.rows);
+        if self.fits(r, bk) {
+            let (n, maxd) = (rows.div_ceil(r as usize), self.limits.max_compute_workgroups_per_dimension);
+            format!(
+                "a fused forward of {rows} rows ({n} workgroups of {r} rows; the device allows {maxd} per dimension)"
+            )
+        } else {
+            let (mem, has) = (self.bytes(r, bk), self.limits.max_compute_workgroup_storage_size);
+            format!("a {hmax}-wide fused forward ({r} rows need {mem} bytes of workgroup memory; the device has {has})")
+        }
+    }
+}
+
+/// The fused forward's tile `(rows per workgroup, staged k depth)` for `rows` rows × `sets`
+/// sets, widest layer `hmax`, on a device of `limits`, with the `ASAC_MLP_ROWS` / `ASAC_MLP_BK`
+/// knobs `(rows, bk)` where they fit (`None`: no tile fits, record the per-layer chain); and a
+/// note when a knob set could not be followed here, so that an A/B of it never measures the
+/// automatic choice twice unsaid.
+fn choose_tile(
+    limits: &::wgpu::Limits,
+    (rows_knob, bk_knob): (Option<u32>, Option<u32>),
+    hmax: u32,
+    rows: usize,
+    sets: usize,
+) -> (Option<(u32, u32)>, Option<String>) {
+    let t = Tiles { limits, hmax, rows };
+    let bk = bk_knob.unwrap_or(MLP_DEFAULT_BK);
+    let cands: Vec<u32> = MLP_ROWS.into_iter().filter(|&r| t.ok(r, bk)).collect();
+    let Some(&smallest) = cands.last() else {
+        let w = t.why_not(MLP_ROWS[MLP_ROWS.len() - 1], bk);
+        let note =
+            bk_knob.map(|_| format!("ASAC_MLP_BK={bk} leaves no row tile for {w}: it records the per-layer chain"));
+        return (None, note);
+    };
+    // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
+    // re-reads per row), else the smallest (more parallelism).
+    let auto = cands.iter().copied().find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128);
+    let auto = auto.unwrap_or(smallest);
+    match rows_knob {
+        Some(r) if cands.contains(&r) => (Some((r, bk)), None),
+        Some(r) => {
+            let note =
+                format!("ASAC_MLP_ROWS={r} does not fit {}: the automatic row tile runs there", t.why_not(r, bk));
+            (Some((auto, bk)), Some(note))
+        }
+        None => (Some((auto, bk)), None),
+    }
+}
+
 impl WgpuBackend {
     /// The plan for a dispatch whose widest layer is `widest` wide (hidden layers, and heads
     /// wider than the per-output path), `n_layers` deep, on `rows` rows × `sets` sets; `None`
@@ -165,26 +239,15 @@ impl WgpuBackend {
         if hmax > 256 {
             return None; // the kernel's register tile holds 4 adjacent columns per thread (TC ≤ 4)
         }
-        // Workgroup memory: the activation tile and the weight tile, rows padded by one vec4.
-        let fits = |r: u32, bk: u32| 4 * (r + bk) * (hmax + MLP_HPAD) <= l.max_compute_workgroup_storage_size;
-        let maxd = l.max_compute_workgroups_per_dimension as usize;
-        let ok = |r: u32, bk: u32| fits(r, bk) && rows.div_ceil(r as usize) <= maxd;
         if let Some((r, bk)) = self.opts.mlp_tile {
-            return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
+            let t = Tiles { limits: l, hmax, rows };
+            return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && t.ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
         }
-        let bk = self.tune.mlp_bk.filter(|b| MLP_BKS.contains(b)).unwrap_or(MLP_DEFAULT_BK);
-        let cands: Vec<u32> = MLP_ROWS.into_iter().filter(|&r| ok(r, bk)).collect();
-        // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
-        // re-reads per row), else the smallest (more parallelism).
-        let r = match self.tune.mlp_rows.filter(|r| cands.contains(r)) {
-            Some(r) => r,
-            None => cands
-                .iter()
-                .copied()
-                .find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128)
-                .or_else(|| cands.last().copied())?,
-        };
-        Some(MlpPlan { r, hmax, bk })
+        let (tile, note) = choose_tile(l, (self.tune.mlp_rows, self.tune.mlp_bk), hmax, rows, sets);
+        if let Some(n) = note {
+            self.knob_note(n);
+        }
+        tile.map(|(r, bk)| MlpPlan { r, hmax, bk })
     }
 
     /// The widest layer of `sizes` the kernel tiles (hidden layers; the head when it is wider
@@ -374,5 +437,49 @@ impl WgpuBackend {
             &refs,
             (u32_of(rows.div_ceil(plan.r as usize), "workgroups"), s as u32, 1),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::choose_tile;
+
+    /// A device of `bytes` workgroup memory and the default grid.
+    fn limits(bytes: u32) -> ::wgpu::Limits {
+        ::wgpu::Limits { max_compute_workgroup_storage_size: bytes, ..::wgpu::Limits::default() }
+    }
+
+    /// A row-tile knob is followed where its tile fits; where it does not, the automatic tile
+    /// runs and a note says so (the A/B would otherwise measure the default twice, unsaid).
+    #[test]
+    fn a_row_tile_that_does_not_fit_is_said() {
+        // 256 wide, 16 deep: 32 rows need 4 · 48 · 260 = 49 920 bytes.
+        let big = limits(65_536);
+        assert_eq!(choose_tile(&big, (Some(32), None), 256, 256, 14), (Some((32, 16)), None));
+        assert_eq!(choose_tile(&big, (None, None), 256, 256, 14).1, None);
+        let (tile, note) = choose_tile(&limits(49_152), (Some(32), None), 256, 256, 14);
+        assert_eq!(tile, choose_tile(&limits(49_152), (None, None), 256, 256, 14).0);
+        assert_ne!(tile.unwrap().0, 32);
+        let note = note.expect("a note");
+        assert!(note.starts_with("ASAC_MLP_ROWS=32 does not fit a 256-wide fused forward"), "{note}");
+        assert!(note.contains("49920 bytes") && note.contains("49152"), "{note}");
+        // Where the grid is the reason, the rows are named.
+        let short = ::wgpu::Limits { max_compute_workgroups_per_dimension: 4, ..big };
+        let (tile, note) = choose_tile(&short, (Some(4), None), 64, 32, 1);
+        assert_eq!(tile, Some((8, 16)));
+        assert!(note.unwrap().contains("32 rows (8 workgroups of 4 rows; the device allows 4"));
+    }
+
+    /// A k depth that leaves no row tile sends the forward to the per-layer chain, and says so
+    /// when the knob chose it; the automatic depth says nothing.
+    #[test]
+    fn a_k_depth_that_leaves_no_tile_is_said() {
+        let small = limits(32_768);
+        // 256 wide: 4 rows 32 deep need 4 · 36 · 260 = 37 440 bytes; 16 deep 20 800.
+        let (tile, note) = choose_tile(&small, (None, Some(32)), 256, 256, 1);
+        assert_eq!(tile, None);
+        assert!(note.unwrap().starts_with("ASAC_MLP_BK=32 leaves no row tile for a 256-wide fused forward"));
+        assert_eq!(choose_tile(&small, (None, None), 256, 256, 1), (Some((4, 16)), None));
+        assert_eq!(choose_tile(&limits(16), (None, None), 256, 256, 1), (None, None));
     }
 }

@@ -54,7 +54,7 @@ use std::sync::{Arc, Mutex};
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
 use crate::gpu::dense::{
-    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, Tiling,
+    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, TILE_PAD, Tiling,
     auto_split, auto_tiling,
 };
 use crate::gpu::pipelines::Access;
@@ -314,6 +314,8 @@ pub struct WgpuBackend {
     submit_at: Cell<u64>,
     /// Submissions so far (tests).
     submits: Cell<u64>,
+    /// The notes [`WgpuBackend::knob_note`] has printed (each once).
+    knob_notes: RefCell<Vec<String>>,
 }
 
 /// The first of the two scratch buffers (one per pair member) of the k-split products.
@@ -548,6 +550,19 @@ fn load_orders_as_flags(g: &mut Gemm) {
     }
 }
 
+/// Tiling `t` with the staged depth `ASAC_DENSE_BK` asks for (`bk`), where the kernel can run
+/// that on a device of `limits`; else `t` as it is, and a note saying why.
+fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, Option<String>) {
+    let Some(bk) = bk.filter(|&bk| bk != t.bk) else { return (t, None) };
+    let deep = Tiling { bk, ..t };
+    let Err(e) = deep.check(limits) else { return (deep, None) };
+    let (bytes, has) = (4 * bk * (t.bm + t.bn + 2 * TILE_PAD), limits.max_compute_workgroup_storage_size);
+    let why =
+        if bytes > has { format!("{bytes} bytes of workgroup memory, the device has {has}") } else { e.to_string() };
+    let (bm, bn, own) = (t.bm, t.bn, t.bk);
+    (t, Some(format!("ASAC_DENSE_BK={bk} does not fit the {bm}×{bn} tiling ({why}): it keeps its own depth, {own}")))
+}
+
 /// Panic with a GPU error (the trait has no error channel).
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
     panic!("wgpu backend: {what}: {e}")
@@ -659,6 +674,7 @@ impl WgpuBackend {
             held_target: RefCell::new(None),
             submit_at: Cell::new(tune.first_submit()),
             submits: Cell::new(0),
+            knob_notes: RefCell::new(Vec::new()),
         }
     }
 
@@ -944,6 +960,23 @@ impl WgpuBackend {
         pass.dispatch_workgroups(groups.0, groups.1, groups.2);
     }
 
+    /// Say once, on stderr, that a tuning knob could not be followed for some dispatch (the
+    /// automatic choice ran there instead), so that an A/B of it cannot silently measure the
+    /// default twice. `check_knobs` refused the values no dispatch could take; these are the
+    /// ones that only some shapes or devices cannot.
+    fn knob_note(&self, note: String) {
+        let mut said = self.knob_notes.borrow_mut();
+        if !said.contains(&note) {
+            eprintln!("note: {note}");
+            said.push(note);
+        }
+    }
+
+    /// The notes [`Self::knob_note`] has printed, in order.
+    pub fn knob_notes(&self) -> Vec<String> {
+        self.knob_notes.borrow().clone()
+    }
+
     /// A 1-D grid of `ceil(n / wg)` workgroups (2-D past the per-dimension limit).
     fn grid(&self, n: usize, wg: u32) -> (u32, u32, u32) {
         if n == 0 {
@@ -955,11 +988,15 @@ impl WgpuBackend {
 
     /// The automatic tiling of a dispatch whose grid has `workgroups(t)` workgroups at tiling
     /// `t` ([`auto_tiling`]), or the one `ASAC_DENSE_TILE` forces; with the `ASAC_DENSE_BK`
-    /// depth, if set.
+    /// depth, if set and the tiling can take it on this device (else its own, with a note).
     fn auto_tile(&self, workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
         let forced = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b));
         let t = forced.copied().unwrap_or_else(|| auto_tiling(workgroups));
-        Tiling { bk: self.tune.dense_bk.unwrap_or(t.bk), ..t }
+        let (t, note) = with_depth(t, self.tune.dense_bk, &self.ctx.limits);
+        if let Some(n) = note {
+            self.knob_note(n);
+        }
+        t
     }
 
     /// The dense kernel of a product with `members` grid layers (2 for a paired dispatch).
@@ -2739,7 +2776,30 @@ impl Backend for WgpuBackend {
 
 #[cfg(test)]
 mod tests {
-    use super::{Layouts, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, tune_summary};
+    use super::{AUTO_TILES, Layouts, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, tune_summary, with_depth};
+
+    /// `ASAC_DENSE_BK` deepens a tiling where the device has the workgroup memory for it; where
+    /// it has not, the tiling keeps its own depth and a note says so.
+    #[test]
+    fn a_staged_depth_that_does_not_fit_is_said() {
+        let (big, small) = (
+            ::wgpu::Limits::default(),
+            ::wgpu::Limits { max_compute_workgroup_storage_size: 32_768, ..Default::default() },
+        );
+        let t = AUTO_TILES[0]; // 64 × 64, 16 deep: 64 deep needs 4 · 64 · (128 + 8) = 34 816 bytes
+        assert_eq!(with_depth(t, None, &small), (t, None));
+        assert_eq!(with_depth(t, Some(t.bk), &small), (t, None));
+        assert_eq!(with_depth(t, Some(32), &small).0.bk, 32);
+        assert_eq!(
+            with_depth(t, Some(64), &::wgpu::Limits { max_compute_workgroup_storage_size: 49_152, ..big }).0.bk,
+            64
+        );
+        let (kept, note) = with_depth(t, Some(64), &small);
+        assert_eq!(kept, t);
+        let note = note.expect("a note");
+        assert!(note.contains("ASAC_DENSE_BK=64 does not fit the 64×64 tiling (34816 bytes"), "{note}");
+        assert!(note.ends_with("its own depth, 16"), "{note}");
+    }
 
     /// The layout knobs (`=0` off, `=1` on) set their layout (and the subgroup tail) in the
     /// options the backend runs with, and leave everything else as given.
