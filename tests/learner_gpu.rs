@@ -151,3 +151,34 @@ fn subgroup_reductions_give_the_same_bits() {
         assert_same_bits(&run(true), &run(false), &format!("{variant:?} K={k}, subgroups of {sg} against none"));
     }
 }
+
+/// Once the snapshot ring has filled and wrapped, a gradient step — and the metrics read and the
+/// action download between updates — makes no storage buffer and no bind group: every dispatch
+/// finds its bind group (and pipeline) in the backend's cache and every scratch buffer is kept,
+/// so a step's host cost is recording alone (on a card's driver a bind group is a descriptor-set
+/// allocation and update, and a buffer an allocation, each far dearer than a dispatch). Both
+/// variants, learned α, K = 3 with a snapshot every 5 steps, fused and the unfused chain.
+#[test]
+fn a_steady_step_makes_no_device_objects() {
+    if gpu(true).is_none() {
+        return;
+    }
+    for (variant, fuse) in [(Variant::V1, true), (Variant::V2, true), (Variant::V1, false)] {
+        let cfg = auto_alpha(variant, 3, vec![32, 24], 29, 200);
+        let mut l = Learner::new(gpu(fuse).unwrap(), cfg, 6, 3, 5).unwrap();
+        let r = suite::random_replay(l.backend(), 200, 6, 3, 2);
+        let obs = vec![0.25f32; 4 * 6];
+        let round = |l: &mut Learner<WgpuBackend>| {
+            l.update(&r, 20);
+            let _ = (l.metrics(), l.act(&obs, false));
+        };
+        round(&mut l); // 20 steps: 4 pushes, the ring of K − 1 = 2 full and wrapped
+        let warm = l.backend().objects_made();
+        for _ in 0..3 {
+            round(&mut l);
+        }
+        let made = l.backend().objects_made();
+        assert_eq!(made, warm, "{variant:?} fuse={fuse}: (buffers, bind groups) made after the warm-up round");
+        println!("{variant:?} fuse={fuse}: {} buffers and {} bind groups, all in the warm-up", warm.0, warm.1);
+    }
+}

@@ -316,6 +316,8 @@ pub struct WgpuBackend {
     submits: Cell<u64>,
     /// The notes [`WgpuBackend::knob_note`] has printed (each once).
     knob_notes: RefCell<Vec<String>>,
+    /// Device objects made so far: (storage buffers, bind groups) — [`WgpuBackend::objects_made`].
+    made: Cell<(u64, u64)>,
 }
 
 /// The first of the two scratch buffers (one per pair member) of the k-split products.
@@ -675,6 +677,7 @@ impl WgpuBackend {
             submit_at: Cell::new(tune.first_submit()),
             submits: Cell::new(0),
             knob_notes: RefCell::new(Vec::new()),
+            made: Cell::new((0, 0)),
         }
     }
 
@@ -688,6 +691,8 @@ impl WgpuBackend {
     }
 
     fn raw(&self, len: usize, label: &str) -> (Raw, DropGuard) {
+        let (b, g) = self.made.get();
+        self.made.set((b + 1, g));
         let id = self.next_id.get();
         self.next_id.set(id + 1);
         let buffer =
@@ -832,6 +837,8 @@ impl WgpuBackend {
         spec: &[(&str, SpecValue)],
         bufs: &[(u32, Access, &Raw)],
     ) -> Bound {
+        let (b, g) = self.made.get();
+        self.made.set((b, g + 1));
         let mut sig: Vec<(u32, Access)> = vec![(0, Access::UniformDynamic)];
         sig.extend(bufs.iter().map(|&(b, a, _)| (b, a)));
         sig.sort();
@@ -970,6 +977,14 @@ impl WgpuBackend {
             eprintln!("note: {note}");
             said.push(note);
         }
+    }
+
+    /// Storage buffers and bind groups (each with its cached pipeline) this backend has made.
+    /// A steady-state gradient step makes none: every dispatch finds its bind group in the
+    /// cache, and scratch is kept (`learner_gpu::a_steady_step_makes_no_device_objects`), so the
+    /// host's recording stays the cost of recording alone.
+    pub fn objects_made(&self) -> (u64, u64) {
+        self.made.get()
     }
 
     /// The notes [`Self::knob_note`] has printed, in order.
