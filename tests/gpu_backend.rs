@@ -166,6 +166,33 @@ fn first_submit_after_a_download_comes_early() {
     assert_eq!(submits_after(17), 1, "early again after the next download");
 }
 
+/// A download is ONE submission — the recorded work with the copy into the backend's readback
+/// buffer at its end — and makes no buffer once that buffer is big enough (it grows to a power
+/// of two); the values are those of the work recorded before it, whatever was downloaded last.
+#[test]
+fn a_download_is_one_submission() {
+    use asac_gpu::backend::Backend;
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (mut x, mut big) = (b.alloc(3), b.alloc(1000));
+    b.upload(&mut x, 0, &[1.0, 2.0, 3.0]);
+    b.upload(&mut big, 0, &(0..1000).map(|i| i as f32).collect::<Vec<_>>());
+    let (one, mut half) = (b.alloc(3), b.alloc(3));
+    b.upload(&mut half, 0, &[0.5; 3]);
+    b.copy(&half, &mut x);
+    let s0 = b.submit_count();
+    assert_eq!(b.download(&x), vec![0.5; 3], "the recorded copy is in the download");
+    assert_eq!(b.submit_count() - s0, 1, "the recorded work and the copy: one submission");
+    let made = b.objects_made();
+    let grown: Vec<f32> = b.download(&big);
+    assert_eq!(grown, (0..1000).map(|i| i as f32).collect::<Vec<_>>(), "a larger download after a smaller one");
+    assert_eq!(b.objects_made().0, made.0 + 1, "the readback buffer grew once");
+    b.add_assign(3, &mut x, &one);
+    let s1 = b.submit_count();
+    assert_eq!(b.download(&x), vec![0.5; 3], "a smaller one after a larger one (adding zeros)");
+    assert_eq!(b.download(&big)[999], 999.0);
+    assert_eq!((b.submit_count() - s1, b.objects_made().0), (2, made.0 + 1), "two downloads, no buffer made");
+}
+
 /// `linear_backward_pair_beside` records the pair's weight and data gradients and the second
 /// batch's data gradient as ONE dispatch (`dense.wgsl` `DUAL` + `BESIDE`) for the layer shapes
 /// of the critics' backward (a hidden layer and the 1-output head); the values are checked

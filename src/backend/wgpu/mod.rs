@@ -13,7 +13,8 @@
 //!   dropped when one of their buffers is.
 //! * When the arena is full, the recorded work is submitted (no wait) and recording continues.
 //! * `upload` submits what is recorded first and then writes, so it lands after earlier ops and
-//!   before later ones; `download` submits, copies to a staging buffer and waits.
+//!   before later ones; `download` submits the recorded work with a copy into the backend's one
+//!   readback buffer at its end, and waits.
 //! * wgpu tracks the buffers of successive dispatches and inserts the barriers, so the ops have
 //!   the trait's sequential semantics.
 //!
@@ -316,8 +317,10 @@ pub struct WgpuBackend {
     submits: Cell<u64>,
     /// The notes [`WgpuBackend::knob_note`] has printed (each once).
     knob_notes: RefCell<Vec<String>>,
-    /// Device objects made so far: (storage buffers, bind groups) — [`WgpuBackend::objects_made`].
+    /// Device objects made so far: (buffers, bind groups) — [`WgpuBackend::objects_made`].
     made: Cell<(u64, u64)>,
+    /// The downloads' readback buffer (MAP_READ), grown to a power of two as needed.
+    readback: RefCell<Option<::wgpu::Buffer>>,
 }
 
 /// The first of the two scratch buffers (one per pair member) of the k-split products.
@@ -678,6 +681,7 @@ impl WgpuBackend {
             submits: Cell::new(0),
             knob_notes: RefCell::new(Vec::new()),
             made: Cell::new((0, 0)),
+            readback: RefCell::new(None),
         }
     }
 
@@ -733,10 +737,43 @@ impl WgpuBackend {
 
     /// Submit what is recorded and read `src` back (blocking: the GPU has drained after it).
     fn read_back(&self, src: &Raw) -> Vec<u8> {
-        self.submit();
-        let bytes = self.ctx.read_bytes(&src.buffer, 0, src.len as u64 * 4).unwrap_or_else(|e| gpu_fail("download", e));
+        let size = src.len as u64 * 4;
+        if size == 0 {
+            self.submit();
+            return Vec::new();
+        }
+        // One readback buffer, kept and grown to a power of two, and the copy into it at the end
+        // of the submission of the work before it: a download (every vector step's actions)
+        // makes no buffer and costs one submit, not two.
+        let mut rb = self.readback.borrow_mut();
+        if rb.as_ref().is_none_or(|b| b.size() < size) {
+            let bytes = size.next_power_of_two();
+            *rb = Some(self.ctx.device.create_buffer(&::wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size: bytes,
+                usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }));
+            let (b, g) = self.made.get();
+            self.made.set((b + 1, g));
+        }
+        let staging = rb.as_ref().unwrap();
+        self.submit_then_copy(Some((&src.buffer, staging, size)));
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(::wgpu::MapMode::Read, ..size, move |r| {
+            let _ = tx.send(r);
+        });
+        self.ctx.wait(None).unwrap_or_else(|e| gpu_fail("download", e));
+        let mapped = rx.recv().unwrap_or_else(|_| gpu_fail("download", "the map callback never ran"));
+        mapped.unwrap_or_else(|e| gpu_fail("download", e));
+        let bytes = staging.get_mapped_range(..size).unwrap_or_else(|e| gpu_fail("download", e)).to_vec();
+        staging.unmap();
         self.submit_at.set(self.tune.first_submit());
         bytes
+    }
+
+    fn encoder(&self) -> ::wgpu::CommandEncoder {
+        self.ctx.device.create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some("wgpu backend") })
     }
 
     /// Submissions recorded since the backend was built (automatic ones, flushes, reads).
@@ -746,6 +783,12 @@ impl WgpuBackend {
 
     /// Submit what is recorded (no wait).
     fn submit(&self) {
+        self.submit_then_copy(None);
+    }
+
+    /// Submit what is recorded (no wait), with `copy` = (source, destination, bytes) after it in
+    /// the same submission (recorded even when nothing else is).
+    fn submit_then_copy(&self, copy: Option<(&::wgpu::Buffer, &::wgpu::Buffer, u64)>) {
         self.flush_held();
         let mut rec = self.rec.borrow_mut();
         let recorded = rec.dispatches as usize;
@@ -764,6 +807,10 @@ impl WgpuBackend {
                 enc.resolve_query_set(&p.queries, 0..n, &p.resolve, 0);
                 enc.copy_buffer_to_buffer(&p.resolve, 0, &p.readback, 0, n as u64 * 8);
             }
+        }
+        if let Some((src, dst, bytes)) = copy {
+            let enc = rec.encoder.get_or_insert_with(|| self.encoder());
+            enc.copy_buffer_to_buffer(src, 0, dst, 0, bytes);
         }
         if let Some(enc) = rec.encoder.take() {
             if !rec.staged.is_empty() {
@@ -926,11 +973,7 @@ impl WgpuBackend {
         rec.dispatches += 1;
         self.total_dispatches.set(self.total_dispatches.get() + 1);
         if rec.encoder.is_none() {
-            rec.encoder = Some(
-                self.ctx
-                    .device
-                    .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some("wgpu backend") }),
-            );
+            rec.encoder = Some(self.encoder());
         }
         if rec.pass.is_none() {
             let pass = rec
@@ -979,7 +1022,8 @@ impl WgpuBackend {
         }
     }
 
-    /// Storage buffers and bind groups (each with its cached pipeline) this backend has made.
+    /// Buffers (storage, and the readback buffer) and bind groups (each with its cached
+    /// pipeline) this backend has made.
     /// A steady-state gradient step makes none: every dispatch finds its bind group in the
     /// cache, and scratch is kept (`learner_gpu::a_steady_step_makes_no_device_objects`), so the
     /// host's recording stays the cost of recording alone.
