@@ -89,6 +89,10 @@ pub struct UpdateBench {
     /// first, when the backend profiles (`ASAC_PROFILE=1` or `=span` on wgpu; timings then include the
     /// profiler's stalls, so `steps_per_s` is not the unprofiled rate).
     pub profile: Option<Vec<(String, f64, f64)>>,
+    /// The host's time per step in handing the recorded work to the device, by phase
+    /// (`Backend::submit_times`; µs per step, the mean over every timed run), where the backend
+    /// reports it: part of `host_us_per_step`.
+    pub submit_us: Option<Vec<(&'static str, f64)>>,
 }
 
 /// Gradient steps/s of one learner configuration on random replay data (`obs_dim`, `act_dim`),
@@ -152,8 +156,11 @@ pub fn bench_update<B: crate::backend::Backend>(
         .backend()
         .profile_report()
         .map(|v| v.into_iter().map(|(k, n, t)| (k, n as f64 / done as f64, t / done as f64)).collect());
+    let submit_us =
+        learner.backend().submit_times().map(|v| v.into_iter().map(|(k, t)| (k, t / done as f64)).collect());
     Ok(UpdateBench {
         profile,
+        submit_us,
         steps_per_s: best_sps,
         host_us_per_step: best_host,
         dispatches_per_step: d0.zip(d1).map(|(a, b)| (b - a) as f64 / done as f64),

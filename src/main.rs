@@ -474,6 +474,13 @@ fn run(cli: Cli, m: &ArgMatches) -> Result<()> {
                     r.steps_per_s,
                     r.host_us_per_step
                 );
+                if let Some(split) = &r.submit_us {
+                    let parts: Vec<String> = split.iter().map(|(k, t)| format!("{k} {t:.1} µs")).collect();
+                    println!(
+                        "  host per step, handing the work to the device (mean of the runs): {}",
+                        parts.join(", ")
+                    );
+                }
                 let mode = std::env::var("ASAC_PROFILE").unwrap_or_default();
                 if r.profile.is_none() && profiling {
                     // (A benchmark asked for device times and must not take their absence for

@@ -193,6 +193,25 @@ fn a_download_is_one_submission() {
     assert_eq!((b.submit_count() - s1, b.objects_made().0), (2, made.0 + 1), "two downloads, no buffer made");
 }
 
+/// `submit_times` (bench-update's split of the host's time) starts from zero at
+/// `profile_reset` and grows with every submission, in both phases.
+#[test]
+fn submit_times_count_every_submission() {
+    use asac_gpu::backend::Backend;
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (mut x, one) = (b.alloc(4), b.alloc(4));
+    b.add_assign(4, &mut x, &one);
+    b.profile_reset();
+    let phases = |b: &WgpuBackend| b.submit_times().unwrap().iter().map(|p| p.1).collect::<Vec<f64>>();
+    assert_eq!(phases(&b), vec![0.0, 0.0], "zero after the reset");
+    b.add_assign(4, &mut x, &one);
+    let _ = b.download(&x);
+    let after = phases(&b);
+    assert!(after.iter().all(|&t| t > 0.0), "both phases timed: {:?}", b.submit_times());
+    let _ = b.download(&x);
+    assert!(phases(&b).iter().zip(&after).all(|(n, a)| n > a), "a second submission adds to both");
+}
+
 /// `linear_backward_pair_beside` records the pair's weight and data gradients and the second
 /// batch's data gradient as ONE dispatch (`dense.wgsl` `DUAL` + `BESIDE`) for the layer shapes
 /// of the critics' backward (a hidden layer and the 1-output head); the values are checked

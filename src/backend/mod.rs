@@ -346,6 +346,13 @@ pub trait Backend {
     fn profile_report(&self) -> Option<Vec<(String, u64, f64)>> {
         None
     }
+    /// Where the host's time went in handing recorded work to the device since
+    /// [`Backend::profile_reset`], as `(phase, total µs)` (the wgpu backend: ending the passes
+    /// and finishing the command buffers, which is where wgpu encodes the recorded commands for
+    /// the driver; submitting them); `None` where the backend hands nothing over.
+    fn submit_times(&self) -> Option<Vec<(&'static str, f64)>> {
+        None
+    }
 
     // ----- data movement & elementwise -----------------------------------------------------
 

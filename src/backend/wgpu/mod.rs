@@ -51,6 +51,7 @@
 use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
@@ -321,6 +322,9 @@ pub struct WgpuBackend {
     made: Cell<(u64, u64)>,
     /// The downloads' readback buffer (MAP_READ), grown to a power of two as needed.
     readback: RefCell<Option<::wgpu::Buffer>>,
+    /// Host µs spent ending passes and finishing the command buffers, and submitting them,
+    /// since `profile_reset` ([`Backend::submit_times`]).
+    submit_us: Cell<[f64; 2]>,
 }
 
 /// The first of the two scratch buffers (one per pair member) of the k-split products.
@@ -682,6 +686,7 @@ impl WgpuBackend {
             knob_notes: RefCell::new(Vec::new()),
             made: Cell::new((0, 0)),
             readback: RefCell::new(None),
+            submit_us: Cell::new([0.0; 2]),
         }
     }
 
@@ -797,6 +802,7 @@ impl WgpuBackend {
         {
             pass.write_timestamp(&prof.borrow().queries, 1);
         }
+        let t0 = Instant::now(); // ending the pass and finishing: wgpu encodes the commands here
         drop(rec.pass.take());
         let mut profiled = 0;
         if let (Some(prof), Some(enc)) = (&self.prof, rec.encoder.as_mut()) {
@@ -818,7 +824,11 @@ impl WgpuBackend {
             }
             let cb = self.ctx.scoped("finishing the command buffer", || enc.finish());
             let cb = cb.unwrap_or_else(|e| gpu_fail("recorded work", e));
+            let t2 = Instant::now();
             self.ctx.scoped("submitting", || self.ctx.queue.submit([cb])).unwrap_or_else(|e| gpu_fail("submit", e));
+            let [f, q] = self.submit_us.get();
+            let us = |d: std::time::Duration| d.as_secs_f64() * 1e6;
+            self.submit_us.set([f + us(t2 - t0), q + us(t2.elapsed())]);
             self.submits.set(self.submits.get() + 1);
             rec.staged.clear();
             rec.dispatches = 0;
@@ -1742,6 +1752,7 @@ impl Backend for WgpuBackend {
 
     fn profile_reset(&self) {
         self.submit();
+        self.submit_us.set([0.0; 2]);
         if let Some(p) = &self.prof {
             p.borrow_mut().stats.clear();
         }
@@ -1753,6 +1764,11 @@ impl Backend for WgpuBackend {
         let mut v: Vec<(String, u64, f64)> = p.borrow().stats.iter().map(|(k, &(n, t))| (k.clone(), n, t)).collect();
         v.sort_by(|a, b| b.2.total_cmp(&a.2));
         Some(v)
+    }
+
+    fn submit_times(&self) -> Option<Vec<(&'static str, f64)>> {
+        let [f, q] = self.submit_us.get();
+        Some(vec![("finishing the command buffers (wgpu encodes them for the driver)", f), ("submitting", q)])
     }
 
     fn copy(&self, src: &GpuBuf, dst: &mut GpuBuf) {
