@@ -529,15 +529,21 @@ impl GpuContext {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buf, offset, &staging, 0, size);
         self.submit_and_wait([enc.finish()])?;
+        self.read_mapped(&staging, size)
+    }
+
+    /// The first `size` bytes of `staging` (a MAP_READ buffer), once the work submitted before
+    /// has executed (blocking).
+    pub fn read_mapped(&self, staging: &wgpu::Buffer, size: u64) -> Result<Vec<u8>> {
         let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+        staging.map_async(wgpu::MapMode::Read, ..size, move |r| {
             let _ = tx.send(r);
         });
         self.wait(None)?;
         rx.recv()
             .map_err(|_| GpuError::Map("the map callback never ran".into()))?
             .map_err(|e| GpuError::Map(e.to_string()))?;
-        let data = staging.get_mapped_range(..).map_err(|e| GpuError::Map(e.to_string()))?.to_vec();
+        let data = staging.get_mapped_range(..size).map_err(|e| GpuError::Map(e.to_string()))?.to_vec();
         staging.unmap();
         Ok(data)
     }

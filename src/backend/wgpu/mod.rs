@@ -699,9 +699,14 @@ impl WgpuBackend {
         self.opts
     }
 
-    fn raw(&self, len: usize, label: &str) -> (Raw, DropGuard) {
+    /// Count `buffers` buffers and `binds` bind groups made ([`Self::objects_made`]).
+    fn count_made(&self, buffers: u64, binds: u64) {
         let (b, g) = self.made.get();
-        self.made.set((b + 1, g));
+        self.made.set((b + buffers, g + binds));
+    }
+
+    fn raw(&self, len: usize, label: &str) -> (Raw, DropGuard) {
+        self.count_made(1, 0);
         let id = self.next_id.get();
         self.next_id.set(id + 1);
         let buffer =
@@ -759,20 +764,11 @@ impl WgpuBackend {
                 usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             }));
-            let (b, g) = self.made.get();
-            self.made.set((b + 1, g));
+            self.count_made(1, 0);
         }
         let staging = rb.as_ref().unwrap();
         self.submit_then_copy(Some((&src.buffer, staging, size)));
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(::wgpu::MapMode::Read, ..size, move |r| {
-            let _ = tx.send(r);
-        });
-        self.ctx.wait(None).unwrap_or_else(|e| gpu_fail("download", e));
-        let mapped = rx.recv().unwrap_or_else(|_| gpu_fail("download", "the map callback never ran"));
-        mapped.unwrap_or_else(|e| gpu_fail("download", e));
-        let bytes = staging.get_mapped_range(..size).unwrap_or_else(|e| gpu_fail("download", e)).to_vec();
-        staging.unmap();
+        let bytes = self.ctx.read_mapped(staging, size).unwrap_or_else(|e| gpu_fail("download", e));
         self.submit_at.set(self.tune.first_submit());
         bytes
     }
@@ -894,8 +890,7 @@ impl WgpuBackend {
         spec: &[(&str, SpecValue)],
         bufs: &[(u32, Access, &Raw)],
     ) -> Bound {
-        let (b, g) = self.made.get();
-        self.made.set((b, g + 1));
+        self.count_made(0, 1);
         let mut sig: Vec<(u32, Access)> = vec![(0, Access::UniformDynamic)];
         sig.extend(bufs.iter().map(|&(b, a, _)| (b, a)));
         sig.sort();
