@@ -473,7 +473,7 @@ impl Tune {
 
     /// Dispatches before the first automatic submit after a download.
     fn first_submit(&self) -> u64 {
-        self.first_submit.map_or(FIRST_SUBMIT, u64::from).clamp(1, SLOTS)
+        self.first_submit.map_or(FIRST_SUBMIT, u64::from) // within 1..=SLOTS: `knob_values`
     }
 
     fn from_env() -> Self {
