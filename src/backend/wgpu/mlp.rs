@@ -369,7 +369,11 @@ impl WgpuBackend {
     fn record_mlp(&self, jobs: &[MlpJob], plan: MlpPlan) {
         let j0 = &jobs[0];
         let (rows, nl) = (j0.rows, j0.n_layers());
-        let (mut xs, mut ps, mut outs): (Vec<&Raw>, Vec<&Raw>, Vec<&Raw>) = (vec![], vec![], vec![]);
+        let (mut xs, mut ps, mut outs): (Vec<&Raw>, Vec<&Raw>, Vec<&Raw>) = (
+            Vec::with_capacity(MLP_INPUTS),
+            Vec::with_capacity(MLP_PARAM_BINDINGS),
+            Vec::with_capacity(MLP_OUT_BINDINGS),
+        );
         let mut job_words = [0u32; 8 * MLP_JOBS];
         let mut set_info = [0u32; 12];
         let mut offs = [0u32; MLP_MAX_SETS];
@@ -397,7 +401,8 @@ impl WgpuBackend {
                 s += 1;
             }
         }
-        let mut w = vec![u32_of(rows, "rows"), nl as u32, s as u32, jobs.len() as u32];
+        let mut w = Vec::with_capacity(4 + 8 + job_words.len() + set_info.len() + offs.len());
+        w.extend([u32_of(rows, "rows"), nl as u32, s as u32, jobs.len() as u32]);
         let mut sizes = [0u32; 8];
         for (d, &w) in sizes.iter_mut().zip(&j0.sizes).take(nl).skip(1) {
             *d = u32_of(w, "layer size"); // the hidden widths (the ends are per job)
@@ -406,7 +411,7 @@ impl WgpuBackend {
         w.extend_from_slice(&job_words);
         w.extend_from_slice(&set_info);
         w.extend_from_slice(&offs);
-        let mut bufs: Vec<(u32, Access, Raw)> = vec![];
+        let mut bufs: Vec<(u32, Access, Raw)> = Vec::with_capacity(MLP_INPUTS + MLP_PARAM_BINDINGS + MLP_OUT_BINDINGS);
         for i in 0..MLP_INPUTS {
             bufs.push((X_AT + i as u32, Access::Read, xs.get(i).copied().unwrap_or(xs[0]).clone()));
         }
@@ -433,7 +438,7 @@ impl WgpuBackend {
                 ("WT", u32::from(self.opts.mlp_warp_tile).into()),
                 ("WV", u32::from(self.opts.mlp_vec_stage).into()),
             ],
-            &words(&w),
+            words(&w),
             &refs,
             (u32_of(rows.div_ceil(plan.r as usize), "workgroups"), s as u32, 1),
         );

@@ -535,14 +535,15 @@ fn dual_bindings<'a>(
     job2: Option<(&'a Raw, &'a Raw, &'a Raw)>,
 ) -> Vec<(u32, Access, &'a Raw)> {
     let (b, c2, b2) = if m == 0 { (1, 11, 13) } else { (6, 12, 16) };
-    let mut v = vec![
+    let mut v = Vec::with_capacity(9);
+    v.extend([
         (b, Access::Read, dy),
         (b + 1, Access::Read, x),
         (b + 2, Access::Read, w),
         (b + 3, Access::ReadWrite, grads),
         (b + 4, Access::Read, x),
         (c2, Access::ReadWrite, dx),
-    ];
+    ]);
     if let Some((a2, mask2, c3)) = job2 {
         v.extend([(b2, Access::Read, a2), (b2 + 1, Access::Read, mask2), (b2 + 2, Access::ReadWrite, c3)]);
     }
@@ -589,8 +590,8 @@ fn u32_of(n: usize, what: &str) -> u32 {
 }
 
 /// Little-endian params block from words.
-fn words(w: &[u32]) -> Vec<u8> {
-    bytemuck::cast_slice(w).to_vec()
+fn words(w: &[u32]) -> &[u8] {
+    bytemuck::cast_slice(w)
 }
 
 fn f(x: f32) -> u32 {
@@ -1350,14 +1351,15 @@ impl WgpuBackend {
         let (entry, spec) = self.dual_spec(kernel, &jobs[0].0, &on);
         // DualParams: j0, j1, split, j2 (BESIDE: job 1's product on other buffers), then
         // member 1's j0, j1, split (TWO).
-        let mut uni: Vec<u8> = bytemuck::bytes_of(&jobs[0].0).to_vec();
+        let mut uni: Vec<u8> = Vec::with_capacity(256);
+        uni.extend_from_slice(bytemuck::bytes_of(&jobs[0].0));
         uni.extend_from_slice(bytemuck::bytes_of(&jobs[0].1));
-        uni.extend_from_slice(&words(&splits[0]));
+        uni.extend_from_slice(words(&splits[0]));
         uni.extend_from_slice(bytemuck::bytes_of(&jobs[0].1));
         if two {
             uni.extend_from_slice(bytemuck::bytes_of(&jobs[1].0));
             uni.extend_from_slice(bytemuck::bytes_of(&jobs[1].1));
-            uni.extend_from_slice(&words(&splits[1]));
+            uni.extend_from_slice(words(&splits[1]));
         }
         let mut bufs = Vec::with_capacity(9 * members);
         for m in 0..members {
@@ -1427,7 +1429,7 @@ impl WgpuBackend {
         // DualParams: j0, j1 (no tiles), split (job 2 right after job 0), j2.
         let mut uni: Vec<u8> = bytemuck::bytes_of(&g0).to_vec();
         uni.extend_from_slice(bytemuck::bytes_of(&g0));
-        uni.extend_from_slice(&words(&[t0, gx0, gx2, t0]));
+        uni.extend_from_slice(words(&[t0, gx0, gx2, t0]));
         uni.extend_from_slice(bytemuck::bytes_of(&g2));
         let (d0, d1, d2) = (self.dummy(1), self.dummy(2), self.dummy(3));
         // Job 1's output (no tiles), and member 1's job-2 output (its workgroups leave) are unused.
@@ -1553,7 +1555,7 @@ impl WgpuBackend {
         let w = [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0];
         let [wg, sg] = self.reduce_spec();
         let spec = [wg, sg, ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
-        self.dispatch("reduce.wgsl", "soft_losses_grad", &spec, &words(&w), &bufs, (1, 1, 1));
+        self.dispatch("reduce.wgsl", "soft_losses_grad", &spec, words(&w), &bufs, (1, 1, 1));
     }
 
     fn ew(&self, entry: &'static str, n: usize, k: u32, fl: &[f32], bufs: &[(u32, Access, &Raw)]) {
@@ -1563,12 +1565,12 @@ impl WgpuBackend {
             fs[i] = f(*x);
         }
         w.extend_from_slice(&fs);
-        self.dispatch("elementwise.wgsl", entry, &[("WG", 256u32.into())], &words(&w), bufs, self.grid(n, 256));
+        self.dispatch("elementwise.wgsl", entry, &[("WG", 256u32.into())], words(&w), bufs, self.grid(n, 256));
     }
 
     fn reduce(&self, entry: &'static str, n: usize, slot: usize, f0: f32, bufs: &[(u32, Access, &Raw)]) {
         let w = [u32_of(n, "n"), u32_of(slot, "slot"), 0, 0, f(f0), 0, 0, 0];
-        self.dispatch("reduce.wgsl", entry, &self.reduce_spec(), &words(&w), bufs, (1, 1, 1));
+        self.dispatch("reduce.wgsl", entry, &self.reduce_spec(), words(&w), bufs, (1, 1, 1));
     }
 
     /// The scalar reductions' workgroup size and subgroup tail (`reduce.wgsl` `WG`, `SG`; SG 0 is
@@ -1599,7 +1601,7 @@ impl WgpuBackend {
             0,
         ];
         let count = if entry == "copy" { n } else { rows * cols };
-        self.dispatch("copy.wgsl", entry, &[("WG", 256u32.into())], &words(&w), bufs, self.grid(count, 256));
+        self.dispatch("copy.wgsl", entry, &[("WG", 256u32.into())], words(&w), bufs, self.grid(count, 256));
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -1632,7 +1634,7 @@ impl WgpuBackend {
             "rng_fill.wgsl",
             entry,
             &[("WG", 64u32.into())],
-            &words(&w),
+            words(&w),
             &[(1, Access::ReadWrite, out)],
             self.grid(n, 64),
         );
@@ -1924,7 +1926,7 @@ impl Backend for WgpuBackend {
             "reduce.wgsl",
             "col_sum",
             &[("WG", 64u32.into())],
-            &words(&w),
+            words(&w),
             &[(1, Access::Read, &dy.raw), (5, Access::ReadWrite, &grads.raw)],
             self.grid(layer.out_dim, 64),
         );
@@ -2012,7 +2014,7 @@ impl Backend for WgpuBackend {
             "gather.wgsl",
             "sample_gather",
             &[("WG", 256u32.into())],
-            &words(&w),
+            words(&w),
             &refs,
             self.grid(total, 256),
         );
@@ -2065,7 +2067,7 @@ impl Backend for WgpuBackend {
             "policy.wgsl",
             "sample_into",
             &[("WG", 64u32.into())],
-            &words(&w),
+            words(&w),
             &[
                 (1, Access::Read, &head.raw),
                 (6, Access::ReadWrite, &a.raw),
@@ -2095,7 +2097,7 @@ impl Backend for WgpuBackend {
                 "reduce.wgsl",
                 "mean3",
                 &self.reduce_spec(),
-                &words(&w),
+                words(&w),
                 &[
                     (1, Access::Read, input(0)),
                     (2, Access::Read, input(1)),
@@ -2463,7 +2465,7 @@ impl Backend for WgpuBackend {
                 bufs.push((2, Access::Read, &target.raw));
             }
         }
-        self.dispatch("reduce.wgsl", "half_mse_grad_pair", &spec, &words(&w), &bufs, (1, 1, 1));
+        self.dispatch("reduce.wgsl", "half_mse_grad_pair", &spec, words(&w), &bufs, (1, 1, 1));
     }
 
     fn tanh_gaussian_sample(
@@ -2486,7 +2488,7 @@ impl Backend for WgpuBackend {
             "policy.wgsl",
             "tanh_gaussian_sample",
             &[("WG", 64u32.into())],
-            &words(&w),
+            words(&w),
             &[
                 (1, Access::Read, &head.raw),
                 (2, Access::Read, &eps.raw),
@@ -2514,7 +2516,7 @@ impl Backend for WgpuBackend {
             "policy.wgsl",
             "tanh_gaussian_backward",
             &[("WG", 64u32.into())],
-            &words(&w),
+            words(&w),
             &[
                 (1, Access::Read, &head.raw),
                 (2, Access::Read, &eps.raw),
@@ -2825,7 +2827,7 @@ impl Backend for WgpuBackend {
                 "adam.wgsl",
                 "adam_many",
                 &[("WG", 256u32.into())],
-                &words(&head),
+                words(&head),
                 &refs,
                 if wg == 0 { (0, 0, 0) } else { groups },
             );

@@ -74,7 +74,7 @@ impl WgpuBackend {
         w.extend(t.words());
         let mut spec = vec![("WG", 256u32.into())];
         spec.extend(t.spec());
-        self.dispatch("reduce.wgsl", "target_sets", &spec, &words(&w), &t.bindings(), self.grid(t.rows, 256));
+        self.dispatch("reduce.wgsl", "target_sets", &spec, words(&w), &t.bindings(), self.grid(t.rows, 256));
     }
 
     /// The held-back combine if it writes `y` over `rows` rows (taken: the caller forms y).
