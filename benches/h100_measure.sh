@@ -11,7 +11,7 @@
 # `bash .device/c.sh first` (≈ 4 min) runs only what NOTES' "What remains" asks of the next card
 # first: coop_probe (its k-group rows and device / host columns), the span against the wall at
 # batch 256 and at the 32-wide floor, this build against JAX at 256, the k-split A/B at 1 024 /
-# 4 096 and JAX there; it needs .device/h100/coop_probe too (`cargo build --release --benches`,
+# 4 096 and JAX there, end to end (Hopper-v5, 64 envs); it needs .device/h100/coop_probe too (`cargo build --release --benches`,
 # then strip the newest target/release/deps/coop_probe-*).
 #
 # Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
@@ -47,6 +47,8 @@ for K, B in cfgs:
 PY
 }
 sp() { env "$@" 2>&1 | grep -E "bench-update|device|rror|panic"; }
+# End to end: Hopper-v5, 64 envs, 40 000 env steps (10 000 warm-up) with binary $1.
+e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
 if [ "${1:-}" = first ]; then
   timeout 60 $D/coop_probe > $OUT/0probe.txt 2>&1
   { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
@@ -58,6 +60,7 @@ if [ "${1:-}" = first ]; then
   { for e in ASAC_SPLIT_K=0 ASAC_SPLIT_K=1024; do echo "-- $e"; bu $e $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
       bu $e $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 10; done
     echo "-- JAX 1024 / 4096"; jx 10x1024 10x4096; } > $OUT/3split.txt 2>&1
+  { echo "-- end to end, this build"; e2e $N; } > $OUT/4train.txt 2>&1
   cat $OUT/*.txt | tail -200
   exit 0
 fi
@@ -97,7 +100,6 @@ bu X=1 $N bench-update $W --k 10 --algo sac-v2
 echo "FLOOR (the same dispatches on 32-wide networks: launch cost, almost no arithmetic)"
 bu X=1 $N bench-update --backend wgpu --steps 400 --hidden 32,32 --batch-size 32 --k 1,10
 } > $OUT/wgpu_sweep.txt 2>&1
-e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
 { echo "-- this build"; e2e $N; echo "-- ASAC_FIRST_SUBMIT=256 (session 6's fixed 256-dispatch submits)"; ASAC_FIRST_SUBMIT=256 e2e $N; } > $OUT/train_h64.txt 2>&1
 { echo "SPAN 256 (the device's own time per step, two timestamps per submit)"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
   echo "SPAN floor (hidden 32, batch 32)"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
