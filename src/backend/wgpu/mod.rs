@@ -266,9 +266,13 @@ impl Bound {
     fn hash(shader: &str, entry: &str, spec: &[(&str, SpecValue)], bufs: &[(u32, Access, &Raw)]) -> u64 {
         use std::hash::{BuildHasher, Hash, Hasher};
         let mut h = foldhash::fast::FixedState::with_seed(0x5ac).build_hasher();
-        (shader, entry).hash(&mut h);
+        // The shader and entry by address (static strings), the specialisation by value and name
+        // length: hashing the names' text was ≈ 40 % of `dispatch`'s own time, and `matches`
+        // compares the text anyway (a collision costs a rebuild, which the steady-step test of
+        // `learner_gpu` would catch).
+        (shader.as_ptr() as usize, entry.as_ptr() as usize).hash(&mut h);
         for (n, v) in spec {
-            (n, v.key()).hash(&mut h);
+            (n.len(), v.key()).hash(&mut h);
         }
         for &(b, a, r) in bufs {
             (b, a, r.id).hash(&mut h);
