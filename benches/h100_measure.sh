@@ -51,14 +51,18 @@ PY
 sp() { env "$@" 2>&1 | grep -E "bench-update|device|rror|panic"; }
 # End to end: Hopper-v5, 64 envs, 40 000 env steps (10 000 warm-up) with binary $1.
 e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
+# The device's span per step (and the host's submit split) at batch 256 and at the 32-wide
+# floor, against the floor's unprofiled rate.
+spans() {
+  echo "-- span 256"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
+  echo "-- floor, unprofiled"; bu X=1 $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10
+  echo "-- span floor"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
+}
 if [ "${1:-}" = short ]; then
   # ≈ 2.5 min, for a call with little device time left: the headline against JAX at 256, the
   # span and the host's submit split at 256 and at the 32-wide floor, then the probe.
   { echo "-- this build"; bu X=1 $N bench-update $W --k 10; echo "-- JAX"; jx 10x256; } > $OUT/1headline.txt 2>&1
-  { echo "-- span 256"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
-    echo "-- floor, unprofiled"; bu X=1 $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10
-    echo "-- span floor"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
-  } > $OUT/2span.txt 2>&1
+  spans > $OUT/2span.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/3probe.txt 2>&1
   cat $OUT/*.txt | tail -120
   exit 0
@@ -67,10 +71,7 @@ if [ "${1:-}" = first ]; then
   timeout 60 $D/coop_probe > $OUT/0probe.txt 2>&1
   { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
     echo "-- this build, again"; bu X=1 $N bench-update $W --k 10; } > $OUT/1headline.txt 2>&1
-  { echo "-- span 256"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
-    echo "-- floor, unprofiled"; bu X=1 $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10
-    echo "-- span floor"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
-  } > $OUT/2span.txt 2>&1
+  spans > $OUT/2span.txt 2>&1
   { for e in ASAC_SPLIT_K=0 ASAC_SPLIT_K=1024; do echo "-- $e"; bu $e $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
       bu $e $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 10; done
     echo "-- JAX 1024 / 4096"; jx 10x1024 10x4096; } > $OUT/3split.txt 2>&1

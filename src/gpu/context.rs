@@ -518,18 +518,21 @@ impl GpuContext {
                 buf.size()
             )));
         }
-        let staging = self.scoped("creating a readback buffer", || {
-            self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("readback"),
-                size,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            })
-        })?;
+        let staging = self.scoped("creating a readback buffer", || self.readback_buffer("readback", size))?;
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buf, offset, &staging, 0, size);
         self.submit_and_wait([enc.finish()])?;
         self.read_mapped(&staging, size)
+    }
+
+    /// A buffer of `size` bytes that copies land in and the host maps to read (MAP_READ | COPY_DST).
+    pub fn readback_buffer(&self, label: &str, size: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
     }
 
     /// The first `size` bytes of `staging` (a MAP_READ buffer), once the work submitted before

@@ -70,6 +70,11 @@ impl Tiling {
         (self.bn / self.tn).is_multiple_of(8) && (self.bm / self.tm).is_multiple_of(4)
     }
 
+    /// Workgroup memory of the staged tiles: A and B, `bk` deep, rows padded by `TILE_PAD`.
+    pub fn workgroup_bytes(&self) -> u32 {
+        4 * self.bk * (self.bm + self.bn + 2 * TILE_PAD)
+    }
+
     /// That the kernel can run this tiling on a device of `limits`.
     pub fn check(&self, limits: &wgpu::Limits) -> Result<()> {
         let t = self;
@@ -86,7 +91,7 @@ impl Tiling {
             && t.threads() <= limits.max_compute_invocations_per_workgroup
             && t.bn / t.tn <= limits.max_compute_workgroup_size_x
             && t.bm / t.tm <= limits.max_compute_workgroup_size_y
-            && 4 * t.bk * (t.bm + t.bn + 2 * TILE_PAD) <= limits.max_compute_workgroup_storage_size
+            && t.workgroup_bytes() <= limits.max_compute_workgroup_storage_size
             // Each invocation stages at most sixteen elements of each tile (four vec4 in flight).
             && t.bm * t.bk <= 16 * t.threads()
             && t.bn * t.bk <= 16 * t.threads();

@@ -198,8 +198,9 @@ fn choose_tile(
 ) -> (Option<(u32, u32)>, Option<String>) {
     let t = Tiles { limits, hmax, rows };
     let bk = bk_knob.unwrap_or(MLP_DEFAULT_BK);
-    let cands: Vec<u32> = MLP_ROWS.into_iter().filter(|&r| t.ok(r, bk)).collect();
-    let Some(&smallest) = cands.last() else {
+    // (No list of the candidates: this runs for every fused forward a gradient step records.)
+    let cands = || MLP_ROWS.into_iter().filter(|&r| t.ok(r, bk));
+    let Some(smallest) = cands().next_back() else {
         let w = t.why_not(MLP_ROWS[MLP_ROWS.len() - 1], bk);
         let note =
             bk_knob.map(|_| format!("ASAC_MLP_BK={bk} leaves no row tile for {w}: it records the per-layer chain"));
@@ -207,10 +208,9 @@ fn choose_tile(
     };
     // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
     // re-reads per row), else the smallest (more parallelism).
-    let auto = cands.iter().copied().find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128);
-    let auto = auto.unwrap_or(smallest);
+    let auto = cands().find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128).unwrap_or(smallest);
     match rows_knob {
-        Some(r) if cands.contains(&r) => (Some((r, bk)), None),
+        Some(r) if MLP_ROWS.contains(&r) && t.ok(r, bk) => (Some((r, bk)), None),
         Some(r) => {
             let note =
                 format!("ASAC_MLP_ROWS={r} does not fit {}: the automatic row tile runs there", t.why_not(r, bk));

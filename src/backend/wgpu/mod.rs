@@ -56,7 +56,7 @@ use std::time::Instant;
 use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
 use crate::gpu::dense::{
-    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, TILE_PAD, Tiling,
+    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, Tiling,
     auto_split, auto_tiling,
 };
 use crate::gpu::pipelines::Access;
@@ -570,7 +570,7 @@ fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, O
     let Some(bk) = bk.filter(|&bk| bk != t.bk) else { return (t, None) };
     let deep = Tiling { bk, ..t };
     let Err(e) = deep.check(limits) else { return (deep, None) };
-    let (bytes, has) = (4 * bk * (t.bm + t.bn + 2 * TILE_PAD), limits.max_compute_workgroup_storage_size);
+    let (bytes, has) = (deep.workgroup_bytes(), limits.max_compute_workgroup_storage_size);
     let why =
         if bytes > has { format!("{bytes} bytes of workgroup memory, the device has {has}") } else { e.to_string() };
     let (bm, bn, own) = (t.bm, t.bn, t.bk);
@@ -653,12 +653,7 @@ impl WgpuBackend {
                     usage: ::wgpu::BufferUsages::QUERY_RESOLVE | ::wgpu::BufferUsages::COPY_SRC,
                     mapped_at_creation: false,
                 }),
-                readback: ctx.device.create_buffer(&::wgpu::BufferDescriptor {
-                    label: Some("profile readback"),
-                    size: bytes,
-                    usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                }),
+                readback: ctx.readback_buffer("profile readback", bytes),
                 period_ns: ctx.queue.get_timestamp_period() as f64,
                 labels: vec![],
                 stats: HashMap::new(),
@@ -762,13 +757,7 @@ impl WgpuBackend {
         // makes no buffer and costs one submit, not two.
         let mut rb = self.readback.borrow_mut();
         if rb.as_ref().is_none_or(|b| b.size() < size) {
-            let bytes = size.next_power_of_two();
-            *rb = Some(self.ctx.device.create_buffer(&::wgpu::BufferDescriptor {
-                label: Some("readback"),
-                size: bytes,
-                usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }));
+            *rb = Some(self.ctx.readback_buffer("readback", size.next_power_of_two()));
             self.count_made(1, 0);
         }
         let staging = rb.as_ref().unwrap();
@@ -1039,11 +1028,6 @@ impl WgpuBackend {
     /// host's recording stays the cost of recording alone.
     pub fn objects_made(&self) -> (u64, u64) {
         self.made.get()
-    }
-
-    /// The notes [`Self::knob_note`] has printed, in order.
-    pub fn knob_notes(&self) -> Vec<String> {
-        self.knob_notes.borrow().clone()
     }
 
     /// A 1-D grid of `ceil(n / wg)` workgroups (2-D past the per-dimension limit).
