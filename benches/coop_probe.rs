@@ -18,10 +18,17 @@
 //! of invocations inside a workgroup (`KGROUPS`): whether shorter accumulator chains make the
 //! latency-bound batch-256 products faster, in float32.
 //!
+//! Last, `benches/grid_probe.wgsl`: the same trivial phase of work, chained as dependent
+//! dispatches and as phases of one dispatch separated by a barrier across the grid (an atomic
+//! counter; every workgroup resident), on 16 to 128 workgroups — what a persistent kernel would
+//! save per step of the learner's dependent chain, and whether its results hold (`@coherent`
+//! data, and a copy without it).
+//!
 //! Run: `cargo bench --bench coop_probe` on a machine whose adapter offers the feature (or its
 //! built binary, `target/release/deps/coop_probe-*`). On an adapter without them (lavapipe) it
 //! prints the float32 rows only; with no adapter at all, `SKIP: …`.
-//! `ASAC_PROBE_REPS` (default 200) sets the chain's length.
+//! `ASAC_PROBE_REPS` (default 200) sets the chain's length; `ASAC_PROBE_ONLY=products|grid`
+//! runs one of the two tables.
 
 use anyhow::{Context, Result, bail};
 use asac_gpu::gpu::context::{GpuContext, ShaderChecks, info_is_software};
@@ -80,11 +87,19 @@ impl KGroups {
 }
 
 fn main() -> Result<()> {
+    let only = std::env::var("ASAC_PROBE_ONLY").ok();
+    let (products, grid) = match only.as_deref() {
+        None => (true, true),
+        Some("products") => (true, false),
+        Some("grid") => (false, true),
+        Some(v) => bail!("ASAC_PROBE_ONLY={v}: expected products or grid (unset: both tables)"),
+    };
     let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = backends;
     let instance = wgpu::Instance::new(desc);
     let need = wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX | wgpu::Features::SHADER_F16;
+    let coherent = wgpu::Features::MEMORY_DECORATION_COHERENT;
     let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
     let f16_16 = |a: &wgpu::Adapter| {
         a.cooperative_matrix_properties().iter().any(|p| {
@@ -105,9 +120,10 @@ fn main() -> Result<()> {
     let info = adapter.get_info();
     println!("adapter: {} ({:?}, driver {} {})", info.name, info.backend, info.driver, info.driver_info);
     let ts = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
+    let coherent = adapter.features() & coherent;
     let dd = wgpu::DeviceDescriptor {
         label: Some("coop probe"),
-        required_features: ts | if coop_ok { need } else { wgpu::Features::empty() },
+        required_features: ts | coherent | if coop_ok { need } else { wgpu::Features::empty() },
         required_limits: adapter.limits(),
         // SAFETY: the experimental feature is used only by this probe's four kernels, whose every
         // access lies inside its buffers for the shapes above (multiples of the 32×32 block).
@@ -131,6 +147,24 @@ fn main() -> Result<()> {
     if clock.is_none() {
         println!("timestamp queries: not offered here; wall-clock column only");
     }
+    if products {
+        product_rows(&ctx, clock.as_ref(), reps, coop.as_ref(), &kgroups)?;
+    }
+    if grid {
+        grid_rows(&ctx, clock.as_ref(), reps, !coherent.is_empty())?;
+    }
+    ctx.check()?;
+    Ok(())
+}
+
+/// The products' table: every kernel at every shape of `SHAPES`.
+fn product_rows(
+    ctx: &GpuContext,
+    clock: Option<&Clock>,
+    reps: u32,
+    coop: Option<&Module>,
+    kgroups: &[(KGroups, Module)],
+) -> Result<()> {
     println!("| M×N×K | kernel | µs/dispatch | device µs | host µs | GFLOP/s | max rel. error |");
     println!("|---|---|---:|---:|---:|---:|---:|");
     for (m, n, k) in SHAPES {
@@ -138,7 +172,7 @@ fn main() -> Result<()> {
         let x: Vec<f32> = (0..m * k).map(|_| rng.uniform_f32() * 2.0 - 1.0).collect();
         let w: Vec<f32> = (0..n * k).map(|_| (rng.uniform_f32() * 2.0 - 1.0) * 0.1).collect();
         let (want, scale) = reference(&x, &w, m, n, k);
-        let bufs = Bufs::new(&ctx, &x, &w, m, n, k)?;
+        let bufs = Bufs::new(ctx, &x, &w, m, n, k)?;
         let flop = 2.0 * f64::from(m) * f64::from(n) * f64::from(k);
         let row = |name: &str, t: Timing, got: Vec<f32>| {
             let err =
@@ -154,7 +188,7 @@ fn main() -> Result<()> {
         let auto = auto_tiling(|t| n.div_ceil(t.bn) * m.div_ceil(t.bm));
         for t in &AUTO_TILES {
             let op = DenseOp::new(
-                &ctx,
+                ctx,
                 DenseKernel::Tiled(*t),
                 Layouts::DEFAULT,
                 Activation::Identity,
@@ -165,40 +199,178 @@ fn main() -> Result<()> {
                 &bufs.y,
                 None,
             )?;
-            let us = time(&ctx, clock.as_ref(), reps, |p| op.encode(p))?;
-            let got = once(&ctx, &bufs.y, |p| op.encode(p))?;
+            let us = time(ctx, clock, reps, |p| op.encode(p))?;
+            let got = once(ctx, &bufs.y, |p| op.encode(p))?;
             let tag = if *t == auto { " (auto)" } else { "" };
             row(&format!("f32 dense {}×{}{tag}", t.bm, t.bn), us, got);
         }
         for &(entry, block) in if coop.is_some() { COOP_ENTRIES.as_slice() } else { &[] } {
-            let (pipeline, bind) = coop.as_ref().expect("entries only with the module").bind(&ctx, entry, &bufs)?;
+            let (pipeline, bind) = coop.expect("entries only with the module").bind(ctx, entry, &bufs)?;
             let groups = (n / block, m / block);
             let enc = |p: &mut wgpu::ComputePass<'_>| {
                 p.set_pipeline(&pipeline);
                 p.set_bind_group(0, &bind, &[]);
                 p.dispatch_workgroups(groups.0, groups.1, 1);
             };
-            let us = time(&ctx, clock.as_ref(), reps, enc)?;
-            let got = once(&ctx, &bufs.y, enc)?;
+            let us = time(ctx, clock, reps, enc)?;
+            let got = once(ctx, &bufs.y, enc)?;
             row(&format!("coop {entry}"), us, got);
         }
-        for (kg, module) in &kgroups {
+        for (kg, module) in kgroups {
             if !kg.fits(m, n, k) {
                 continue;
             }
-            let (pipeline, bind) = module.bind(&ctx, "kgroups", &bufs)?;
+            let (pipeline, bind) = module.bind(ctx, "kgroups", &bufs)?;
             let enc = |p: &mut wgpu::ComputePass<'_>| {
                 p.set_pipeline(&pipeline);
                 p.set_bind_group(0, &bind, &[]);
                 p.dispatch_workgroups(n / kg.bn, m / kg.bm, 1);
             };
-            let us = time(&ctx, clock.as_ref(), reps, enc)?;
-            let got = once(&ctx, &bufs.y, enc)?;
+            let us = time(ctx, clock, reps, enc)?;
+            let got = once(ctx, &bufs.y, enc)?;
             row(&kg.name(), us, got);
         }
     }
-    ctx.check()?;
     Ok(())
+}
+
+/// Workgroups of the grid-barrier rows: all resident at once on an H100 (132 SMs).
+const GRID_WORKGROUPS: [u32; 3] = [16, 64, 128];
+/// Loads a waiting workgroup spins before it counts a timeout (≈ 0.1 s on a card).
+const GRID_SPIN_LIMIT: u32 = 1 << 20;
+
+/// `grid_probe.wgsl`'s table: µs per phase of a dependent dispatch chain against phases of one
+/// dispatch, per grid size, and whether each form's values are right.
+fn grid_rows(ctx: &GpuContext, clock: Option<&Clock>, reps: u32, coherent: bool) -> Result<()> {
+    let src = include_str!("grid_probe.wgsl");
+    let mut forms = vec![("grid barrier, plain", Module::new(ctx, "grid probe plain", src.replace("@coherent ", ""))?)];
+    if coherent {
+        forms.insert(0, ("grid barrier, @coherent", Module::new(ctx, "grid probe", src.into())?));
+    } else {
+        println!("@coherent storage: not offered here; the grid barrier runs on plain storage only");
+    }
+    let chain_module = &forms[0].1;
+    println!();
+    println!("| workgroups | form | µs/phase | device µs | host µs | result |");
+    println!("|---|---|---:|---:|---:|---|");
+    for w in GRID_WORKGROUPS {
+        let g = Grid::new(ctx, w, reps)?;
+        let row = |name: &str, t: Timing, per: f64, result: String| {
+            let dev = t.device.map_or("—".into(), |d| format!("{:.2}", d / per));
+            println!("| {w} | {name} | {:.2} | {dev} | {:.2} | {result} |", t.wall / per, t.host / per);
+        };
+        // The chain: one phase per dispatch, reading va and writing vb, then the reverse.
+        let (pipe, binds) = g.bind(ctx, chain_module, "chain", true)?;
+        let turn = std::cell::Cell::new(0usize);
+        let enc = |p: &mut wgpu::ComputePass<'_>| {
+            p.set_pipeline(&pipe);
+            p.set_bind_group(0, &binds[turn.get() % 2], &[]);
+            p.dispatch_workgroups(w, 1, 1);
+            turn.set(turn.get() + 1);
+        };
+        let t = time(ctx, clock, reps, enc)?;
+        turn.set(0);
+        let result = g.check(ctx, reps, |p| (0..reps).for_each(|_| enc(p)))?;
+        row("dependent dispatches", t, 1.0, result);
+        for (name, module) in &forms {
+            let (pipe, binds) = g.bind(ctx, module, "phases", false)?;
+            let enc = |p: &mut wgpu::ComputePass<'_>| {
+                p.set_pipeline(&pipe);
+                p.set_bind_group(0, &binds[0], &[]);
+                p.dispatch_workgroups(w, 1, 1);
+            };
+            let t = time(ctx, clock, 1, enc)?;
+            let result = g.check(ctx, reps, enc)?;
+            row(name, t, f64::from(reps), result);
+        }
+    }
+    Ok(())
+}
+
+/// The buffers of one grid size: the uniform block (phases, spin limit), the barrier word and its
+/// timeout count, and the two data buffers.
+struct Grid {
+    w: u32,
+    uniform: wgpu::Buffer,
+    bar: wgpu::Buffer,
+    va: wgpu::Buffer,
+    vb: wgpu::Buffer,
+}
+
+impl Grid {
+    fn new(ctx: &GpuContext, w: u32, reps: u32) -> Result<Self> {
+        let n = u64::from(w) * 256 * 4;
+        Ok(Self {
+            w,
+            uniform: ctx.uniform_buffer("grid phases", &[reps, GRID_SPIN_LIMIT, 0, 0])?,
+            bar: ctx.storage_buffer("grid barrier", 8)?,
+            va: ctx.storage_buffer("grid va", n)?,
+            vb: ctx.storage_buffer("grid vb", n)?,
+        })
+    }
+
+    /// The entry's pipeline and its bind groups: (va, vb), and for the chain (which binds only
+    /// the data) also (vb, va).
+    fn bind(
+        &self,
+        ctx: &GpuContext,
+        module: &Module,
+        entry: &str,
+        chain: bool,
+    ) -> Result<(wgpu::ComputePipeline, Vec<wgpu::BindGroup>)> {
+        let pipeline = module.pipeline(ctx, entry)?;
+        let orders: &[[&wgpu::Buffer; 2]] =
+            if chain { &[[&self.va, &self.vb], [&self.vb, &self.va]] } else { &[[&self.va, &self.vb]] };
+        let binds = orders
+            .iter()
+            .map(|&[a, b]| {
+                let entries = [&self.uniform, &self.bar, a, b]
+                    .into_iter()
+                    .zip(0..)
+                    .skip(if chain { 2 } else { 0 })
+                    .map(|(buf, binding)| wgpu::BindGroupEntry { binding, resource: buf.as_entire_binding() });
+                ctx.scoped(&format!("bind group {entry}"), || {
+                    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: Some(entry),
+                        layout: &pipeline.get_bind_group_layout(0),
+                        entries: &entries.collect::<Vec<_>>(),
+                    })
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok((pipeline, binds))
+    }
+
+    /// From a fresh start (va[j] = j, vb and the barrier zero), `reps` phases recorded by `enc`,
+    /// read back against the values they must give: "ok", or what went wrong.
+    fn check(&self, ctx: &GpuContext, reps: u32, enc: impl Fn(&mut wgpu::ComputePass<'_>)) -> Result<String> {
+        let n = self.w * 256;
+        ctx.queue.write_buffer(&self.va, 0, bytemuck::cast_slice(&(0..n).collect::<Vec<u32>>()));
+        let mut e = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("grid check") });
+        e.clear_buffer(&self.vb, 0, None);
+        e.clear_buffer(&self.bar, 0, None);
+        {
+            let mut p = e
+                .begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("grid check"), timestamp_writes: None });
+            enc(&mut p);
+        }
+        ctx.submit_and_wait([e.finish()])?;
+        let timeouts = ctx.read::<u32>(&self.bar)?[1];
+        // After p phases, element g·256 + i holds its start value from workgroup (g + p) mod W,
+        // plus p; it lies in vb after an odd number of phases, in va after an even one.
+        let got = ctx.read::<u32>(if reps % 2 == 1 { &self.vb } else { &self.va })?;
+        let wrong = (0..n)
+            .filter(|&j| {
+                let (g, i) = (j / 256, j % 256);
+                got[j as usize] != ((g + reps) % self.w) * 256 + i + reps
+            })
+            .count();
+        Ok(match (timeouts, wrong) {
+            (0, 0) => "ok".into(),
+            (0, _) => format!("WRONG: {wrong} of {n} values"),
+            _ => format!("{timeouts} timeouts (not all workgroups resident): void"),
+        })
+    }
 }
 
 /// The f64 product of the float32 inputs and each output's scale Σₖ|x·w|.
@@ -248,16 +420,17 @@ impl Module {
     fn new(ctx: &GpuContext, label: &str, source: String) -> Result<Self> {
         let desc = wgpu::ShaderModuleDescriptor { label: Some(label), source: wgpu::ShaderSource::Wgsl(source.into()) };
         let checks = ShaderChecks::Off.runtime_checks().expect("Off has a setting");
-        // SAFETY: every loop of the probe's kernels is bounded by K, and the shapes it runs keep
-        // every access in bounds (see `SHAPES`, and `KGroups::fits`).
+        // SAFETY: every loop of the probe's kernels is bounded (by K; the grid probe's by its phase
+        // count and spin limit), and the shapes it runs keep every access in bounds (see `SHAPES`,
+        // `KGroups::fits`; the grid probe's buffers hold 256 values per workgroup).
         let m = ctx.scoped(&format!("compiling {label}"), || unsafe {
             ctx.device.create_shader_module_trusted(desc, checks)
         })?;
         Ok(Self(m))
     }
 
-    fn bind(&self, ctx: &GpuContext, entry: &str, b: &Bufs) -> Result<(wgpu::ComputePipeline, wgpu::BindGroup)> {
-        let pipeline = ctx.scoped(&format!("pipeline {entry}"), || {
+    fn pipeline(&self, ctx: &GpuContext, entry: &str) -> Result<wgpu::ComputePipeline> {
+        Ok(ctx.scoped(&format!("pipeline {entry}"), || {
             ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
                 layout: None,
@@ -266,7 +439,11 @@ impl Module {
                 compilation_options: Default::default(),
                 cache: None,
             })
-        })?;
+        })?)
+    }
+
+    fn bind(&self, ctx: &GpuContext, entry: &str, b: &Bufs) -> Result<(wgpu::ComputePipeline, wgpu::BindGroup)> {
+        let pipeline = self.pipeline(ctx, entry)?;
         let (x, w) = if entry.starts_with("f16") { ((1, &b.xh), (2, &b.wh)) } else { ((3, &b.xf), (4, &b.wf)) };
         let entries = [(0, &b.uniform), x, w, (5, &b.y)]
             .map(|(binding, buf)| wgpu::BindGroupEntry { binding, resource: buf.as_entire_binding() });

@@ -11,7 +11,7 @@
 # `bash .device/c.sh short` (≈ 2.5 min) runs the headline, the spans and the probe only, for a
 # call with little device time left.
 # `bash .device/c.sh first` (≈ 4 min) runs only what NOTES' "What remains" asks of the next card
-# first: coop_probe (its k-group rows and device / host columns), the span against the wall at
+# first: coop_probe (its k-group rows, device / host columns and grid-barrier rows), the span against the wall at
 # batch 256 and at the 32-wide floor, this build against JAX at 256, the k-split A/B at 1 024 /
 # 4 096 and JAX there, end to end (Hopper-v5, 64 envs); it needs .device/h100/coop_probe too (`cargo build --release --benches`,
 # then strip the newest target/release/deps/coop_probe-*).
