@@ -17,6 +17,7 @@
 // arrival after a storage barrier (which orders the workgroup's writes at device scope); the
 // last arrival starts the next generation and zeroes the count in one atomic add; the others
 // spin until the generation changes, or count a timeout in bar[1] after u.y loads and stop.
+// (lavapipe, which runs a dispatch's workgroups a few at a time, gives timeouts here.)
 // The data buffers are `@coherent`: their loads must not be served from a cache that another
 // workgroup's stores bypassed (the probe also runs a copy with the decoration stripped).
 
@@ -48,10 +49,17 @@ fn grid_barrier(i: u32, w: u32) -> bool {
             atomicAdd(&bar[0], 0x10000u - w);
         } else {
             var spins = 0u;
-            while ((atomicLoad(&bar[0]) >> 16u) == generation && spins < u.y) {
+            var seen = generation;
+            loop {
+                seen = atomicLoad(&bar[0]) >> 16u;
+                if (seen != generation || spins >= u.y) {
+                    break;
+                }
                 spins += 1u;
             }
-            if (spins >= u.y) {
+            // Judged by what was seen, not by the count: llvmpipe ends any loop after 65 535
+            // iterations on its own.
+            if (seen == generation) {
                 atomicAdd(&bar[1], 1u);
             }
         }
