@@ -279,6 +279,7 @@ fn grid_rows(ctx: &GpuContext, clock: Option<&Clock>, reps: u32, coherent: bool)
                 p.set_bind_group(0, &binds[0], &[]);
                 p.dispatch_workgroups(w, 1, 1);
             };
+            g.reset(ctx)?; // a timeout left by the form before would end every phase early
             let t = time(ctx, clock, 1, enc)?;
             let result = g.check(ctx, reps, enc)?;
             row(name, t, f64::from(reps), result);
@@ -339,6 +340,13 @@ impl Grid {
             })
             .collect::<Result<Vec<_>, _>>()?;
         Ok((pipeline, binds))
+    }
+
+    /// The barrier word and its timeout count back to zero.
+    fn reset(&self, ctx: &GpuContext) -> Result<()> {
+        let mut e = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("grid reset") });
+        e.clear_buffer(&self.bar, 0, None);
+        Ok(ctx.submit_and_wait([e.finish()])?)
     }
 
     /// From a fresh start (va[j] = j, vb and the barrier zero), `reps` phases recorded by `enc`,
