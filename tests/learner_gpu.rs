@@ -40,7 +40,8 @@ generic!(
     state_roundtrip_is_bitwise,
     act_semantics,
     update_is_deterministic,
-    tape_backwards_side_by_side
+    tape_backwards_side_by_side,
+    an_oversized_learner_is_refused
 );
 
 /// A learner with learned α and a snapshot every 5 steps.

@@ -18,7 +18,7 @@ use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use super::partner::Partner;
 
-use super::{Act, AdamStep, Backend, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, draws};
+use super::{Act, AdamStep, Backend, Capacity, LOG_STD_MAX, LOG_STD_MIN, Layer, MlpLayout, draws};
 
 /// A CPU "device" buffer.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -489,12 +489,29 @@ impl CpuBackend {
     }
 }
 
+/// `MemAvailable` of `/proc/meminfo`, in bytes (None where there is no such file).
+fn mem_available() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 impl Backend for CpuBackend {
     type Buf = CpuBuf;
     type Idx = CpuIdx;
 
     fn name(&self) -> String {
         "cpu".into()
+    }
+
+    /// Rust's largest allocation per buffer; all of them together, the host's available memory
+    /// (Linux's `MemAvailable`: free memory plus what the kernel can reclaim), where it says.
+    fn capacity(&self) -> Capacity {
+        Capacity {
+            max_buffer: (isize::MAX as usize / 4, "the largest allocation Rust makes".into()),
+            total_bytes: mem_available().map(|b| (b, "of memory available on this host".into())),
+        }
     }
 
     fn alloc(&self, len: usize) -> CpuBuf {

@@ -293,6 +293,16 @@ pub mod draws {
     }
 }
 
+/// What a backend can hold ([`Backend::capacity`]); each limit comes with what sets it, for the
+/// error that names it.
+#[derive(Clone, Debug)]
+pub struct Capacity {
+    /// The most floats one buffer may hold.
+    pub max_buffer: (usize, String),
+    /// The bytes all buffers together may take, where the backend knows.
+    pub total_bytes: Option<(u64, String)>,
+}
+
 /// A compute backend: device buffers plus the batched kernels the learner is made of.
 ///
 /// `rows` arguments are the batch dimension; every matrix argument is `rows × width` row-major.
@@ -306,6 +316,12 @@ pub trait Backend {
 
     /// Human-readable name (e.g. `"cpu"`, or the GPU adapter).
     fn name(&self) -> String;
+
+    /// What this backend can hold, which the learner checks before it allocates. Default:
+    /// no limit known.
+    fn capacity(&self) -> Capacity {
+        Capacity { max_buffer: (usize::MAX, "no limit known".into()), total_bytes: None }
+    }
 
     // ----- buffers -------------------------------------------------------------------------
 

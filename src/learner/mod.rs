@@ -6,6 +6,7 @@
 //! * [`snapshots`]: the ring of the K−1 most recent target snapshots.
 //! * [`replay`]: the backend-resident replay ring.
 //! * [`nets`]: flat-parameter networks and their forward/backward tape.
+//! * [`memory`]: what a learner and its replay buffer allocate, checked before they do.
 //!
 //! The learner's whole state is [`Learner`]: online parameters and Adam moments of every
 //! network, the target network(s), the snapshot ring, log α with its Adam moments, α, the
@@ -20,6 +21,7 @@
 //! `INIT + 0`, Q₁ `INIT + 1`, Q₂ `INIT + 2`, V `INIT + 3`; targets start as copies.
 
 pub mod config;
+mod memory;
 pub mod nets;
 pub mod replay;
 pub mod sac;
@@ -143,6 +145,7 @@ impl<B: Backend> Learner<B> {
     pub fn new(b: B, cfg: LearnerConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self> {
         cfg.validate()?;
         ensure!(obs_dim > 0 && act_dim > 0, "obs_dim and act_dim must be positive");
+        memory::check_fits(&cfg, obs_dim, act_dim, &b.capacity())?;
         let pi_l = MlpLayout::with_hidden(obs_dim, &cfg.hidden, 2 * act_dim);
         let q_l = MlpLayout::with_hidden(obs_dim + act_dim, &cfg.hidden, 1);
         let v_l = MlpLayout::with_hidden(obs_dim, &cfg.hidden, 1);

@@ -27,7 +27,7 @@ macro_rules! learner_testsuite {
             snapshot_ring_semantics, learner_snapshot_schedule, replay_ring,
             k1_equals_plain_sac, gradients_match_finite_differences,
             state_roundtrip_is_bitwise, act_semantics, update_is_deterministic, learns_a_bandit,
-            tape_backwards_side_by_side);
+            tape_backwards_side_by_side, an_oversized_learner_is_refused);
     };
     (@each $make:expr; $cond:expr; $($name:ident),* $(,)?) => {
         $(
@@ -708,6 +708,14 @@ pub fn act_semantics<B: Backend>(make: impl Fn() -> B) {
     }
     assert_eq!(l.act_calls, 3);
     assert_eq!(l.act(&o[..obs], true).len(), act, "a different batch size works");
+}
+
+/// A learner whose replay buffer no backend holds (2³² − 1 transitions of 2²⁰ floats: 16 PiB
+/// in one buffer) is an error naming the flag to lower, before anything is allocated.
+pub fn an_oversized_learner_is_refused<B: Backend>(make: impl Fn() -> B) {
+    let cfg = LearnerConfig { replay_capacity: u32::MAX as usize, ..LearnerConfig::default() };
+    let e = Learner::new(make(), cfg, 1 << 20, 2, 0).err().expect("the learner must be refused").to_string();
+    assert!(e.contains("replay buffer") && e.ends_with("lower --replay-capacity"), "{e}");
 }
 
 /// Same seed ⇒ bitwise the same run; another seed ⇒ a different one.

@@ -53,7 +53,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::{Act, AdamSet, AdamStep, Backend, GatherInto, Layer, MlpLayout, NoiseAt};
+use super::{Act, AdamSet, AdamStep, Backend, Capacity, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
 use crate::gpu::dense::{
     AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, Tiling,
@@ -1694,6 +1694,19 @@ impl Backend for WgpuBackend {
         }
         let notes: String = notes.iter().map(|n| format!("; {n}")).collect();
         format!("wgpu ({}{notes})", self.ctx.summary())
+    }
+
+    /// The device's largest buffer that can also be bound whole as storage (every buffer of the
+    /// learner is); its memory in all is not something wgpu reports.
+    fn capacity(&self) -> Capacity {
+        let l = &self.ctx.limits;
+        let binding = l.max_storage_buffer_binding_size;
+        let (bytes, which) = if binding < l.max_buffer_size {
+            (binding, "max_storage_buffer_binding_size")
+        } else {
+            (l.max_buffer_size, "max_buffer_size")
+        };
+        Capacity { max_buffer: ((bytes / 4) as usize, format!("the device's {which}")), total_bytes: None }
     }
 
     fn alloc(&self, len: usize) -> GpuBuf {
