@@ -43,16 +43,19 @@ fn tape_floats(rows: usize, hidden: &[usize], output: usize) -> usize {
 fn needs(cfg: &LearnerConfig, obs: usize, act: usize) -> Vec<Need> {
     let v2 = cfg.variant == Variant::V2;
     let (n, cap, hid) = (cfg.batch_size, cfg.replay_capacity, cfg.hidden.as_slice());
-    let (pi, q, v) = (n_params(obs, hid, 2 * act), n_params(obs + act, hid, 1), n_params(obs, hid, 1));
+    let (act2, obs_act) = (act.saturating_mul(2), obs.saturating_add(act));
+    let (pi, q, v) = (n_params(obs, hid, act2), n_params(obs_act, hid, 1), n_params(obs, hid, 1));
     let need = |what: String, setting, floats, count| Need { what, setting, floats, count };
     let (set, sets) = if v2 { (q, 2) } else { (v, 1) };
-    let tapes = 4 * tape_floats(n, hid, 1) // Q₁, Q₂ at (s, a) and (s, ã)
-        + tape_floats(n, hid, 2 * act) * if v2 { 2 } else { 1 } // π(s), and π(s') for SAC-v2
-        + if v2 { 0 } else { tape_floats(n, hid, 1) }; // V(s)
+    let (critic, actor) = (tape_floats(n, hid, 1), tape_floats(n, hid, act2));
+    let tapes = critic
+        .saturating_mul(4) // Q₁, Q₂ at (s, a) and (s, ã)
+        .saturating_add(actor.saturating_mul(if v2 { 2 } else { 1 })) // π(s), and π(s') for SAC-v2
+        .saturating_add(if v2 { 0 } else { critic }); // V(s)
     // A tape is one buffer per layer output and per hidden gradient: the widest is rows × the
     // widest layer, and the inputs' widest is concat(s, a).
-    let layer = n.saturating_mul(hid.iter().copied().max().unwrap_or(1).max(2 * act));
-    let inputs = n.saturating_mul(obs + act);
+    let layer = n.saturating_mul(hid.iter().copied().max().unwrap_or(1).max(act2));
+    let inputs = n.saturating_mul(obs_act);
     vec![
         need(
             format!("the replay buffer's observations and next observations ({cap} × {obs} floats each)"),
@@ -97,8 +100,8 @@ pub(crate) fn check_fits(cfg: &LearnerConfig, obs: usize, act: usize, cap: &Capa
         bail!(
             "{} would take one buffer of {}, more than this backend's largest, {} ({limit}): lower {}",
             big.what,
-            gb(big.floats as u64 * 4),
-            gb(*max_floats as u64 * 4),
+            gb((big.floats as u64).saturating_mul(4)),
+            gb((*max_floats as u64).saturating_mul(4)),
             big.setting
         );
     }
