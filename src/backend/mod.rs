@@ -153,9 +153,10 @@ impl MlpLayout {
         if l + 1 == self.n_layers() { Act::Identity } else { Act::Relu }
     }
 
-    /// Total parameter count (length of the flat buffer).
+    /// Total parameter count (length of the flat buffer). Saturates: a layout too large to
+    /// count reports `usize::MAX`, which no backend holds (the learner's `memory` check says so).
     pub fn n_params(&self) -> usize {
-        self.layers().map(|l| l.n_params()).sum()
+        self.sizes.windows(2).fold(0usize, |n, w| n.saturating_add(w[0].saturating_add(1).saturating_mul(w[1])))
     }
 
     /// PyTorch `nn.Linear` default initialisation, drawn as [`draws::init_param`] describes.
@@ -317,11 +318,8 @@ pub trait Backend {
     /// Human-readable name (e.g. `"cpu"`, or the GPU adapter).
     fn name(&self) -> String;
 
-    /// What this backend can hold, which the learner checks before it allocates. Default:
-    /// no limit known.
-    fn capacity(&self) -> Capacity {
-        Capacity { max_buffer: (usize::MAX, "no limit known".into()), total_bytes: None }
-    }
+    /// What this backend can hold, which the learner checks before it allocates.
+    fn capacity(&self) -> Capacity;
 
     // ----- buffers -------------------------------------------------------------------------
 

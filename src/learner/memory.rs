@@ -11,6 +11,7 @@
 use anyhow::{Result, bail};
 
 use super::config::{LearnerConfig, Variant};
+use super::nets::tape_floats;
 use crate::backend::Capacity;
 
 /// Buffers alike: `count` of `floats` each.
@@ -27,35 +28,22 @@ impl Need {
     }
 }
 
-/// Parameters of an MLP `[input, hidden…, output]` in the flat layout (weights and biases).
-fn n_params(input: usize, hidden: &[usize], output: usize) -> usize {
-    let sizes: Vec<usize> = std::iter::once(input).chain(hidden.iter().copied()).chain([output]).collect();
-    sizes.windows(2).fold(0usize, |n, w| n.saturating_add(w[0].saturating_add(1).saturating_mul(w[1])))
-}
-
-/// Floats of one forward/backward tape of `rows` rows: every layer's output and every hidden
-/// layer's pre-activation gradient.
-fn tape_floats(rows: usize, hidden: &[usize], output: usize) -> usize {
-    let h = hidden.iter().fold(0usize, |a, &w| a.saturating_add(w));
-    rows.saturating_mul(h.saturating_mul(2).saturating_add(output))
-}
-
 fn needs(cfg: &LearnerConfig, obs: usize, act: usize) -> Vec<Need> {
     let v2 = cfg.variant == Variant::V2;
     let (n, cap, hid) = (cfg.batch_size, cfg.replay_capacity, cfg.hidden.as_slice());
-    let (act2, obs_act) = (act.saturating_mul(2), obs.saturating_add(act));
-    let (pi, q, v) = (n_params(obs, hid, act2), n_params(obs_act, hid, 1), n_params(obs, hid, 1));
+    let [pi_l, q_l, v_l] = super::layouts(hid, obs, act);
+    let (pi, q, v) = (pi_l.n_params(), q_l.n_params(), v_l.n_params());
     let need = |what: String, setting, floats, count| Need { what, setting, floats, count };
     let (set, sets) = if v2 { (q, 2) } else { (v, 1) };
-    let (critic, actor) = (tape_floats(n, hid, 1), tape_floats(n, hid, act2));
+    let (critic, actor) = (tape_floats(&q_l, n), tape_floats(&pi_l, n));
     let tapes = critic
         .saturating_mul(4) // Q₁, Q₂ at (s, a) and (s, ã)
         .saturating_add(actor.saturating_mul(if v2 { 2 } else { 1 })) // π(s), and π(s') for SAC-v2
         .saturating_add(if v2 { 0 } else { critic }); // V(s)
     // A tape is one buffer per layer output and per hidden gradient: the widest is rows × the
     // widest layer, and the inputs' widest is concat(s, a).
-    let layer = n.saturating_mul(hid.iter().copied().max().unwrap_or(1).max(act2));
-    let inputs = n.saturating_mul(obs_act);
+    let layer = n.saturating_mul(pi_l.max_width());
+    let inputs = n.saturating_mul(q_l.in_dim());
     vec![
         need(
             format!("the replay buffer's observations and next observations ({cap} × {obs} floats each)"),
@@ -181,8 +169,9 @@ mod tests {
     #[test]
     fn counts_match_the_learners_allocations() {
         // π, Q₁, Q₂ and V of Hopper's dimensions: the flat layout's parameter counts.
-        assert_eq!(n_params(11, &[256, 256], 6), 12 * 256 + 257 * 256 + 257 * 6);
-        assert_eq!(n_params(14, &[256, 256], 1), 15 * 256 + 257 * 256 + 257);
-        assert_eq!(n_params(11, &[256, 256], 6), crate::backend::MlpLayout::with_hidden(11, &[256, 256], 6).n_params());
+        let [pi, q, _] = super::super::layouts(&[256, 256], 11, 3);
+        assert_eq!(pi.n_params(), 12 * 256 + 257 * 256 + 257 * 6);
+        assert_eq!(q.n_params(), 15 * 256 + 257 * 256 + 257);
+        assert_eq!(pi.n_params(), pi.layers().map(|l| l.n_params()).sum::<usize>());
     }
 }

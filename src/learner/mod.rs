@@ -43,6 +43,16 @@ use crate::rng::streams;
 use nets::{Net, ScalarParam, Tape};
 use sac::Work;
 
+/// The networks' shapes: π `[obs, hidden…, 2·act]`, Q `[obs + act, hidden…, 1]`, V
+/// `[obs, hidden…, 1]`.
+pub(crate) fn layouts(hidden: &[usize], obs: usize, act: usize) -> [MlpLayout; 3] {
+    [
+        MlpLayout::with_hidden(obs, hidden, 2 * act),
+        MlpLayout::with_hidden(obs + act, hidden, 1),
+        MlpLayout::with_hidden(obs, hidden, 1),
+    ]
+}
+
 /// A named tensor: `(name, row-major data, shape)`.
 pub type Tensor = (String, Vec<f32>, Vec<usize>);
 
@@ -145,10 +155,8 @@ impl<B: Backend> Learner<B> {
     pub fn new(b: B, cfg: LearnerConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self> {
         cfg.validate()?;
         ensure!(obs_dim > 0 && act_dim > 0, "obs_dim and act_dim must be positive");
+        let [pi_l, q_l, v_l] = layouts(&cfg.hidden, obs_dim, act_dim);
         memory::check_fits(&cfg, obs_dim, act_dim, &b.capacity())?;
-        let pi_l = MlpLayout::with_hidden(obs_dim, &cfg.hidden, 2 * act_dim);
-        let q_l = MlpLayout::with_hidden(obs_dim + act_dim, &cfg.hidden, 1);
-        let v_l = MlpLayout::with_hidden(obs_dim, &cfg.hidden, 1);
         let pi = Net::new(&b, pi_l, seed, draws::NET_PI);
         let q1 = Net::new(&b, q_l.clone(), seed, draws::NET_Q1);
         let q2 = Net::new(&b, q_l.clone(), seed, draws::NET_Q2);

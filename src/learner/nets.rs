@@ -46,6 +46,14 @@ pub struct Tape<B: Backend> {
     rows: usize,
 }
 
+/// The floats [`Tape::new`] allocates for `rows` rows of `layout` (saturating): every layer's
+/// output and every hidden layer's gradient.
+pub(crate) fn tape_floats(layout: &MlpLayout, rows: usize) -> usize {
+    let s = &layout.sizes;
+    let hidden = s[1..s.len() - 1].iter().fold(0usize, |a, &w| a.saturating_add(w));
+    rows.saturating_mul(hidden.saturating_mul(2).saturating_add(layout.out_dim()))
+}
+
 impl<B: Backend> Tape<B> {
     pub fn new(b: &B, layout: &MlpLayout, rows: usize) -> Self {
         let nl = layout.n_layers();
@@ -321,6 +329,23 @@ pub fn backward_two<B: Backend>(
                 b.linear_backward_params(layer[0], input[0], delta[0], rows, g0);
                 b.linear_backward_params(layer[1], input[1], delta[1], rows, g1);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::CpuBackend;
+
+    #[test]
+    fn tape_floats_is_what_a_tape_allocates() {
+        let b = CpuBackend::new();
+        for sizes in [vec![14, 256, 256, 1], vec![11, 64, 6], vec![5, 3]] {
+            let layout = MlpLayout::new(sizes);
+            let t = Tape::new(&b, &layout, 7);
+            let held: usize = t.outs.iter().chain(&t.deltas).map(|x| b.buf_len(x)).sum();
+            assert_eq!(tape_floats(&layout, 7), held, "{:?}", layout.sizes);
         }
     }
 }
