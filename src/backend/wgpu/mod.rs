@@ -578,6 +578,12 @@ fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, O
 }
 
 /// Panic with a GPU error (the trait has no error channel).
+/// A scratch buffer's length for `len` elements: the next power of two, capped at `max` (the
+/// device's largest buffer, in elements) but never below `len` itself.
+fn scratch_len(len: usize, max: usize) -> usize {
+    len.checked_next_power_of_two().unwrap_or(len).min(max).max(len)
+}
+
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
     panic!("wgpu backend: {what}: {e}")
 }
@@ -719,14 +725,16 @@ impl WgpuBackend {
         GpuBuf { raw, _guard }
     }
 
-    /// Scratch buffer `i` with at least `len` elements (reallocated when too small).
+    /// Scratch buffer `i` with at least `len` elements (reallocated when too small), grown to a
+    /// power of two but never past the device's largest buffer: a scratch the size of a tape
+    /// that fits must fit too, where that limit is not itself a power of two.
     fn scratch(&self, i: usize, len: usize) -> Raw {
         let mut s = self.scratch.borrow_mut();
         while s.len() <= i {
             s.push(self.new_buf(0));
         }
         if s[i].raw.len < len {
-            s[i] = self.new_buf(len.next_power_of_two());
+            s[i] = self.new_buf(scratch_len(len, self.capacity().max_buffer.0));
         }
         s[i].raw.clone()
     }
@@ -2849,7 +2857,21 @@ impl Backend for WgpuBackend {
 
 #[cfg(test)]
 mod tests {
-    use super::{AUTO_TILES, Layouts, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, tune_summary, with_depth};
+    use super::{
+        AUTO_TILES, Layouts, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, scratch_len, tune_summary, with_depth,
+    };
+
+    #[test]
+    fn scratch_grows_to_a_power_of_two_within_the_largest_buffer() {
+        assert_eq!(scratch_len(5, 1 << 20), 8);
+        assert_eq!(scratch_len(8, 1 << 20), 8);
+        // A limit that is not a power of two (drivers often report 2³² − 1 bytes): the
+        // doubling stops at it, and a length at or above it is left as asked (its own check fails).
+        let max = (u32::MAX / 4) as usize;
+        assert_eq!(scratch_len(max / 2 + 7, max), max);
+        assert_eq!(scratch_len(max + 1, max), max + 1);
+        assert_eq!(scratch_len(usize::MAX, max), usize::MAX);
+    }
 
     /// `ASAC_DENSE_BK` deepens a tiling where the device has the workgroup memory for it; where
     /// it has not, the tiling keeps its own depth and a note says so.
