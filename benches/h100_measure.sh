@@ -13,18 +13,12 @@
 # `bash .device/c.sh first` (≈ 4 min) runs only what NOTES' "What remains" asks of the next card
 # first: coop_probe (its k-group rows, device / host columns and grid-barrier rows), the span against the wall at
 # batch 256 and at the 32-wide floor, this build against JAX at 256, the k-split A/B at 1 024 /
-# 4 096 and JAX there, end to end (Hopper-v5, 64 envs); it needs .device/h100/coop_probe too (`cargo build --release --benches`,
-# then strip the newest target/release/deps/coop_probe-*).
+# 4 096 and JAX there, end to end (Hopper-v5, 64 envs).
 #
-# Prepare here (repo root; .device/ is git-ignored; ../shared/tools/device-prep.sh fills .gl/):
-#   cargo build --release && strip -o .device/h100/asac-gpu target/release/asac-gpu
-#   (the build to compare against, stripped, as .device/h100/asac-gpu-base: b028d89 until a
-#    later build has been measured; build it in a `git worktree`, with `ln -s <repo>/.deps .deps`
-#    there so that mujoco-rs finds the library, and its own CARGO_TARGET_DIR)
-#   cargo test --release --no-run --test learner_gpu
-#   strip -o .device/h100/learner_gpu "$(ls -t target/release/deps/learner_gpu-* | grep -v '\.d$' | head -1)"
-#   mkdir -p .device/anchors && cp ../shared/anchors/gpu/jax_sac.py .device/anchors/
-#   cp benches/h100_measure.sh .device/c.sh
+# Prepare here: `benches/device_prep.sh` (add `--base REV` for the full run's base build; b028d89
+# until a later build has been measured) builds and strips asac-gpu, coop_probe and learner_gpu
+# into the git-ignored .device/h100, copies the JAX anchor and this script (as .device/c.sh), runs
+# ../shared/tools/device-prep.sh for .gl/, and prints the carry list and its size.
 # (tools/bench_gpu_vs_jax.py runs the plain this-build-vs-JAX table alone, ratios included.)
 # Run (device tool): command `bash .device/c.sh`, carry
 #   [".gl", ".device/h100", ".device/anchors", ".device/c.sh", ".deps/mujoco/lib", ".deps/assets"].
