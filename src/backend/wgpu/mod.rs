@@ -577,13 +577,13 @@ fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, O
     (t, Some(format!("ASAC_DENSE_BK={bk} does not fit the {bm}×{bn} tiling ({why}): it keeps its own depth, {own}")))
 }
 
-/// Panic with a GPU error (the trait has no error channel).
 /// A scratch buffer's length for `len` elements: the next power of two, capped at `max` (the
 /// device's largest buffer, in elements) but never below `len` itself.
 fn scratch_len(len: usize, max: usize) -> usize {
     len.checked_next_power_of_two().unwrap_or(len).min(max).max(len)
 }
 
+/// Panic with a GPU error (the trait has no error channel).
 fn gpu_fail(what: &str, e: impl std::fmt::Display) -> ! {
     panic!("wgpu backend: {what}: {e}")
 }
