@@ -27,6 +27,25 @@ fn listing_and_choice() {
     assert_eq!(by_name.device.limits().max_storage_buffer_binding_size, alimits.max_storage_buffer_binding_size);
 }
 
+/// A Vulkan adapter reports its device-local memory (what the learner's memory check compares a
+/// run's total against), and `asac-gpu info` lists it.
+#[test]
+fn device_memory_is_reported_on_vulkan() {
+    let Some(ctx) = test_context() else { return };
+    let mem = ctx.device_memory();
+    println!("{}: device-local memory {mem:?}", ctx.info.name);
+    let listed = adapters(None).into_iter().find(|a| a.name == ctx.info.name).unwrap();
+    let caps = listed.caps.unwrap();
+    if ctx.info.backend == wgpu::Backend::Vulkan {
+        let mem = mem.expect("a Vulkan adapter reports its heaps");
+        assert!((1 << 28..1 << 50).contains(&mem), "implausible device-local memory: {mem} bytes");
+        assert!(caps.contains("device-local memory: ") && caps.contains(" GiB"), "{caps}");
+    } else {
+        assert_eq!(mem, None);
+        assert!(caps.contains("device-local memory: not reported"), "{caps}");
+    }
+}
+
 #[test]
 fn unknown_adapter_is_a_clear_error() {
     let Some(_) = test_context() else { return };

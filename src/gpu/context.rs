@@ -149,6 +149,7 @@ impl AdapterSummary {
 
     /// The summary with the adapter's speed-relevant capabilities (`caps`).
     pub fn from_adapter(adapter: &wgpu::Adapter) -> Self {
+        const GIB: f64 = (1u64 << 30) as f64;
         let (f, l) = (adapter.features(), adapter.limits());
         let coop: Vec<String> = adapter
             .cooperative_matrix_properties()
@@ -156,8 +157,9 @@ impl AdapterSummary {
             .map(|p| format!("{}x{}x{} {:?}->{:?}", p.m_size, p.n_size, p.k_size, p.ab_type, p.cr_type))
             .collect();
         let caps = format!(
-            "subgroups: {}; cooperative matrices (wgpu {}): {}; storage buffers per stage: {}; \
-             workgroup memory: {} B",
+            "device-local memory: {}; subgroups: {}; cooperative matrices (wgpu {}): {}; storage buffers \
+             per stage: {}; workgroup memory: {} B",
+            device_local_bytes(adapter).map_or("not reported".to_string(), |b| format!("{:.1} GiB", b as f64 / GIB)),
             if f.contains(wgpu::Features::SUBGROUP) {
                 let i = adapter.get_info();
                 match (i.subgroup_min_size, i.subgroup_max_size) {
@@ -224,6 +226,20 @@ pub enum ProfileMode {
     /// span is the device's own time for the chain with hardly any profiler cost — against the
     /// unprofiled wall time it tells whether the card or the host bounds a step.
     Span,
+}
+
+/// The device-local memory of a Vulkan adapter in bytes: its largest `DEVICE_LOCAL` heap (not
+/// their sum: drivers may list a host-visible window into the same memory as a second heap).
+/// `None` on the other backends, whose memory wgpu does not report.
+pub fn device_local_bytes(adapter: &wgpu::Adapter) -> Option<u64> {
+    // SAFETY: the raw adapter is used for one query that reads properties and changes nothing,
+    // while `adapter` (and so its instance) is alive.
+    let hal = unsafe { adapter.as_hal::<wgpu::hal::api::Vulkan>() }?;
+    let props = unsafe {
+        hal.shared_instance().raw_instance().get_physical_device_memory_properties(hal.raw_physical_device())
+    };
+    const DEVICE_LOCAL: u32 = 1; // VK_MEMORY_HEAP_DEVICE_LOCAL_BIT
+    props.memory_heaps_as_slice().iter().filter(|h| h.flags.as_raw() & DEVICE_LOCAL != 0).map(|h| h.size).max()
 }
 
 /// Whether an adapter is a CPU implementation (lavapipe reports "llvmpipe (LLVM …)").
@@ -359,6 +375,12 @@ impl GpuContext {
         ctx.instance = Some(instance);
         ctx.adapter = Some(adapter);
         Ok(ctx)
+    }
+
+    /// The device-local memory of this context's adapter ([`device_local_bytes`]); `None` for an
+    /// injected device or a backend other than Vulkan.
+    pub fn device_memory(&self) -> Option<u64> {
+        self.adapter.as_ref().and_then(device_local_bytes)
     }
 
     /// The one subgroup size of this device, where it has subgroup operations enabled and its

@@ -725,6 +725,19 @@ impl WgpuBackend {
         GpuBuf { raw, _guard }
     }
 
+    /// The elements of the largest buffer this device can also bind whole as storage, and the
+    /// limit that sets it.
+    fn max_buffer(&self) -> (usize, &'static str) {
+        let l = &self.ctx.limits;
+        let binding = l.max_storage_buffer_binding_size;
+        let (bytes, which) = if binding < l.max_buffer_size {
+            (binding, "max_storage_buffer_binding_size")
+        } else {
+            (l.max_buffer_size, "max_buffer_size")
+        };
+        ((bytes / 4) as usize, which)
+    }
+
     /// Scratch buffer `i` with at least `len` elements (reallocated when too small), grown to a
     /// power of two but never past the device's largest buffer: a scratch the size of a tape
     /// that fits must fit too, where that limit is not itself a power of two.
@@ -734,7 +747,7 @@ impl WgpuBackend {
             s.push(self.new_buf(0));
         }
         if s[i].raw.len < len {
-            s[i] = self.new_buf(scratch_len(len, self.capacity().max_buffer.0));
+            s[i] = self.new_buf(scratch_len(len, self.max_buffer().0));
         }
         s[i].raw.clone()
     }
@@ -1705,16 +1718,16 @@ impl Backend for WgpuBackend {
     }
 
     /// The device's largest buffer that can also be bound whole as storage (every buffer of the
-    /// learner is); its memory in all is not something wgpu reports.
+    /// learner is), and on Vulkan its device-local memory (wgpu reports no total elsewhere).
     fn capacity(&self) -> Capacity {
-        let l = &self.ctx.limits;
-        let binding = l.max_storage_buffer_binding_size;
-        let (bytes, which) = if binding < l.max_buffer_size {
-            (binding, "max_storage_buffer_binding_size")
-        } else {
-            (l.max_buffer_size, "max_buffer_size")
-        };
-        Capacity { max_buffer: ((bytes / 4) as usize, format!("the device's {which}")), total_bytes: None }
+        let (floats, which) = self.max_buffer();
+        Capacity {
+            max_buffer: (floats, format!("the device's {which}")),
+            total_bytes: self
+                .ctx
+                .device_memory()
+                .map(|b| (b, "of the device's memory (its largest device-local heap)".into())),
+        }
     }
 
     fn alloc(&self, len: usize) -> GpuBuf {
