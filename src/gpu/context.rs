@@ -127,8 +127,9 @@ pub struct AdapterSummary {
     pub vendor: u32,
     pub device: u32,
     pub software: bool,
-    /// The compute capabilities that bear on kernel speed (subgroups, cooperative matrices,
-    /// storage bindings per stage, workgroup memory), when listed from an adapter.
+    /// The device-local memory (on Vulkan) and the compute capabilities that bear on kernel
+    /// speed (subgroups, cooperative matrices, storage bindings per stage, workgroup memory),
+    /// when listed from an adapter.
     pub caps: Option<String>,
 }
 
@@ -147,7 +148,7 @@ impl AdapterSummary {
         }
     }
 
-    /// The summary with the adapter's speed-relevant capabilities (`caps`).
+    /// The summary with the adapter's memory and speed-relevant capabilities (`caps`).
     pub fn from_adapter(adapter: &wgpu::Adapter) -> Self {
         const GIB: f64 = (1u64 << 30) as f64;
         let (f, l) = (adapter.features(), adapter.limits());
