@@ -39,7 +39,7 @@ fn device_memory_is_reported_on_vulkan() {
     if ctx.info.backend == wgpu::Backend::Vulkan {
         let mem = mem.expect("a Vulkan adapter reports its heaps");
         assert!((1 << 28..1 << 50).contains(&mem), "implausible device-local memory: {mem} bytes");
-        assert!(caps.contains("device-local memory: ") && caps.contains(" GiB"), "{caps}");
+        assert!(caps.contains(&format!("device-local memory: {};", asac_gpu::backend::gb(mem))), "{caps}");
     } else {
         assert_eq!(mem, None);
         assert!(caps.contains("device-local memory: not reported"), "{caps}");

@@ -304,6 +304,15 @@ pub struct Capacity {
     pub total_bytes: Option<(u64, String)>,
 }
 
+/// A size in bytes as the memory check and `asac-gpu info` write it: GB (10⁹) with two
+/// decimals, or whole MB below a GB.
+pub fn gb(bytes: u64) -> String {
+    match bytes as f64 {
+        b if b >= 1e9 => format!("{:.2} GB", b / 1e9),
+        b => format!("{:.0} MB", b / 1e6),
+    }
+}
+
 /// A compute backend: device buffers plus the batched kernels the learner is made of.
 ///
 /// `rows` arguments are the batch dimension; every matrix argument is `rows × width` row-major.

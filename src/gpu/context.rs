@@ -150,7 +150,6 @@ impl AdapterSummary {
 
     /// The summary with the adapter's memory and speed-relevant capabilities (`caps`).
     pub fn from_adapter(adapter: &wgpu::Adapter) -> Self {
-        const GIB: f64 = (1u64 << 30) as f64;
         let (f, l) = (adapter.features(), adapter.limits());
         let coop: Vec<String> = adapter
             .cooperative_matrix_properties()
@@ -160,7 +159,7 @@ impl AdapterSummary {
         let caps = format!(
             "device-local memory: {}; subgroups: {}; cooperative matrices (wgpu {}): {}; storage buffers \
              per stage: {}; workgroup memory: {} B",
-            device_local_bytes(adapter).map_or("not reported".to_string(), |b| format!("{:.1} GiB", b as f64 / GIB)),
+            device_local_bytes(adapter).map_or("not reported".to_string(), crate::backend::gb),
             if f.contains(wgpu::Features::SUBGROUP) {
                 let i = adapter.get_info();
                 match (i.subgroup_min_size, i.subgroup_max_size) {

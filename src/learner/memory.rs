@@ -12,7 +12,7 @@ use anyhow::{Result, bail};
 
 use super::config::{LearnerConfig, Variant};
 use super::nets::tape_floats;
-use crate::backend::Capacity;
+use crate::backend::{Capacity, gb};
 
 /// Buffers alike: `count` of `floats` each.
 struct Need {
@@ -108,13 +108,6 @@ pub(crate) fn check_fits(cfg: &LearnerConfig, obs: usize, act: usize, cap: &Capa
         }
     }
     Ok(())
-}
-
-fn gb(bytes: u64) -> String {
-    match bytes as f64 {
-        b if b >= 1e9 => format!("{:.2} GB", b / 1e9),
-        b => format!("{:.0} MB", b / 1e6),
-    }
 }
 
 #[cfg(test)]
