@@ -50,7 +50,7 @@ if [ -n "$base" ]; then
   rev=$(git rev-parse --short "$base^{commit}")
   wt=target/base-worktree
   echo "device_prep: building the base $rev in $wt"
-  git worktree remove --force "$wt" 2>/dev/null || rm -rf "$wt"
+  git worktree remove --force "$wt" 2>/dev/null || { rm -rf "$wt"; git worktree prune; }
   git worktree add -q --detach "$wt" "$rev"
   ln -s "$top/.deps" "$wt/.deps" # mujoco-rs finds the library through .cargo/config.toml's relative path
   (cd "$wt" && CARGO_TARGET_DIR="$top/target/base" cargo build --release --locked --bin asac-gpu -q)
