@@ -1,15 +1,11 @@
-// The tanh-Gaussian policy head of the wgpu backend (see Backend::tanh_gaussian_sample/backward).
+// The tanh-Gaussian policy head of the wgpu backend (see Backend::tanh_gaussian_sample/backward;
+// the per-component sample is tanh_gaussian.wgsl's, which reduce.wgsl shares).
 // head = rows × 2A (μ | raw log σ), eps = rows × A. Arithmetic in the CPU backend's order; exp,
 // tanh and softplus from math.wgsl (driver-independent, a few ulp).
 
-// #include "math.wgsl"
-// #include "rng.wgsl"
+// #include "tanh_gaussian.wgsl"
 
 const WG: u32 = 64u; // @spec workgroup size
-const LOG_STD_MIN: f32 = -20.0;
-const LOG_STD_MAX: f32 = 2.0;
-const HALF_LN_2PI: f32 = 0.9189385;
-const LN_2: f32 = 0.6931471805599453;
 
 struct PolicyParams {
     rows: u32,
@@ -51,11 +47,9 @@ fn tanh_gaussian_sample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_work
     let na = p.na;
     var lp = 0.0;
     for (var j = 0u; j < na; j = j + 1u) {
-        let e = eps[r * na + j];
-        let ls = clamp(head[r * 2u * na + na + j], LOG_STD_MIN, LOG_STD_MAX);
-        let u = head[r * 2u * na + j] + m_exp(ls) * e;
-        out_a[r * na + j] = m_tanh(u);
-        lp = lp + ((((-0.5 * e) * e - ls) - HALF_LN_2PI) - 2.0 * ((LN_2 - u) - m_softplus(-2.0 * u)));
+        let d = tg_sample(head[r * 2u * na + j], head[r * 2u * na + na + j], eps[r * na + j]);
+        out_a[r * na + j] = d.a;
+        lp = lp + d.lp;
     }
     out_logp[r] = lp;
 }
@@ -98,18 +92,12 @@ fn sample_into(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     let na = p.na;
     var lp = 0.0;
     for (var j = 0u; j < na; j = j + 1u) {
-        let g = p.elem_offset + r * na + j;
-        let w = rng_block(p.seed, p.stream, vec2<u32>(g >> 2u, p.step));
-        let q = (g >> 1u) & 1u;
-        let z = rng_normal_pair(w[2u * q], w[2u * q + 1u]);
-        let e = select(z.y, z.x, (g & 1u) == 0u);
+        let e = tg_noise(p.seed, p.stream, p.step, p.elem_offset + r * na + j);
         out_eps[r * na + j] = e;
-        let ls = clamp(head[r * 2u * na + na + j], LOG_STD_MIN, LOG_STD_MAX);
-        let u = head[r * 2u * na + j] + m_exp(ls) * e;
-        let a = m_tanh(u);
-        out_a[r * na + j] = a;
-        out_sa[r * p.sa_stride + p.sa_off + j] = a;
-        lp = lp + ((((-0.5 * e) * e - ls) - HALF_LN_2PI) - 2.0 * ((LN_2 - u) - m_softplus(-2.0 * u)));
+        let d = tg_sample(head[r * 2u * na + j], head[r * 2u * na + na + j], e);
+        out_a[r * na + j] = d.a;
+        out_sa[r * p.sa_stride + p.sa_off + j] = d.a;
+        lp = lp + d.lp;
     }
     out_logp[r] = lp;
 }

@@ -6,8 +6,10 @@
 // Inputs in0..in6 (read-only), outputs out0..out5; `metrics[slot]` is one of the outputs.
 
 // #include "targets.wgsl"
+// #include "tanh_gaussian.wgsl"
 
 const WG: u32 = 256u; // @spec workgroup size (a power of two)
+const SAMPLE: u32 = 0u; // @spec the half_mse_grad_pair_sample entry and its bindings (see there)
 
 struct RedParams {
     n: u32,
@@ -18,6 +20,17 @@ struct RedParams {
     f1: f32,     // half_mse_grad_pair with SETS: K as a float
     _pad1: f32,
     _pad2: f32,
+// #if SAMPLE
+    // half_mse_grad_pair_sample only: the policy sample of workgroups 1.. (policy.wgsl sample_into)
+    s_rows: u32,
+    s_na: u32,
+    s_stride: u32, // a also goes to s_sa[r·s_stride + s_off + j]
+    s_off: u32,
+    s_seed: vec2<u32>,
+    s_stream: vec2<u32>,
+    s_step: u32,
+    s_elem: u32,   // the noise's first element
+// #endif
 }
 
 @group(0) @binding(0) var<uniform> p: RedParams;
@@ -35,6 +48,13 @@ struct RedParams {
 // #if TWIN
 @group(0) @binding(12) var<storage, read> in5: array<f32>;
 @group(0) @binding(13) var<storage, read> in6: array<f32>;
+// #endif
+// #if SAMPLE
+@group(0) @binding(14) var<storage, read> s_head: array<f32>;
+@group(0) @binding(15) var<storage, read_write> s_eps: array<f32>;
+@group(0) @binding(16) var<storage, read_write> s_a: array<f32>;
+@group(0) @binding(17) var<storage, read_write> s_logp: array<f32>;
+@group(0) @binding(18) var<storage, read_write> s_sa: array<f32>;
 // #endif
 
 var<workgroup> partial: array<f32, WG>;
@@ -197,6 +217,11 @@ fn target_sets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
 
 @compute @workgroup_size(WG)
 fn half_mse_grad_pair(inv: Inv) {
+    mse_pair(inv);
+}
+
+// The body of half_mse_grad_pair, run by one workgroup.
+fn mse_pair(inv: Inv) {
     let lid = inv.lid;
     let nf = f32(p.n);
     var s0 = 0.0;
@@ -225,6 +250,36 @@ fn half_mse_grad_pair(inv: Inv) {
         out1[p.cols] = 0.5 * (t1 / nf);
     }
 }
+
+// half_mse_grad_pair in workgroup 0 and, beside it in workgroups 1.., the policy sample of the same
+// gradient step, which it neither reads nor writes: exactly policy.wgsl's sample_into, one
+// invocation per row r = (workgroup − 1)·WG + lid, from head = s_head into ε = s_eps, a = s_a,
+// log π = s_logp and concat(s, a) = s_sa (src/backend/wgpu/loss_sample.rs). Two dependent
+// dispatches of a step become one.
+// #if SAMPLE
+@compute @workgroup_size(WG)
+fn half_mse_grad_pair_sample(inv: Inv, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (wid.x == 0u) {
+        mse_pair(inv);
+        return;
+    }
+    let r = (wid.x - 1u) * WG + inv.lid;
+    if (r >= p.s_rows) {
+        return;
+    }
+    let na = p.s_na;
+    var lp = 0.0;
+    for (var j = 0u; j < na; j = j + 1u) {
+        let e = tg_noise(p.s_seed, p.s_stream, p.s_step, p.s_elem + r * na + j);
+        s_eps[r * na + j] = e;
+        let d = tg_sample(s_head[r * 2u * na + j], s_head[r * 2u * na + na + j], e);
+        s_a[r * na + j] = d.a;
+        s_sa[r * p.s_stride + p.s_off + j] = d.a;
+        lp = lp + d.lp;
+    }
+    s_logp[r] = lp;
+}
+// #endif
 
 // Up to three means of one length in one dispatch, each exactly as `mean`:
 // out0[slot_m] = (Σ in_m[..n]) / n for m < f0 (the count); slots p.slot, p.cols, p.off.

@@ -140,6 +140,41 @@ fn averaged_target_joins_critic_loss() {
     }
 }
 
+/// The critics' loss followed by the step's policy sample, at the learner's shapes, is ONE
+/// dispatch (`reduce.wgsl` `half_mse_grad_pair_sample`), on a given target and on the averaged
+/// target the loss forms; a sample that writes what the loss writes is not joined. Values: the
+/// suite's `policy_sample_after_critic_loss`.
+#[test]
+fn policy_sample_joins_critic_loss() {
+    use asac_gpu::backend::{Backend, MlpLayout, NoiseAt};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (rows, obs, na, k) = (256, 17, 6, 10);
+    let buf = |n: usize| b.alloc(n);
+    let (r, d, target, pred, head) = (buf(rows), buf(rows), buf(rows), [buf(rows), buf(rows)], buf(rows * 2 * na));
+    let (mut y, mut g0, mut g1, mut met) = (buf(rows), buf(rows), buf(rows), buf(4));
+    let (mut eps, mut a, mut lp, mut sa) = (buf(rows * na), buf(rows * na), buf(rows), buf(rows * (obs + na)));
+    let noise = NoiseAt { seed: 1, stream: 2, step: 3, elem_offset: 0 };
+    let net = MlpLayout::with_hidden(obs, &[256, 256], 1);
+    let (t, ring, s2) = (buf(net.n_params()), buf(k * net.n_params()), buf(rows * obs));
+    for (averaged, clash) in [(false, false), (true, false), (false, true)] {
+        let d0 = b.dispatch_count().unwrap();
+        let y_in = if averaged {
+            let mut sets = vec![(&t, 0)];
+            sets.extend((1..k).map(|i| (&ring, (i - 1) * net.n_params())));
+            b.averaged_value_target(&net, &sets, &s2, &r, &d, 0.99, rows, &mut y);
+            &y
+        } else {
+            &target
+        };
+        b.half_mse_grad_pair(rows, [&pred[0], &pred[1]], y_in, [&mut g0, &mut g1], &mut met, [0, 1]);
+        let logp = if clash { &mut g1 } else { &mut lp };
+        b.sample_policy_into(rows, na, &head, noise, &mut eps, &mut a, logp, (&mut sa, obs + na, obs));
+        let n = b.dispatch_count().unwrap() - d0;
+        let want = if clash { 2 } else { 1 + u64::from(averaged) };
+        assert_eq!(n, want, "averaged {averaged} clash {clash}: the loss and the sample take {n} dispatches");
+    }
+}
+
 /// After a download (the GPU has drained) the recorded work is submitted after 16 dispatches,
 /// then after 32, 64, … up to the arena's 256, so the GPU starts on an update's first gradient
 /// step at once; the values do not depend on where the submissions fall (the bitwise learner

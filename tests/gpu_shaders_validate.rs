@@ -117,6 +117,8 @@ fn specialisations_validate() {
     }
     for twin in [0, 1] {
         cases.push(("reduce.wgsl", vec![("SETS", u(1)), ("TWIN", u(twin))]));
+        // The critics' loss with the step's policy sample beside it, with and without the target.
+        cases.push(("reduce.wgsl", vec![("SAMPLE", u(1)), ("SETS", u(twin)), ("TWIN", u(twin))]));
     }
     // The reductions' subgroup tail at lavapipe's and NVIDIA's subgroup sizes, and a whole
     // workgroup of one subgroup.

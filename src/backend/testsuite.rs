@@ -28,6 +28,7 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
+            policy_sample_after_critic_loss,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
@@ -906,6 +907,53 @@ pub fn critic_loss_after_averaged_target<B: Backend>(b: &B) -> Vec<Vec<f32>> {
         }
     }
     all
+}
+
+/// The step's policy sample recorded right after the critics' loss (the order of a gradient
+/// step, which the wgpu backend records as one dispatch while the sample is independent of the
+/// loss): bitwise the same ops recorded with a flush after each — on a given target, on the
+/// averaged target the loss forms itself (K = 3), at batches that are not a multiple of a
+/// workgroup, and with the sample writing a buffer the loss writes (which must not join: the
+/// sample's value is the one left).
+pub fn policy_sample_after_critic_loss<B: Backend>(b: &B) {
+    use super::NoiseAt;
+    let mut rng = TestRng::new(34);
+    let (obs, na) = (11usize, 3usize);
+    let v = MlpLayout::with_hidden(obs, &[64, 40], 1);
+    let (t, ring) = (
+        buffer_from(b, &v.init_params(1, draws::NET_V)),
+        buffer_from(b, &[v.init_params(2, draws::NET_V), v.init_params(3, draws::NET_V)].concat()),
+    );
+    for (rows, averaged, clash) in [(37usize, false, false), (300, true, false), (37, true, true), (256, false, true)] {
+        let s2 = buffer_from(b, &rng.vec(rows * obs, -1.5, 1.5));
+        let r = buffer_from(b, &rng.vec(rows, -1.0, 1.0));
+        let d = buffer_from(b, &(0..rows).map(|i| (i % 4 == 0) as u32 as f32).collect::<Vec<_>>());
+        let given = buffer_from(b, &rng.vec(rows, -2.0, 2.0));
+        let pred = [buffer_from(b, &rng.vec(rows, -2.0, 2.0)), buffer_from(b, &rng.vec(rows, -2.0, 2.0))];
+        let head = buffer_from(b, &policy_head(&mut rng, rows, na, true));
+        let noise = NoiseAt { seed: 9, stream: streams::UPDATE_NOISE, step: 4, elem_offset: 7 };
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            let fresh = |n: usize| buffer_from(b, &vec![3.0; n]);
+            let (mut y, mut g0, mut g1, mut met) = (fresh(rows), fresh(rows), fresh(rows), fresh(4));
+            let (mut eps, mut a, mut lp, mut sa) =
+                (fresh(rows * na), fresh(rows * na), fresh(rows), fresh(rows * (obs + na)));
+            if averaged {
+                let sets = [(&t, 0), (&ring, 0), (&ring, v.n_params())];
+                b.averaged_value_target(&v, &sets, &s2, &r, &d, 0.99, rows, &mut y);
+            } else {
+                b.copy(&given, &mut y);
+            }
+            b.half_mse_grad_pair(rows, [&pred[0], &pred[1]], &y, [&mut g0, &mut g1], &mut met, [2, 0]);
+            if alone {
+                b.flush();
+            }
+            let logp = if clash { &mut g1 } else { &mut lp };
+            b.sample_policy_into(rows, na, &head, noise, &mut eps, &mut a, logp, (&mut sa, obs + na, obs));
+            [&y, &g0, &g1, &met, &eps, &a, &lp, &sa].iter().map(|x| b.download(x)).collect()
+        };
+        let together = run(false);
+        assert_eq!(together, run(true), "rows {rows} averaged {averaged} clash {clash}: back to back differ");
+    }
 }
 
 /// [`Backend::linear_backward`] / [`Backend::linear_backward_pair`] are bitwise the parameter

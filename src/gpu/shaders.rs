@@ -37,6 +37,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
     ("rng.wgsl", include_str!("../../shaders/rng.wgsl")),
     ("rng_fill.wgsl", include_str!("../../shaders/rng_fill.wgsl")),
+    ("tanh_gaussian.wgsl", include_str!("../../shaders/tanh_gaussian.wgsl")),
     ("targets.wgsl", include_str!("../../shaders/targets.wgsl")),
 ];
 

@@ -63,8 +63,10 @@ use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
 
+mod loss_sample;
 mod mlp;
 mod target;
+use loss_sample::{HeldLoss, Sample};
 use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
 use target::HeldTarget;
@@ -316,6 +318,8 @@ pub struct WgpuBackend {
     pending: RefCell<Option<HeldBack>>,
     /// An averaged target's combine held back so that the critics' loss can form it (`target.rs`).
     held_target: RefCell<Option<HeldTarget>>,
+    /// The critics' loss held back so that the step's policy sample can join it (`loss_sample.rs`).
+    held_loss: RefCell<Option<HeldLoss>>,
     /// Dispatches after which the next automatic submit happens (see [`FIRST_SUBMIT`]).
     submit_at: Cell<u64>,
     /// Submissions so far (tests).
@@ -348,13 +352,15 @@ const SPLIT_SCRATCH: usize = 8;
 /// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
+/// `ASAC_LOSS_SAMPLE=0` (the critics' loss as its own dispatch, not beside the policy sample, see
+/// `loss_sample.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 18] = [
+const TUNE_KNOBS: [&str; 19] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -370,6 +376,7 @@ const TUNE_KNOBS: [&str; 18] = [
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
+    "ASAC_LOSS_SAMPLE",
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
     "ASAC_SPLIT_K",
@@ -449,6 +456,7 @@ struct Tune {
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
+    no_loss_sample: bool,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
@@ -500,6 +508,7 @@ impl Tune {
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
+            no_loss_sample: num("ASAC_LOSS_SAMPLE") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
@@ -687,6 +696,7 @@ impl WgpuBackend {
             dummies: RefCell::new(Vec::new()),
             pending: RefCell::new(None),
             held_target: RefCell::new(None),
+            held_loss: RefCell::new(None),
             submit_at: Cell::new(tune.first_submit()),
             submits: Cell::new(0),
             knob_notes: RefCell::new(Vec::new()),
@@ -752,12 +762,17 @@ impl WgpuBackend {
         s[i].raw.clone()
     }
 
-    /// Record the held-back work, if any — the fused forwards (`mlp.rs`), then the averaged
-    /// target's combine (`target.rs`) that reads them — before any other op and every submit.
-    /// Both are taken out first, so their own dispatches find nothing held back.
+    /// Record the held-back work, if any — a critics' loss (`loss_sample.rs`; what is held after
+    /// it was recorded after it), the fused forwards (`mlp.rs`), then the averaged target's
+    /// combine (`target.rs`) that reads them — before any other op and every submit. All are
+    /// taken out first, so their own dispatches find nothing held back.
     fn flush_held(&self) {
+        let loss = self.held_loss.borrow_mut().take();
         let group = self.pending.borrow_mut().take();
         let combine = self.held_target.borrow_mut().take();
+        if let Some(l) = loss {
+            self.record_loss(&l);
+        }
         if let Some(g) = group {
             self.record_group(g);
         }
@@ -2071,6 +2086,10 @@ impl Backend for WgpuBackend {
                 && (rows - 1) * sa_stride + sa_off + act_dim <= sa.raw.len,
             "sample_policy_into: out of bounds"
         );
+        let outs = [&eps.raw, &a.raw, &logp.raw, &sa.raw];
+        if self.sample_beside_loss(&Sample { rows, act_dim, head: &head.raw, noise, outs, sa_stride, sa_off }) {
+            return;
+        }
         let w = [
             u32_of(rows, "rows"),
             u32_of(act_dim, "act_dim"),
@@ -2487,7 +2506,8 @@ impl Backend for WgpuBackend {
                 bufs.push((2, Access::Read, &target.raw));
             }
         }
-        self.dispatch("reduce.wgsl", "half_mse_grad_pair", &spec, words(&w), &bufs, (1, 1, 1));
+        let bufs = bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect();
+        self.hold_loss(HeldLoss { spec, words: w, bufs });
     }
 
     fn tanh_gaussian_sample(

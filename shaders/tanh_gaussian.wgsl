@@ -1,0 +1,35 @@
+// The tanh-Gaussian policy's per-component sample (a library: no entry points, no bindings;
+// `// #include "tanh_gaussian.wgsl"`): the one place its GPU arithmetic is written, shared by
+// policy.wgsl's kernels and by reduce.wgsl's critics' loss that draws the step's policy sample in
+// its own dispatch, so both produce the same bits. The CPU twin is `tanh_gaussian_sample` in
+// src/backend/cpu.rs (exp, tanh and softplus from math.wgsl: driver-independent, a few ulp).
+
+// #include "math.wgsl"
+// #include "rng.wgsl"
+
+const LOG_STD_MIN: f32 = -20.0;
+const LOG_STD_MAX: f32 = 2.0;
+const HALF_LN_2PI: f32 = 0.9189385;
+const LN_2: f32 = 0.6931471805599453;
+
+// ε = element g of the standard-normal stream (seed, stream) at `step`: draw_normal's element g
+// (rng_fill.wgsl, the same code).
+fn tg_noise(seed: vec2<u32>, stream: vec2<u32>, step: u32, g: u32) -> f32 {
+    let w = rng_block(seed, stream, vec2<u32>(g >> 2u, step));
+    let q = (g >> 1u) & 1u;
+    let z = rng_normal_pair(w[2u * q], w[2u * q + 1u]);
+    return select(z.y, z.x, (g & 1u) == 0u);
+}
+
+// One action component: a = tanh(u), u = μ + σ·ε with σ = exp(clamp(raw)), and its term of the
+// row's log π: −½ε² − ls − ½ln2π − 2(ln2 − u − softplus(−2u)).
+struct TgDraw {
+    a: f32,
+    lp: f32,
+}
+
+fn tg_sample(mu: f32, raw: f32, e: f32) -> TgDraw {
+    let ls = clamp(raw, LOG_STD_MIN, LOG_STD_MAX);
+    let u = mu + m_exp(ls) * e;
+    return TgDraw(m_tanh(u), (((-0.5 * e) * e - ls) - HALF_LN_2PI) - 2.0 * ((LN_2 - u) - m_softplus(-2.0 * u)));
+}
