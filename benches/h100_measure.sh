@@ -31,6 +31,8 @@ D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base
 W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
+# Session 18's joins (src/backend/wgpu/held.rs) off: the step's 14 dispatches of before.
+JOINS_OFF="ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
@@ -56,7 +58,7 @@ if [ "${1:-}" = short ]; then
   # ≈ 2.5 min, for a call with little device time left: the headline against JAX at 256, the
   # span and the host's submit split at 256 and at the 32-wide floor, then the probe.
   { echo "-- this build"; bu X=1 $N bench-update $W --k 10; echo "-- JAX"; jx 10x256
-    echo "-- ASAC_LOSS_SAMPLE=0"; bu ASAC_LOSS_SAMPLE=0 $N bench-update $W --k 10; } > $OUT/1headline.txt 2>&1
+    echo "-- $JOINS_OFF"; bu "$JOINS_OFF" $N bench-update $W --k 10; } > $OUT/1headline.txt 2>&1
   spans > $OUT/2span.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/3probe.txt 2>&1
   cat $OUT/*.txt | tail -120
@@ -66,8 +68,8 @@ if [ "${1:-}" = first ]; then
   timeout 60 $D/coop_probe > $OUT/0probe.txt 2>&1
   { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
     echo "-- this build, again"; bu X=1 $N bench-update $W --k 10
-    echo "-- ASAC_LOSS_SAMPLE=0 (session 18: the critics' loss and the policy sample apart), at 256 and at the floor"
-    for e in ASAC_LOSS_SAMPLE=0 X=1 ASAC_LOSS_SAMPLE=0 X=1; do bu $e $N bench-update $W --k 10; bu $e $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+    echo "-- session 18's two joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then each alone"
+    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
   } > $OUT/1headline.txt 2>&1
   spans > $OUT/2span.txt 2>&1
   { for e in ASAC_SPLIT_K=0 ASAC_SPLIT_K=1024; do echo "-- $e"; bu $e $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
@@ -94,7 +96,7 @@ echo "-- this build, $kn"; bu "$kn" $N bench-update $W --k 10; done
 # Builds before session 7 pushed a snapshot every timed step; the same definition for this build:
 echo "-- this build, a snapshot every step"; bu X=1 $N bench-update $W --k 1,10 --snapshot-interval 1
 echo "-- this build, ASAC_TARGET_JOIN=0"; bu ASAC_TARGET_JOIN=0 $N bench-update $W --k 10
-echo "-- this build, ASAC_LOSS_SAMPLE=0"; bu ASAC_LOSS_SAMPLE=0 $N bench-update $W --k 10
+echo "-- this build, $JOINS_OFF"; bu "$JOINS_OFF" $N bench-update $W --k 10
 for kn in "ASAC_MLP_ROWS=32 ASAC_MLP_BK=8" ASAC_MLP_ROWS=8 ASAC_MLP_BK=8; do echo "-- this build, $kn"; bu "$kn" $N bench-update $W --k 10; done
 } > $OUT/wgpu_knobs.txt 2>&1
 timeout 150 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan > $OUT/jax_all.txt

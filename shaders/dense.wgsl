@@ -54,6 +54,12 @@
 // So an output is a sum of range sums, each in k order: a different summation order from the
 // one-accumulator kernels, fixed by the shapes (src/gpu/dense.rs `auto_split`), never by timing.
 //
+// With TGB = 1 as well (the dispatch above), job 2's sum is g_a = ∂L/∂ã, rows × A row-major from
+// element 0 (A = its n): each element's store also stores the tanh-Gaussian backward of it
+// (tanh_gaussian.wgsl `tg_backward`, as policy.wgsl's tanh_gaussian_backward) — from the policy
+// head (19), ε (20), a (21) and g_logp (22) into d_head (23) — so that backward needs no dispatch
+// of its own (src/backend/wgpu/held.rs).
+//
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
 
@@ -77,6 +83,7 @@ const BV: u32 = 0u;    // @spec 1 (TN = 4, BN a multiple of 4): an invocation's 
 const DW: u32 = 0u;    // @spec 1 (TX a multiple of 8, TY of 4): a warp is 8 × 4 invocations (else TX-major rows)
 const TPAD: u32 = 0u;  // @spec padding of the staged tiles' k rows (0 or 4 floats)
 const KSPLIT: u32 = 0u; // @spec 1 (dense_tiled, no PAIR sum / DUAL): the first pass of a k-split product
+const TGB: u32 = 0u;   // @spec 1 (with DUAL, BESIDE, SUM): the tanh-Gaussian backward of job 2's sum (bindings 19–23)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -371,7 +378,30 @@ fn finish(mm: u32, nn: u32, dot: f32) {
         }
     }
     st_c(ci, v);
+// #if TGB
+    if (job == 2u && member == 0u) {
+        tgb_store(mm, nn, v);
+    }
+// #endif
 }
+
+// #if TGB
+// #include "tanh_gaussian.wgsl"
+@group(0) @binding(19) var<storage, read> tg_head: array<f32>;
+@group(0) @binding(20) var<storage, read> tg_eps: array<f32>;
+@group(0) @binding(21) var<storage, read> tg_act: array<f32>;
+@group(0) @binding(22) var<storage, read> tg_glogp: array<f32>;
+@group(0) @binding(23) var<storage, read_write> tg_dhead: array<f32>;
+
+// d_head of row r, action j from g_a[r, j] = ga (job 2's p.n is A).
+fn tgb_store(r: u32, j: u32, ga: f32) {
+    let na = p.n;
+    let k = r * na + j;
+    let d = tg_backward(ga, tg_act[k], tg_head[r * 2u * na + na + j], tg_eps[k], tg_glogp[r]);
+    tg_dhead[r * 2u * na + j] = d.x;
+    tg_dhead[r * 2u * na + na + j] = d.y;
+}
+// #endif
 
 fn naive_dot(mm: u32, nn: u32) -> f32 {
     // Eight loads issued before the eight dependent adds (one accumulator, k in index order): the

@@ -66,17 +66,9 @@ fn tanh_gaussian_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wo
     }
     let r = k / na;
     let j = k % na;
-    let gl = g_logp[r];
-    let raw = head[r * 2u * na + na + j];
-    let ls = clamp(raw, LOG_STD_MIN, LOG_STD_MAX);
-    let av = act[k];
-    let du = g_a[k] * (1.0 - av * av) + (2.0 * av) * gl;
-    out_a[r * 2u * na + j] = du;
-    var dr = 0.0;
-    if (raw >= LOG_STD_MIN && raw <= LOG_STD_MAX) {
-        dr = ((du * m_exp(ls)) * eps[k]) - gl;
-    }
-    out_a[r * 2u * na + na + j] = dr;
+    let d = tg_backward(g_a[k], act[k], head[r * 2u * na + na + j], eps[k], g_logp[r]);
+    out_a[r * 2u * na + j] = d.x;
+    out_a[r * 2u * na + na + j] = d.y;
 }
 
 // The sample of a gradient step in one dispatch, one invocation per row: ε_j is draw_normal's

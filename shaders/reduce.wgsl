@@ -254,7 +254,7 @@ fn mse_pair(inv: Inv) {
 // half_mse_grad_pair in workgroup 0 and, beside it in workgroups 1.., the policy sample of the same
 // gradient step, which it neither reads nor writes: exactly policy.wgsl's sample_into, one
 // invocation per row r = (workgroup − 1)·WG + lid, from head = s_head into ε = s_eps, a = s_a,
-// log π = s_logp and concat(s, a) = s_sa (src/backend/wgpu/loss_sample.rs). Two dependent
+// log π = s_logp and concat(s, a) = s_sa (src/backend/wgpu/held.rs). Two dependent
 // dispatches of a step become one.
 // #if SAMPLE
 @compute @workgroup_size(WG)

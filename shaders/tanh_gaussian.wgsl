@@ -1,8 +1,10 @@
-// The tanh-Gaussian policy's per-component sample (a library: no entry points, no bindings;
-// `// #include "tanh_gaussian.wgsl"`): the one place its GPU arithmetic is written, shared by
-// policy.wgsl's kernels and by reduce.wgsl's critics' loss that draws the step's policy sample in
-// its own dispatch, so both produce the same bits. The CPU twin is `tanh_gaussian_sample` in
-// src/backend/cpu.rs (exp, tanh and softplus from math.wgsl: driver-independent, a few ulp).
+// The tanh-Gaussian policy's per-component sample and backward (a library: no entry points, no
+// bindings; `// #include "tanh_gaussian.wgsl"`): the one place their GPU arithmetic is written,
+// shared by policy.wgsl's kernels and by the dispatches they join (reduce.wgsl's critics' loss
+// that draws the step's policy sample; dense.wgsl's summed action gradient with the backward in
+// its epilogue, `TGB`), so every path produces the same bits. The CPU twins are
+// `tanh_gaussian_sample` / `tanh_gaussian_backward` in src/backend/cpu.rs (exp, tanh and
+// softplus from math.wgsl: driver-independent, a few ulp).
 
 // #include "math.wgsl"
 // #include "rng.wgsl"
@@ -32,4 +34,17 @@ fn tg_sample(mu: f32, raw: f32, e: f32) -> TgDraw {
     let ls = clamp(raw, LOG_STD_MIN, LOG_STD_MAX);
     let u = mu + m_exp(ls) * e;
     return TgDraw(m_tanh(u), (((-0.5 * e) * e - ls) - HALF_LN_2PI) - 2.0 * ((LN_2 - u) - m_softplus(-2.0 * u)));
+}
+
+// One action component's backward, from g_a = ∂L/∂a, the sampled a, the raw log σ, ε and the
+// row's g_logp = ∂L/∂log π: du = g_a·(1 − a²) + 2a·g_logp (d logp/du = 2·tanh u); (dμ, d raw) =
+// (du, (du·σ·ε − g_logp)·[LOG_STD_MIN ≤ raw ≤ LOG_STD_MAX]).
+fn tg_backward(ga: f32, av: f32, raw: f32, e: f32, gl: f32) -> vec2<f32> {
+    let ls = clamp(raw, LOG_STD_MIN, LOG_STD_MAX);
+    let du = ga * (1.0 - av * av) + (2.0 * av) * gl;
+    var dr = 0.0;
+    if (raw >= LOG_STD_MIN && raw <= LOG_STD_MAX) {
+        dr = ((du * m_exp(ls)) * e) - gl;
+    }
+    return vec2<f32>(du, dr);
 }

@@ -312,7 +312,9 @@ fn backward_two_heads_is_one_dispatch() {
 
 /// `linear_backward_params_pair_and_sum` records the critics' input-layer weight gradients and the
 /// summed action gradient of the second batch as ONE dispatch (`DUAL` + `BESIDE` + `SUM`) at the
-/// learner's shapes; values: the suite's `layer_backward_fused`.
+/// learner's shapes, and the tanh-Gaussian backward of that summed gradient joins it (`TGB`);
+/// one of another g_a does not. Values: the suite's `layer_backward_fused` and
+/// `tanh_backward_after_action_gradient`.
 #[test]
 fn input_layer_beside_sum_is_one_dispatch() {
     use asac_gpu::backend::{Backend, Layer};
@@ -325,17 +327,30 @@ fn input_layer_beside_sum_is_one_dispatch() {
     let dy2 = [b.alloc(rows * hidden), b.alloc(rows * hidden)];
     let mut g = [b.alloc(layer.n_params()), b.alloc(layer.n_params())];
     let mut out = b.alloc(rows * act);
-    let d0 = b.dispatch_count().unwrap();
-    let [g0, g1] = &mut g;
-    b.linear_backward_params_pair_and_sum(
-        layer,
-        [&p[0], &p[1]],
-        [&x[0], &x[1]],
-        [&dy[0], &dy[1]],
-        rows,
-        [g0, g1],
-        ([&dy2[0], &dy2[1]], obs, act, &mut out),
-    );
-    let n = b.dispatch_count().unwrap() - d0;
-    assert_eq!(n, 1, "linear_backward_params_pair_and_sum: {n} dispatches");
+    let (head, eps, a, g_logp) = (b.alloc(rows * 2 * act), b.alloc(rows * act), b.alloc(rows * act), b.alloc(rows));
+    let (other, mut d_head) = (b.alloc(rows * act), b.alloc(rows * 2 * act));
+    // (a tanh-Gaussian backward after it, of another g_a, dispatches)
+    for (tanh, of_other, want) in [(false, false, 1), (true, false, 1), (true, true, 2)] {
+        let d0 = b.dispatch_count().unwrap();
+        let [g0, g1] = &mut g;
+        let sum = ([&dy2[0], &dy2[1]], obs, act, &mut out);
+        b.linear_backward_params_pair_and_sum(
+            layer,
+            [&p[0], &p[1]],
+            [&x[0], &x[1]],
+            [&dy[0], &dy[1]],
+            rows,
+            [g0, g1],
+            sum,
+        );
+        if tanh {
+            let g_a = if of_other { &other } else { &out };
+            b.tanh_gaussian_backward(rows, act, &head, &eps, &a, g_a, &g_logp, &mut d_head);
+        }
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(
+            n, want,
+            "the input layer's backward, tanh backward {tanh} (of another g_a {of_other}): {n} dispatches"
+        );
+    }
 }

@@ -85,19 +85,21 @@ fn specialisations_validate() {
             }
         }
     }
-    for (pair, dual, sum, beside, two) in [
-        (1, 0, 0, 0, 0),
-        (1, 0, 1, 0, 0),
-        (0, 1, 0, 0, 0),
-        (1, 1, 0, 0, 0),
-        (1, 1, 0, 1, 0),
-        (0, 1, 0, 1, 0),
-        (1, 1, 0, 0, 1),
-        (1, 1, 1, 1, 0),
+    for (pair, dual, sum, beside, two, tgb) in [
+        (1, 0, 0, 0, 0, 0),
+        (1, 0, 1, 0, 0, 0),
+        (0, 1, 0, 0, 0, 0),
+        (1, 1, 0, 0, 0, 0),
+        (1, 1, 0, 1, 0, 0),
+        (0, 1, 0, 1, 0, 0),
+        (1, 1, 0, 0, 1, 0),
+        (1, 1, 1, 1, 0, 0),
+        (1, 1, 1, 1, 0, 1), // the summed action gradient with the tanh-Gaussian backward
     ] {
         cases.push((
             "dense.wgsl",
             vec![
+                ("TGB", u(tgb)),
                 ("PAIR", u(pair)),
                 ("DUAL", u(dual)),
                 ("SUM", u(sum)),

@@ -28,7 +28,7 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
-            policy_sample_after_critic_loss,
+            policy_sample_after_critic_loss, tanh_backward_after_action_gradient,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
@@ -953,6 +953,61 @@ pub fn policy_sample_after_critic_loss<B: Backend>(b: &B) {
         };
         let together = run(false);
         assert_eq!(together, run(true), "rows {rows} averaged {averaged} clash {clash}: back to back differ");
+    }
+}
+
+/// The tanh-Gaussian backward of the summed action gradient recorded right after the critics'
+/// input-layer backward that forms it (the order of a gradient step, which the wgpu backend
+/// records as one dispatch): bitwise the same ops recorded with a flush between — at batches that
+/// are not a multiple of a tile, with the action columns anywhere in the input, with a saturated
+/// log σ, and with a d_head that the input-layer backward reads and a g_a it does not form
+/// (neither may join).
+pub fn tanh_backward_after_action_gradient<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(35);
+    for &(rows, obs, na, no, case) in
+        &[(37usize, 9usize, 4usize, 40usize, 0u8), (256, 17, 6, 64, 0), (5, 3, 2, 8, 1), (37, 9, 4, 40, 2)]
+    {
+        let layer = Layer { in_dim: obs + na, out_dim: no, offset: 2 };
+        let np = 2 + layer.n_params();
+        let p: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(np, -0.5, 0.5))).collect();
+        let x: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * (obs + na), -1.0, 1.0))).collect();
+        let dy: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * no, -1.0, 1.0))).collect();
+        let dy2: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(rows * no.max(2 * na), -1.0, 1.0))).collect();
+        let head = buffer_from(b, &policy_head(&mut rng, rows, na, true));
+        let (eps, a) =
+            (buffer_from(b, &rng.vec(rows * na, -2.0, 2.0)), buffer_from(b, &rng.vec(rows * na, -0.99, 0.99)));
+        let g_logp = buffer_from(b, &rng.vec(rows, -1.0, 1.0));
+        let other_g_a = buffer_from(b, &rng.vec(rows * na, -1.0, 1.0));
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            let fresh = |n: usize| buffer_from(b, &vec![6.0; n]);
+            let (mut g0, mut g1, mut g_a, mut d_head) = (fresh(np), fresh(np), fresh(rows * na), fresh(rows * 2 * na));
+            let mut dy2b = [b.alloc(b.buf_len(&dy2[0])), b.alloc(b.buf_len(&dy2[1]))];
+            for m in 0..2 {
+                b.copy(&dy2[m], &mut dy2b[m]);
+            }
+            let [d20, d21] = &mut dy2b;
+            b.linear_backward_params_pair_and_sum(
+                layer,
+                [&p[0], &p[1]],
+                [&x[0], &x[1]],
+                [&dy[0], &dy[1]],
+                rows,
+                [&mut g0, &mut g1],
+                ([&*d20, &*d21], obs, na, &mut g_a),
+            );
+            if alone {
+                b.flush();
+            }
+            let (ga_in, out) = match case {
+                1 => (&g_a, &mut *d20), // d_head is what the input-layer backward read as dy2
+                2 => (&other_g_a, &mut d_head),
+                _ => (&g_a, &mut d_head),
+            };
+            b.tanh_gaussian_backward(rows, na, &head, &eps, &a, ga_in, &g_logp, out);
+            [&g0, &g1, &g_a, &d_head, &dy2b[0]].iter().map(|t| b.download(t)).collect()
+        };
+        let together = run(false);
+        assert_eq!(together, run(true), "rows {rows} A {na} case {case}: back to back differ");
     }
 }
 

@@ -63,10 +63,10 @@ use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
 use crate::rng::streams;
 
-mod loss_sample;
+mod held;
 mod mlp;
 mod target;
-use loss_sample::{HeldLoss, Sample};
+use held::{HeldDispatch, Join, Sample, TanhBackward};
 use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
 use target::HeldTarget;
@@ -318,8 +318,8 @@ pub struct WgpuBackend {
     pending: RefCell<Option<HeldBack>>,
     /// An averaged target's combine held back so that the critics' loss can form it (`target.rs`).
     held_target: RefCell<Option<HeldTarget>>,
-    /// The critics' loss held back so that the step's policy sample can join it (`loss_sample.rs`).
-    held_loss: RefCell<Option<HeldLoss>>,
+    /// A dispatch held back so that the next op can join it (`held.rs`).
+    held_op: RefCell<Option<HeldDispatch>>,
     /// Dispatches after which the next automatic submit happens (see [`FIRST_SUBMIT`]).
     submit_at: Cell<u64>,
     /// Submissions so far (tests).
@@ -352,15 +352,16 @@ const SPLIT_SCRATCH: usize = 8;
 /// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
-/// `ASAC_LOSS_SAMPLE=0` (the critics' loss as its own dispatch, not beside the policy sample, see
-/// `loss_sample.rs`),
+/// `ASAC_LOSS_SAMPLE=0` (the critics' loss as its own dispatch, not beside the policy sample),
+/// `ASAC_TANH_JOIN=0` (the tanh-Gaussian backward as its own dispatch, not in the epilogue of the
+/// summed action gradient; both see `held.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 19] = [
+const TUNE_KNOBS: [&str; 20] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -377,6 +378,7 @@ const TUNE_KNOBS: [&str; 19] = [
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
     "ASAC_LOSS_SAMPLE",
+    "ASAC_TANH_JOIN",
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
     "ASAC_SPLIT_K",
@@ -457,6 +459,7 @@ struct Tune {
     no_mlp_merge: bool,
     no_target_join: bool,
     no_loss_sample: bool,
+    no_tanh_join: bool,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
@@ -509,6 +512,7 @@ impl Tune {
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
             no_loss_sample: num("ASAC_LOSS_SAMPLE") == Some(0),
+            no_tanh_join: num("ASAC_TANH_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
@@ -696,7 +700,7 @@ impl WgpuBackend {
             dummies: RefCell::new(Vec::new()),
             pending: RefCell::new(None),
             held_target: RefCell::new(None),
-            held_loss: RefCell::new(None),
+            held_op: RefCell::new(None),
             submit_at: Cell::new(tune.first_submit()),
             submits: Cell::new(0),
             knob_notes: RefCell::new(Vec::new()),
@@ -762,16 +766,16 @@ impl WgpuBackend {
         s[i].raw.clone()
     }
 
-    /// Record the held-back work, if any — a critics' loss (`loss_sample.rs`; what is held after
-    /// it was recorded after it), the fused forwards (`mlp.rs`), then the averaged target's
+    /// Record the held-back work, if any — a single dispatch (`held.rs`; what is held after it
+    /// was recorded after it), the fused forwards (`mlp.rs`), then the averaged target's
     /// combine (`target.rs`) that reads them — before any other op and every submit. All are
     /// taken out first, so their own dispatches find nothing held back.
     fn flush_held(&self) {
-        let loss = self.held_loss.borrow_mut().take();
+        let op = self.held_op.borrow_mut().take();
         let group = self.pending.borrow_mut().take();
         let combine = self.held_target.borrow_mut().take();
-        if let Some(l) = loss {
-            self.record_loss(&l);
+        if let Some(h) = op {
+            self.record_held(&h);
         }
         if let Some(g) = group {
             self.record_group(g);
@@ -1460,7 +1464,15 @@ impl WgpuBackend {
         let mut bufs = Vec::with_capacity(18);
         bufs.extend(dual_bindings(0, (dy[0], x[0], params[0]), (grads[0], &d0), Some((dy2[0], dy2[0], out))));
         bufs.extend(dual_bindings(1, (dy[1], x[1], params[1]), (grads[1], &d1), Some((dy2[1], dy2[1], &d2))));
-        self.dispatch("dense.wgsl", entry, &spec, &uni, &bufs, (t0 + t2, 1, 2));
+        self.hold(HeldDispatch {
+            shader: "dense.wgsl",
+            entry,
+            spec,
+            params: uni,
+            bufs: bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect(),
+            groups: (t0 + t2, 1, 2),
+            join: Join::TanhBackward { out: out.id, rows, cols },
+        });
         true
     }
 
@@ -2506,8 +2518,15 @@ impl Backend for WgpuBackend {
                 bufs.push((2, Access::Read, &target.raw));
             }
         }
-        let bufs = bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect();
-        self.hold_loss(HeldLoss { spec, words: w, bufs });
+        self.hold(HeldDispatch {
+            shader: "reduce.wgsl",
+            entry: "half_mse_grad_pair",
+            spec,
+            params: words(&w).to_vec(),
+            bufs: bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect(),
+            groups: (1, 1, 1),
+            join: Join::Sample,
+        });
     }
 
     fn tanh_gaussian_sample(
@@ -2553,6 +2572,10 @@ impl Backend for WgpuBackend {
         d_head: &mut GpuBuf,
     ) {
         assert!(rows * 2 * act_dim <= head.raw.len && rows * 2 * act_dim <= d_head.raw.len);
+        let ins = [&head.raw, &eps.raw, &a.raw, &g_a.raw, &g_logp.raw];
+        if self.tanh_backward_in_sum(&TanhBackward { rows, act_dim, ins, d_head: &d_head.raw }) {
+            return;
+        }
         let w = [u32_of(rows, "rows"), u32_of(act_dim, "act_dim"), 0, 0];
         self.dispatch(
             "policy.wgsl",
