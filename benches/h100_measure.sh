@@ -31,8 +31,8 @@ D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base
 W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
-# Session 18's joins (src/backend/wgpu/held.rs) off: the step's 14 dispatches of before.
-JOINS_OFF="ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0"
+# Session 18's joins (src/backend/wgpu/held.rs) off: SAC-v1's 14 dispatches per step of before.
+JOINS_OFF="ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
@@ -70,6 +70,7 @@ if [ "${1:-}" = first ]; then
     echo "-- this build, again"; bu X=1 $N bench-update $W --k 10
     echo "-- session 18's two joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then each alone"
     for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+    echo "-- SAC-v2 (session 18: 18 -> 13 dispatches; JOINS_OFF 17: the reordered forward stays merged), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   spans > $OUT/2span.txt 2>&1
   { for e in ASAC_SPLIT_K=0 ASAC_SPLIT_K=1024; do echo "-- $e"; bu $e $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10

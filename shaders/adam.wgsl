@@ -9,6 +9,7 @@
 // Bindings of member j: g at 1 + 5j (read), p, m, v, target at 2 + 5j … 5 + 5j (read-write).
 
 const WG: u32 = 256u; // @spec workgroup size
+const EXP: u32 = 0u; // @spec 1: also exp of a member's new parameters (members[j].w of them) into binding 21
 
 struct AdamParams {
     beta1: f32,
@@ -19,7 +20,7 @@ struct AdamParams {
     step_size: f32,
     bias_c2_sqrt: f32,
     count: u32,
-    members: array<vec4<u32>, 4>, // (first workgroup, elements, polyak?, 0)
+    members: array<vec4<u32>, 4>, // (first workgroup, elements, polyak?, EXP: elements to exp)
     taus: array<vec4<f32>, 4>,    // (τ, 1 − τ rounded on the host, 0, 0)
 }
 
@@ -44,6 +45,13 @@ struct AdamParams {
 @group(0) @binding(18) var<storage, read_write> m3: array<f32>;
 @group(0) @binding(19) var<storage, read_write> v3: array<f32>;
 @group(0) @binding(20) var<storage, read_write> t3: array<f32>;
+// #if EXP
+// exp of the new parameters of the member whose members[j].w is nonzero, its first members[j].w
+// elements: exactly elementwise.wgsl's ew_exp of them (the learned temperature α = exp(log α),
+// src/backend/wgpu/held.rs).
+// #include "math.wgsl"
+@group(0) @binding(21) var<storage, read_write> ex_out: array<f32>;
+// #endif
 
 // (new m, new v, new p) from (g, m, v, p).
 fn step(g: f32, m_old: f32, v_old: f32, p_old: f32) -> vec3<f32> {
@@ -70,26 +78,32 @@ fn adam_many(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let pol = u.members[j].z != 0u;
     let tau = u.taus[j].x;
     let keep = u.taus[j].y;
+    var np = 0.0; // the new parameter
     switch j {
         case 0u: {
             let r = step(g0[i], m0[i], v0[i], p0[i]);
-            m0[i] = r.x; v0[i] = r.y; p0[i] = r.z;
+            m0[i] = r.x; v0[i] = r.y; p0[i] = r.z; np = r.z;
             if (pol) { t0[i] = tau * r.z + keep * t0[i]; }
         }
         case 1u: {
             let r = step(g1[i], m1[i], v1[i], p1[i]);
-            m1[i] = r.x; v1[i] = r.y; p1[i] = r.z;
+            m1[i] = r.x; v1[i] = r.y; p1[i] = r.z; np = r.z;
             if (pol) { t1[i] = tau * r.z + keep * t1[i]; }
         }
         case 2u: {
             let r = step(g2[i], m2[i], v2[i], p2[i]);
-            m2[i] = r.x; v2[i] = r.y; p2[i] = r.z;
+            m2[i] = r.x; v2[i] = r.y; p2[i] = r.z; np = r.z;
             if (pol) { t2[i] = tau * r.z + keep * t2[i]; }
         }
         default: {
             let r = step(g3[i], m3[i], v3[i], p3[i]);
-            m3[i] = r.x; v3[i] = r.y; p3[i] = r.z;
+            m3[i] = r.x; v3[i] = r.y; p3[i] = r.z; np = r.z;
             if (pol) { t3[i] = tau * r.z + keep * t3[i]; }
         }
     }
+// #if EXP
+    if (i < u.members[j].w) {
+        ex_out[i] = m_exp(np);
+    }
+// #endif
 }

@@ -6,6 +6,7 @@
 // #include "tanh_gaussian.wgsl"
 
 const WG: u32 = 64u; // @spec workgroup size
+const TWO: u32 = 0u; // @spec sample_into: a second, independent sample in the same dispatch (see there)
 
 struct PolicyParams {
     rows: u32,
@@ -19,6 +20,19 @@ struct PolicyParams {
     elem_offset: u32,
     sa_stride: u32,
     sa_off: u32,
+// #if TWO
+    // sample_into's second sample (bindings 10–14), from workgroup groups1 on
+    rows2: u32,
+    na2: u32,
+    sa_stride2: u32,
+    sa_off2: u32,
+    seed2: vec2<u32>,
+    stream2: vec2<u32>,
+    step2: u32,
+    elem_offset2: u32,
+    groups1: u32,
+    _pad2: u32,
+// #endif
 }
 
 @group(0) @binding(0) var<uniform> p: PolicyParams;
@@ -31,6 +45,13 @@ struct PolicyParams {
 @group(0) @binding(7) var<storage, read_write> out_logp: array<f32>; // sample: logp
 @group(0) @binding(8) var<storage, read_write> out_eps: array<f32>;  // sample_into: ε
 @group(0) @binding(9) var<storage, read_write> out_sa: array<f32>;   // sample_into: a into concat(s, a)
+// #if TWO
+@group(0) @binding(10) var<storage, read> head2: array<f32>;
+@group(0) @binding(11) var<storage, read_write> out_a2: array<f32>;
+@group(0) @binding(12) var<storage, read_write> out_logp2: array<f32>;
+@group(0) @binding(13) var<storage, read_write> out_eps2: array<f32>;
+@group(0) @binding(14) var<storage, read_write> out_sa2: array<f32>;
+// #endif
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.x + wid.y * nwg.x) * WG + lid;
@@ -74,9 +95,18 @@ fn tanh_gaussian_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wo
 // The sample of a gradient step in one dispatch, one invocation per row: ε_j is draw_normal's
 // element g = elem_offset + r·A + j (rng_fill.wgsl, same code), stored to out_eps; then exactly
 // tanh_gaussian_sample; a also stored to out_sa[r·sa_stride + sa_off + j].
+// With TWO, the workgroups from p.groups1 on (a 1-D grid) draw a second sample the same way, of
+// its own parameters and bindings (SAC-v2's a' ~ π(·|s') beside ã ~ π(·|s);
+// src/backend/wgpu/held.rs).
 @compute @workgroup_size(WG)
 fn sample_into(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
+// #if TWO
+    if (wid.x >= p.groups1) {
+        sample_second((wid.x - p.groups1) * WG + lid);
+        return;
+    }
+// #endif
     let r = linear_id(wid, nwg, lid);
     if (r >= p.rows) {
         return;
@@ -93,4 +123,24 @@ fn sample_into(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     }
     out_logp[r] = lp;
 }
+
+// #if TWO
+// Row r of sample_into's second sample.
+fn sample_second(r: u32) {
+    if (r >= p.rows2) {
+        return;
+    }
+    let na = p.na2;
+    var lp = 0.0;
+    for (var j = 0u; j < na; j = j + 1u) {
+        let e = tg_noise(p.seed2, p.stream2, p.step2, p.elem_offset2 + r * na + j);
+        out_eps2[r * na + j] = e;
+        let d = tg_sample(head2[r * 2u * na + j], head2[r * 2u * na + na + j], e);
+        out_a2[r * na + j] = d.a;
+        out_sa2[r * p.sa_stride2 + p.sa_off2 + j] = d.a;
+        lp = lp + d.lp;
+    }
+    out_logp2[r] = lp;
+}
+// #endif
 

@@ -10,6 +10,7 @@
 
 const WG: u32 = 256u; // @spec workgroup size (a power of two)
 const SAMPLE: u32 = 0u; // @spec the half_mse_grad_pair_sample entry and its bindings (see there)
+const ALPHA: u32 = 0u; // @spec the soft_losses_alpha entry and its binding (see there)
 
 struct RedParams {
     n: u32,
@@ -55,6 +56,9 @@ struct RedParams {
 @group(0) @binding(16) var<storage, read_write> s_a: array<f32>;
 @group(0) @binding(17) var<storage, read_write> s_logp: array<f32>;
 @group(0) @binding(18) var<storage, read_write> s_sa: array<f32>;
+// #endif
+// #if ALPHA
+@group(0) @binding(19) var<storage, read_write> out_ga: array<f32>;
 // #endif
 
 var<workgroup> partial: array<f32, WG>;
@@ -321,6 +325,36 @@ const POLICY: u32 = 1u; // @spec compute the policy loss
 
 @compute @workgroup_size(WG)
 fn soft_losses_grad(inv: Inv) {
+    soft_losses(inv);
+}
+
+// soft_losses_grad in workgroup 0 and, beside it in workgroup 1, the temperature's loss of the
+// same step from its logp (in3) and α (in4[0]): exactly alpha_loss_grad, with H̄ = f0, the metrics
+// (out2) slot p.off and g_log_alpha = out_ga (src/backend/wgpu/held.rs).
+// #if ALPHA
+@compute @workgroup_size(WG)
+fn soft_losses_alpha(inv: Inv, @builtin(workgroup_id) wid: vec3<u32>) {
+    if (wid.x == 0u) {
+        soft_losses(inv);
+        return;
+    }
+    let lid = inv.lid;
+    var s = 0.0;
+    for (var i = lid; i < p.n; i = i + WG) {
+        s = s + (in3[i] + p.f0);
+    }
+    let total = tree_sum(inv, s);
+    if (lid == 0u) {
+        let m = total / f32(p.n);
+        let al = in4[0];
+        out2[p.off] = -al * m;
+        out_ga[0] = -al * m;
+    }
+}
+// #endif
+
+// The body of soft_losses_grad, run by one workgroup.
+fn soft_losses(inv: Inv) {
     let lid = inv.lid;
     let nf = f32(p.n);
     let al = in4[0];

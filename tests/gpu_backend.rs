@@ -175,6 +175,72 @@ fn policy_sample_joins_critic_loss() {
     }
 }
 
+/// Two independent policy samples back to back (SAC-v2's a' and ã) are ONE dispatch
+/// (`policy.wgsl` `sample_into` with `TWO`); a second that reads what the first writes is not
+/// joined. Values: the suite's `policy_samples_back_to_back`.
+#[test]
+fn policy_samples_share_a_dispatch() {
+    use asac_gpu::backend::{Backend, NoiseAt};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (rows, obs, na) = (256, 17, 6);
+    let buf = |n: usize| b.alloc(n);
+    let heads = [buf(rows * 2 * na), buf(rows * 2 * na)];
+    let mut o1 = [buf(rows * na), buf(rows * na), buf(rows), buf(rows * 2 * na)];
+    let mut o2 = [buf(rows * na), buf(rows * na), buf(rows), buf(rows * (obs + na))];
+    let noise = NoiseAt { seed: 1, stream: 2, step: 3, elem_offset: 0 };
+    for (dependent, want) in [(false, 1), (true, 2)] {
+        let d0 = b.dispatch_count().unwrap();
+        let [e1, a1, l1, s1] = &mut o1;
+        b.sample_policy_into(rows, na, &heads[0], noise, e1, a1, l1, (s1, 2 * na, 0));
+        let head2 = if dependent { &*s1 } else { &heads[1] };
+        let [e2, a2, l2, s2] = &mut o2;
+        b.sample_policy_into(rows, na, head2, noise, e2, a2, l2, (s2, obs + na, obs));
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(n, want, "two policy samples (the second dependent {dependent}): {n} dispatches");
+    }
+}
+
+/// The temperature's loss after the soft losses on the same log π and α is ONE dispatch with them
+/// (`reduce.wgsl` `soft_losses_alpha`); on another log π it is not. Values: the suite's
+/// `temperature_loss_after_soft_losses`.
+#[test]
+fn temperature_loss_joins_soft_losses() {
+    use asac_gpu::backend::Backend;
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let n = 256;
+    let buf = || b.alloc(n);
+    let (q1, q2, logp, other, alpha) = (buf(), buf(), buf(), buf(), b.alloc(1));
+    let (mut g1, mut g2, mut gl, mut met, mut g_alpha) = (buf(), buf(), buf(), b.alloc(6), b.alloc(1));
+    for (of_other, want) in [(false, 1), (true, 2)] {
+        let d0 = b.dispatch_count().unwrap();
+        b.policy_loss_grad(n, &q1, &q2, &logp, &alpha, &mut g1, &mut g2, &mut gl, &mut met, 3);
+        b.alpha_loss_grad(n, if of_other { &other } else { &logp }, &alpha, -2.0, &mut g_alpha, &mut met, 4);
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(n, want, "the soft losses and the temperature's (another log π {of_other}): {n} dispatches");
+    }
+}
+
+/// exp of a network's new parameters after the Adam step on it (the learned α) is ONE dispatch
+/// with Adam (`adam.wgsl` `EXP`); exp of another buffer is not. Values: the suite's
+/// `exp_after_adam`.
+#[test]
+fn temperature_exp_joins_adam() {
+    use asac_gpu::backend::{AdamSet, AdamStep, Backend};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let mut nets: Vec<[_; 4]> = [1000, 1].map(|n| [b.alloc(n), b.alloc(n), b.alloc(n), b.alloc(n)]).into();
+    let (other, mut alpha) = (b.alloc(1), b.alloc(1));
+    for (of_other, want) in [(false, 1), (true, 2)] {
+        let d0 = b.dispatch_count().unwrap();
+        let mut sets: Vec<AdamSet<'_, WgpuBackend>> =
+            nets.iter_mut().map(|[p, g, m, v]| AdamSet { p, g: &*g, m, v, polyak: None }).collect();
+        b.adam_many(&mut sets, AdamStep::new(3e-4, 0.9, 0.999, 1e-8, 1));
+        drop(sets);
+        b.exp(1, if of_other { &other } else { &nets[1][0] }, &mut alpha);
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(n, want, "Adam and exp (of another buffer {of_other}): {n} dispatches");
+    }
+}
+
 /// After a download (the GPU has drained) the recorded work is submitted after 16 dispatches,
 /// then after 32, 64, … up to the arena's 256, so the GPU starts on an update's first gradient
 /// step at once; the values do not depend on where the submissions fall (the bitwise learner

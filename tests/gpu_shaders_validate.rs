@@ -116,6 +116,8 @@ fn specialisations_validate() {
     }
     for (value, policy) in [(1, 0), (0, 1)] {
         cases.push(("reduce.wgsl", vec![("VALUE", u(value)), ("POLICY", u(policy))]));
+        // with the temperature's loss beside them
+        cases.push(("reduce.wgsl", vec![("VALUE", u(value)), ("POLICY", u(policy)), ("ALPHA", u(1))]));
     }
     for twin in [0, 1] {
         cases.push(("reduce.wgsl", vec![("SETS", u(1)), ("TWIN", u(twin))]));
@@ -124,6 +126,8 @@ fn specialisations_validate() {
     }
     // The reductions' subgroup tail at lavapipe's and NVIDIA's subgroup sizes, and a whole
     // workgroup of one subgroup.
+    cases.push(("policy.wgsl", vec![("TWO", u(1))])); // two samples in one dispatch
+    cases.push(("adam.wgsl", vec![("EXP", u(1))])); // Adam with the temperature's exp
     for (wg, sg) in [(256, 8), (256, 32), (32, 32)] {
         cases.push(("reduce.wgsl", vec![("WG", u(wg)), ("SG", u(sg)), ("SETS", u(1)), ("TWIN", u(1))]));
     }

@@ -28,7 +28,8 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
-            policy_sample_after_critic_loss, tanh_backward_after_action_gradient,
+            policy_sample_after_critic_loss, tanh_backward_after_action_gradient, policy_samples_back_to_back,
+            temperature_loss_after_soft_losses, exp_after_adam,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
@@ -956,6 +957,84 @@ pub fn policy_sample_after_critic_loss<B: Backend>(b: &B) {
     }
 }
 
+/// Two policy samples recorded back to back (SAC-v2's a' ~ π(·|s') and ã ~ π(·|s), which the wgpu
+/// backend records as one dispatch): bitwise the same two with a flush between — of different
+/// heads, noise slots and row counts, and with the second reading what the first writes (which
+/// must not join).
+pub fn policy_samples_back_to_back<B: Backend>(b: &B) {
+    use super::NoiseAt;
+    let mut rng = TestRng::new(36);
+    for (rows1, rows2, na, dependent) in [(37usize, 37usize, 3usize, false), (300, 5, 2, false), (64, 64, 4, true)] {
+        let heads = [
+            buffer_from(b, &policy_head(&mut rng, rows1, na, true)),
+            buffer_from(b, &policy_head(&mut rng, rows2, na, false)),
+        ];
+        let noise = NoiseAt { seed: 9, stream: streams::UPDATE_NOISE, step: 4, elem_offset: 0 };
+        let o = 5;
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            let fresh = |n: usize| buffer_from(b, &vec![3.0; n]);
+            let mut outs1 = [fresh(rows1 * na), fresh(rows1 * na), fresh(rows1), fresh(rows1 * 2 * na)];
+            let mut outs2 = [fresh(rows2 * na), fresh(rows2 * na), fresh(rows2), fresh(rows2 * (o + na))];
+            let [e1, a1, l1, s1] = &mut outs1;
+            b.sample_policy_into(rows1, na, &heads[0], noise, e1, a1, l1, (s1, 2 * na, 0));
+            if alone {
+                b.flush();
+            }
+            // The dependent case samples from the first sample's concat buffer, a rows × 2A "head".
+            let head2 = if dependent { &*s1 } else { &heads[1] };
+            let [e2, a2, l2, s2] = &mut outs2;
+            let noise2 = NoiseAt { elem_offset: (rows1 * na) as u32, ..noise };
+            b.sample_policy_into(rows2, na, head2, noise2, e2, a2, l2, (s2, o + na, o));
+            outs1.iter().chain(&outs2).map(|x| b.download(x)).collect()
+        };
+        let together = run(false);
+        assert_eq!(together, run(true), "rows {rows1} + {rows2} A {na} dependent {dependent}: back to back differ");
+    }
+}
+
+/// The temperature's loss recorded right after SAC's soft losses on the same log π and α (the
+/// order of a gradient step with a learned α, which the wgpu backend records as one dispatch):
+/// bitwise the same ops with a flush between — after SAC-v1's value and policy losses and after
+/// SAC-v2's policy loss alone, and with the temperature's gradient written where the soft losses
+/// write, or its log π another buffer (neither may join).
+pub fn temperature_loss_after_soft_losses<B: Backend>(b: &B) {
+    let mut rng = TestRng::new(37);
+    for (n, v1, case) in [(37usize, true, 0u8), (300, false, 0), (256, true, 1), (37, false, 2)] {
+        let (q1, q2, pred) = (rng.vec(n, -2.0, 2.0), rng.vec(n, -2.0, 2.0), rng.vec(n, -2.0, 2.0));
+        let (q1, q2, pred) = (buffer_from(b, &q1), buffer_from(b, &q2), buffer_from(b, &pred));
+        let (logp, other_logp) = (buffer_from(b, &rng.vec(n, -3.0, 1.0)), buffer_from(b, &rng.vec(n, -3.0, 1.0)));
+        let alpha = buffer_from(b, &[0.3]);
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            let fresh = |k: usize| buffer_from(b, &vec![3.0; k]);
+            let (mut vt, mut dv, mut g1, mut g2, mut gl) = (fresh(n), fresh(n), fresh(n), fresh(n), fresh(n));
+            let (mut met, mut g_alpha) = (fresh(6), fresh(1));
+            let soft = (&q1, &q2, &logp, &alpha);
+            if v1 {
+                b.value_and_policy_loss_grad(
+                    n,
+                    &pred,
+                    soft,
+                    (&mut vt, &mut dv),
+                    (&mut g1, &mut g2, &mut gl),
+                    &mut met,
+                    [1, 3],
+                );
+            } else {
+                b.policy_loss_grad(n, &q1, &q2, &logp, &alpha, &mut g1, &mut g2, &mut gl, &mut met, 3);
+            }
+            if alone {
+                b.flush();
+            }
+            let lp = if case == 2 { &other_logp } else { &logp };
+            let g = if case == 1 { &mut gl } else { &mut g_alpha };
+            b.alpha_loss_grad(n, lp, &alpha, -2.5, g, &mut met, 4);
+            [&vt, &dv, &g1, &g2, &gl, &met, &g_alpha].iter().map(|x| b.download(x)).collect()
+        };
+        let together = run(false);
+        assert_eq!(together, run(true), "n {n} SAC-v1 {v1} case {case}: back to back differ");
+    }
+}
+
 /// The tanh-Gaussian backward of the summed action gradient recorded right after the critics'
 /// input-layer backward that forms it (the order of a gradient step, which the wgpu backend
 /// records as one dispatch): bitwise the same ops recorded with a flush between — at batches that
@@ -1268,6 +1347,57 @@ pub fn adam_many<B: Backend>(b: &B) {
         for k in [0usize, 2, 3, 4] {
             assert_eq!(b.download(&x[k]), b.download(&y[k]), "adam_many member {i} buffer {k}");
         }
+    }
+}
+
+/// exp of a network's new parameters recorded right after the Adam step that updates them (the
+/// learned α = exp(log α) of a gradient step, which the wgpu backend records in Adam's dispatch):
+/// bitwise the same ops with a flush between — for members of one Adam dispatch and of the second
+/// of two (more than four networks), a prefix of a member, another buffer's exp, and an exp into
+/// a buffer Adam writes (neither of the last two may join).
+pub fn exp_after_adam<B: Backend>(b: &B) {
+    use super::AdamSet;
+    let mut rng = TestRng::new(38);
+    // (sizes of the networks, which member's parameters to exp (its index; the sizes' length: a
+    // buffer of no member), elements, into a member's m)
+    for (sizes, of, n, into_m) in [
+        (vec![300usize, 1, 5], 1usize, 1usize, false),
+        (vec![300, 1, 5], 2, 3, false),
+        (vec![300, 64, 1, 257, 2], 4, 2, false),
+        (vec![300, 64, 1, 257, 2], 1, 64, false),
+        (vec![300, 1, 5], 3, 1, false),
+        (vec![300, 1, 5], 1, 1, true),
+    ] {
+        let init: Vec<[Vec<f32>; 4]> = sizes
+            .iter()
+            .map(|&k| [rng.vec(k, -1.0, 1.0), rng.vec(k, -2.0, 2.0), rng.vec(k, -0.1, 0.1), rng.vec(k, 0.0, 0.1)])
+            .collect();
+        let other = buffer_from(b, &rng.vec(64, -1.0, 1.0));
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            let mut nets: Vec<[B::Buf; 4]> = init.iter().map(|x| x.each_ref().map(|v| buffer_from(b, v))).collect();
+            let mut out = buffer_from(b, &vec![3.0; 64]);
+            let h = AdamStep::new(3e-3, 0.9, 0.999, 1e-8, 2);
+            let mut sets: Vec<AdamSet<'_, B>> =
+                nets.iter_mut().map(|[p, g, m, v]| AdamSet { p, g: &*g, m, v, polyak: None }).collect();
+            b.adam_many(&mut sets, h);
+            drop(sets);
+            if alone {
+                b.flush();
+            }
+            let mut all: Vec<Vec<f32>> = vec![];
+            if into_m {
+                let [p, _, m, _] = &mut nets[of];
+                b.exp(n, p, m);
+            } else {
+                let src = if of < sizes.len() { &nets[of][0] } else { &other };
+                b.exp(n, src, &mut out);
+            }
+            all.push(b.download(&out));
+            all.extend(nets.iter().flat_map(|x| [&x[0], &x[2], &x[3]]).map(|t| b.download(t)));
+            all
+        };
+        let together = run(false);
+        assert_eq!(together, run(true), "sizes {sizes:?} exp of {of} ({n}) into m {into_m}: back to back differ");
     }
 }
 

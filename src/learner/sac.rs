@@ -20,7 +20,7 @@
 //! `y = r + γ(1−d)·[(1/K)·Σₖ minᵢ Q̄ₖ,ᵢ(s', a') − α log π(a'|s')]`, `θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ`.
 
 use super::config::{AlphaMode, LearnerConfig, SnapshotSource, Variant};
-use super::nets::{Tape, backward_pair_beside, backward_two, forward_pair, forward_two};
+use super::nets::{Net, Tape, backward_pair_beside, backward_two, forward_pair, forward_two};
 use super::replay::Replay;
 use super::{Learner, slot};
 use crate::backend::{AdamStep, Backend, GatherInto, MlpLayout, NoiseAt};
@@ -183,12 +183,16 @@ impl<B: Backend> Learner<B> {
         }
 
         // --- The bootstrap target y, averaged over the K parameter sets. ---
+        let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
         if self.cfg.variant == Variant::V2 {
             // a' ~ π(·|s'), noise slot 1; s2a2 = concat(s', a').
-            let noise =
-                NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: (n * na) as u32 };
+            let noise2 = NoiseAt { elem_offset: (n * na) as u32, ..noise };
             let into = (&mut w.s2a2, o + na, o);
-            b.sample_policy_into(n, na, w.pi_s2.out(), noise, &mut w.eps2, &mut w.a2, &mut w.logp2, into);
+            b.sample_policy_into(n, na, w.pi_s2.out(), noise2, &mut w.eps2, &mut w.a2, &mut w.logp2, into);
+            // SAC-v2 also draws ã and evaluates Q_θᵢ(s, ã) before the target (SAC-v1: after the
+            // critics' loss): both are independent of it, and this way that forward shares the K
+            // target sets' dispatch (the same values in either order).
+            sample_and_q(b, [&self.q1, &self.q2], w, (n, o, na), noise);
         }
         averaged_target(
             b,
@@ -213,11 +217,10 @@ impl<B: Backend> Learner<B> {
             [slot::Q1_LOSS, slot::Q2_LOSS],
         );
 
-        // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã). ---
-        let qp = [&self.q1.params, &self.q2.params];
-        let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
-        b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, (&mut w.spa, o + na, o));
-        forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
+        // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã) (SAC-v2: above). ---
+        if self.cfg.variant == Variant::V1 {
+            sample_and_q(b, [&self.q1, &self.q2], w, (n, o, na), noise);
+        }
 
         // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])² (its
         // backward runs beside π's, below), and the policy: J_π(φ) = mean(α log π(ã|s) −
@@ -238,6 +241,19 @@ impl<B: Backend> Learner<B> {
                 let (g1, g2, gl) = pi_grads;
                 b.policy_loss_grad(n, soft.0, soft.1, soft.2, soft.3, g1, g2, gl, &mut self.metrics, slot::PI_LOSS)
             }
+        }
+        // --- Temperature: J(α) = mean(−α(log π(ã|s) + H̄)), gradient w.r.t. log α (it reads what the
+        // soft losses read, so a GPU backend runs the two side by side). ---
+        if self.cfg.alpha_mode == AlphaMode::Auto {
+            b.alpha_loss_grad(
+                n,
+                &w.logp,
+                &self.alpha,
+                self.target_entropy,
+                &mut self.log_alpha.grads,
+                &mut self.metrics,
+                slot::ALPHA_LOSS,
+            );
         }
         // The critics' backward on (s, a) into their gradients and, beside it, g_a = ∂/∂ã through
         // both critics on (s, ã): the action columns of the summed input gradient.
@@ -265,19 +281,6 @@ impl<B: Backend> Learner<B> {
             None => {
                 w.pi_s.backward(b, &self.pi.layout, &self.pi.params, &w.s, &w.d_head, Some(&mut self.pi.grads), None)
             }
-        }
-
-        // --- Temperature: J(α) = mean(−α(log π(ã|s) + H̄)), gradient w.r.t. log α. ---
-        if self.cfg.alpha_mode == AlphaMode::Auto {
-            b.alpha_loss_grad(
-                n,
-                &w.logp,
-                &self.alpha,
-                self.target_entropy,
-                &mut self.log_alpha.grads,
-                &mut self.metrics,
-                slot::ALPHA_LOSS,
-            );
         }
 
         if stats {
@@ -326,6 +329,20 @@ impl<B: Backend> Learner<B> {
             self.ring.push(b, &set);
         }
     }
+}
+
+/// ã ~ π(·|s) from π's head on s with `noise` (slot 0) into concat(s, ã), and Q_θᵢ(s, ã) of
+/// the critics `q`; `(n, o, na)`: batch, observation and action sizes.
+fn sample_and_q<B: Backend>(
+    b: &B,
+    q: [&Net<B>; 2],
+    w: &mut Work<B>,
+    (n, o, na): (usize, usize, usize),
+    noise: NoiseAt,
+) {
+    let into = (&mut w.spa, o + na, o);
+    b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, into);
+    forward_pair(b, &q[0].layout, [&q[0].params, &q[1].params], &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 }
 
 /// THE K averaged estimates: the current target (ψ̄₁, or the twin Q̄₁,₁/Q̄₁,₂) followed by the

@@ -4,15 +4,22 @@
 //! | held dispatch | the op that may join it | joined as |
 //! |---|---|---|
 //! | the critics' loss (`reduce.wgsl` `half_mse_grad_pair`) | the policy sample ã ~ π(·\|s) (`sample_policy_into`), independent of it | `half_mse_grad_pair_sample`: the loss in workgroup 0, the sample in workgroups 1.. |
+//! | a policy sample (`policy.wgsl` `sample_into`) that joined nothing | a second policy sample, independent of it (SAC-v2's ã ~ π(·\|s) after a' ~ π(·\|s')) | `sample_into` with `TWO`: the second sample in the workgroups after the first's |
+//! | SAC's soft losses (`reduce.wgsl` `soft_losses_grad`) | the temperature's loss on the same log π and α, into the same metrics (`alpha_loss_grad`) | `soft_losses_alpha`: the soft losses in workgroup 0, the temperature's in workgroup 1 |
+//! | Adam on the networks (`adam.wgsl` `adam_many`, the step's last dispatch) | exp of a member's new parameters (`exp`: the learned α = exp(log α)) | `adam_many` with `EXP`: the updating invocation also stores the exp |
 //! | the critics' input-layer backward beside the summed action gradient g_a (`dense.wgsl` `DUAL` + `BESIDE` + `SUM`) | the tanh-Gaussian backward of exactly that g_a (`tanh_gaussian_backward`) | the same dispatch with `TGB`: each g_a element's store also stores its two d_head elements |
 //!
 //! Any other op, and every submit, records the held dispatch alone first
 //! ([`WgpuBackend::flush_held`]). The values are the same bits either way: a joined dispatch runs
 //! the held kernel's own code and the joining op's arithmetic from `tanh_gaussian.wgsl`, which
-//! `policy.wgsl`'s kernels run too. `ASAC_LOSS_SAMPLE=0` / `ASAC_TANH_JOIN=0` record the held
-//! kind at once (for measuring each join on a card).
+//! `policy.wgsl`'s kernels run too. `ASAC_LOSS_SAMPLE=0` / `ASAC_SAMPLE_PAIR=0` /
+//! `ASAC_ALPHA_JOIN=0` / `ASAC_TANH_JOIN=0` / `ASAC_EXP_JOIN=0` record the held kind at once
+//! (for measuring each join on a card).
 
 use super::{Access, NoiseAt, Raw, SpecValue, WgpuBackend, u32_of, words};
+
+/// `policy.wgsl`'s workgroup size for the samples.
+pub(super) const SAMPLE_WG: u32 = 64;
 
 /// A dispatch recorded but not yet issued.
 pub(super) struct HeldDispatch {
@@ -29,6 +36,15 @@ pub(super) struct HeldDispatch {
 pub(super) enum Join {
     /// The critics' loss (its parameters are `RedParams`' first 8 words): a policy sample.
     Sample,
+    /// A policy sample of `rows` rows (its parameters are `PolicyParams`' 12 words, its grid
+    /// one-dimensional): a second sample.
+    SecondSample { rows: usize },
+    /// The soft losses over `n` rows of the buffers `logp` and `alpha`, into `metrics` at `slots`
+    /// (their parameter words 3 and 4 unused): the temperature's loss of the same three.
+    Alpha { n: usize, logp: u64, alpha: u64, metrics: u64, slots: [usize; 2] },
+    /// Adam on members whose parameter buffers are these (`p`'s id, elements), member j's
+    /// `members[j].w` at parameter word 8 + 4j + 3: exp of a member's new parameters.
+    Exp { members: Vec<(u64, usize)> },
     /// The input-layer backward whose summed action gradient goes to buffer `out` (`rows` × `cols`,
     /// row-major from element 0): the tanh-Gaussian backward of that gradient.
     TanhBackward { out: u64, rows: usize, cols: usize },
@@ -55,6 +71,26 @@ pub(super) struct TanhBackward<'a> {
     pub d_head: &'a Raw,
 }
 
+impl Sample<'_> {
+    /// The sample's parameters as a joined kernel reads them after the held one's: rows, A, the
+    /// concat's stride and offset, seed, stream, step, the noise's first element.
+    pub fn words(&self) -> [u32; 10] {
+        let n = &self.noise;
+        [
+            u32_of(self.rows, "rows"),
+            u32_of(self.act_dim, "act_dim"),
+            u32_of(self.sa_stride, "stride"),
+            u32_of(self.sa_off, "offset"),
+            n.seed as u32,
+            (n.seed >> 32) as u32,
+            n.stream as u32,
+            (n.stream >> 32) as u32,
+            n.step,
+            n.elem_offset,
+        ]
+    }
+}
+
 impl HeldDispatch {
     fn refs(&self) -> Vec<(u32, Access, &Raw)> {
         self.bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect()
@@ -75,6 +111,9 @@ impl WgpuBackend {
     pub(super) fn hold(&self, h: HeldDispatch) {
         let off = match h.join {
             Join::Sample => self.tune.no_loss_sample,
+            Join::SecondSample { .. } => self.tune.no_sample_pair,
+            Join::Alpha { .. } => self.tune.no_alpha_join,
+            Join::Exp { .. } => self.tune.no_exp_join,
             Join::TanhBackward { .. } => self.tune.no_tanh_join,
         };
         if off {
@@ -109,18 +148,7 @@ impl WgpuBackend {
         };
         assert_eq!(l.params.len(), 32, "the loss's parameters are RedParams' first 8 words");
         let mut params = l.params.clone();
-        params.extend_from_slice(words(&[
-            u32_of(s.rows, "rows"),
-            u32_of(s.act_dim, "act_dim"),
-            u32_of(s.sa_stride, "stride"),
-            u32_of(s.sa_off, "offset"),
-            s.noise.seed as u32,
-            (s.noise.seed >> 32) as u32,
-            s.noise.stream as u32,
-            (s.noise.stream >> 32) as u32,
-            s.noise.step,
-            s.noise.elem_offset,
-        ]));
+        params.extend_from_slice(words(&s.words()));
         let mut spec = l.spec.clone();
         spec.push(("SAMPLE", 1u32.into()));
         let mut bufs = l.refs();
@@ -128,6 +156,90 @@ impl WgpuBackend {
         bufs.extend((15..).zip(s.outs).map(|(b, r)| (b, Access::ReadWrite, r)));
         let groups = (u32_of(groups, "workgroups"), 1, 1);
         self.dispatch("reduce.wgsl", "half_mse_grad_pair_sample", &spec, &params, &bufs, groups);
+        true
+    }
+
+    /// Record `s` in the dispatch of a held-back sample, if one is held and `s` is independent of
+    /// it; `false` (nothing recorded) otherwise.
+    pub(super) fn sample_beside_sample(&self, s: &Sample) -> bool {
+        const WG: usize = SAMPLE_WG as usize;
+        let max = self.ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let Some(h) = self.take_held(|h| {
+            matches!(h.join, Join::SecondSample { rows } if rows.div_ceil(WG) + s.rows.div_ceil(WG) <= max)
+                && h.independent_of(&[s.head], &s.outs, &[])
+        }) else {
+            return false;
+        };
+        let Join::SecondSample { rows: rows1 } = h.join else { unreachable!("taken as a sample") };
+        let g1 = rows1.div_ceil(WG);
+        assert_eq!(h.params.len(), 48, "a sample's parameters are PolicyParams' 12 words");
+        let mut params = h.params.clone();
+        params.extend_from_slice(words(&s.words()));
+        params.extend_from_slice(words(&[u32_of(g1, "workgroups"), 0]));
+        let mut spec = h.spec.clone();
+        spec.push(("TWO", 1u32.into()));
+        let mut bufs = h.refs();
+        let [eps, a, logp, sa] = s.outs;
+        bufs.extend([
+            (10, Access::Read, s.head),
+            (11, Access::ReadWrite, a),
+            (12, Access::ReadWrite, logp),
+            (13, Access::ReadWrite, eps),
+            (14, Access::ReadWrite, sa),
+        ]);
+        let groups = (u32_of(g1 + s.rows.div_ceil(WG), "workgroups"), 1, 1);
+        self.dispatch("policy.wgsl", "sample_into", &spec, &params, &bufs, groups);
+        true
+    }
+
+    /// Record the temperature's loss `alpha_loss_grad(n, logp, alpha, H̄ = target_entropy,
+    /// g_log_alpha, metrics, slot)` beside the held-back soft losses of the same `n`, log π, α and
+    /// metrics (another slot), if those are held; `false` (nothing recorded) otherwise.
+    pub(super) fn alpha_beside_soft_losses(
+        &self,
+        n: usize,
+        [logp, alpha, metrics, g_log_alpha]: [&Raw; 4],
+        target_entropy: f32,
+        slot: usize,
+    ) -> bool {
+        let Some(h) = self.take_held(|h| {
+            matches!(h.join, Join::Alpha { n: hn, logp: l, alpha: a, metrics: m, slots }
+                if hn == n && l == logp.id && a == alpha.id && m == metrics.id && !slots.contains(&slot))
+                && h.independent_of(&[], &[g_log_alpha], &[])
+        }) else {
+            return false;
+        };
+        let mut params = h.params.clone();
+        params[12..16].copy_from_slice(&u32_of(slot, "slot").to_le_bytes());
+        params[16..20].copy_from_slice(&target_entropy.to_bits().to_le_bytes());
+        let mut spec = h.spec.clone();
+        spec.push(("ALPHA", 1u32.into()));
+        let mut bufs = h.refs();
+        bufs.push((19, Access::ReadWrite, g_log_alpha));
+        self.dispatch("reduce.wgsl", "soft_losses_alpha", &spec, &params, &bufs, (2, 1, 1));
+        true
+    }
+
+    /// Record `exp(n, src, dst)` in the held-back Adam dispatch that updates `src`, if that is held
+    /// and `dst` is independent of it; `false` (nothing recorded) otherwise.
+    pub(super) fn exp_in_adam(&self, n: usize, src: &Raw, dst: &Raw) -> bool {
+        let member = |h: &HeldDispatch| match &h.join {
+            Join::Exp { members } => members.iter().position(|&(p, len)| p == src.id && n <= len),
+            _ => None,
+        };
+        let Some(h) = self.take_held(|h| n > 0 && member(h).is_some() && h.independent_of(&[src], &[dst], &[src.id]))
+        else {
+            return false;
+        };
+        let j = member(&h).expect("taken for its member");
+        let mut params = h.params.clone();
+        let at = 4 * (8 + 4 * j + 3);
+        params[at..at + 4].copy_from_slice(&u32_of(n, "n").to_le_bytes());
+        let mut spec = h.spec.clone();
+        spec.push(("EXP", 1u32.into()));
+        let mut bufs = h.refs();
+        bufs.push((21, Access::ReadWrite, dst));
+        self.dispatch(h.shader, h.entry, &spec, &params, &bufs, h.groups);
         true
     }
 

@@ -66,7 +66,7 @@ use crate::rng::streams;
 mod held;
 mod mlp;
 mod target;
-use held::{HeldDispatch, Join, Sample, TanhBackward};
+use held::{HeldDispatch, Join, SAMPLE_WG, Sample, TanhBackward};
 use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
 use target::HeldTarget;
@@ -354,14 +354,16 @@ const SPLIT_SCRATCH: usize = 8;
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_LOSS_SAMPLE=0` (the critics' loss as its own dispatch, not beside the policy sample),
 /// `ASAC_TANH_JOIN=0` (the tanh-Gaussian backward as its own dispatch, not in the epilogue of the
-/// summed action gradient; both see `held.rs`),
+/// summed action gradient), `ASAC_SAMPLE_PAIR=0` (two policy samples in two dispatches),
+/// `ASAC_ALPHA_JOIN=0` (the temperature's loss in its own dispatch, not beside the soft losses),
+/// `ASAC_EXP_JOIN=0` (α = exp(log α) in its own dispatch, not in Adam's; all five see `held.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 20] = [
+const TUNE_KNOBS: [&str; 23] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -379,6 +381,9 @@ const TUNE_KNOBS: [&str; 20] = [
     "ASAC_TARGET_JOIN",
     "ASAC_LOSS_SAMPLE",
     "ASAC_TANH_JOIN",
+    "ASAC_SAMPLE_PAIR",
+    "ASAC_ALPHA_JOIN",
+    "ASAC_EXP_JOIN",
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
     "ASAC_SPLIT_K",
@@ -460,6 +465,9 @@ struct Tune {
     no_target_join: bool,
     no_loss_sample: bool,
     no_tanh_join: bool,
+    no_sample_pair: bool,
+    no_alpha_join: bool,
+    no_exp_join: bool,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
@@ -513,6 +521,9 @@ impl Tune {
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
             no_loss_sample: num("ASAC_LOSS_SAMPLE") == Some(0),
             no_tanh_join: num("ASAC_TANH_JOIN") == Some(0),
+            no_sample_pair: num("ASAC_SAMPLE_PAIR") == Some(0),
+            no_alpha_join: num("ASAC_ALPHA_JOIN") == Some(0),
+            no_exp_join: num("ASAC_EXP_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
@@ -1590,8 +1601,19 @@ impl WgpuBackend {
         assert!(lens.iter().all(|&l| n <= l), "soft losses: n out of bounds");
         let w = [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0];
         let [wg, sg] = self.reduce_spec();
-        let spec = [wg, sg, ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
-        self.dispatch("reduce.wgsl", "soft_losses_grad", &spec, words(&w), &bufs, (1, 1, 1));
+        let spec = vec![wg, sg, ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
+        // Held back: the temperature's loss on the same log π and α may join it (`held.rs`).
+        let (logp, alpha, metrics) = (logp.raw.id, alpha.raw.id, metrics.raw.id);
+        let slots = [value.map(|v| v.3), policy.map(|p| p.3)].map(|s| s.unwrap_or(usize::MAX));
+        self.hold(HeldDispatch {
+            shader: "reduce.wgsl",
+            entry: "soft_losses_grad",
+            spec,
+            params: words(&w).to_vec(),
+            bufs: bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect(),
+            groups: (1, 1, 1),
+            join: Join::Alpha { n, logp, alpha, metrics, slots },
+        });
     }
 
     fn ew(&self, entry: &'static str, n: usize, k: u32, fl: &[f32], bufs: &[(u32, Access, &Raw)]) {
@@ -1865,6 +1887,9 @@ impl Backend for WgpuBackend {
 
     fn exp(&self, n: usize, src: &GpuBuf, dst: &mut GpuBuf) {
         assert!(n <= dst.raw.len && n <= src.raw.len, "exp: n out of bounds");
+        if self.exp_in_adam(n, &src.raw, &dst.raw) {
+            return;
+        }
         self.ew("ew_exp", n, 0, &[], &[(1, Access::Read, &src.raw), (6, Access::ReadWrite, &dst.raw)]);
     }
 
@@ -2099,37 +2124,33 @@ impl Backend for WgpuBackend {
             "sample_policy_into: out of bounds"
         );
         let outs = [&eps.raw, &a.raw, &logp.raw, &sa.raw];
-        if self.sample_beside_loss(&Sample { rows, act_dim, head: &head.raw, noise, outs, sa_stride, sa_off }) {
+        let sample = Sample { rows, act_dim, head: &head.raw, noise, outs, sa_stride, sa_off };
+        if self.sample_beside_loss(&sample) || self.sample_beside_sample(&sample) {
             return;
         }
-        let w = [
-            u32_of(rows, "rows"),
-            u32_of(act_dim, "act_dim"),
-            0,
-            0,
-            noise.seed as u32,
-            (noise.seed >> 32) as u32,
-            noise.stream as u32,
-            (noise.stream >> 32) as u32,
-            noise.step,
-            noise.elem_offset,
-            u32_of(sa_stride, "stride"),
-            u32_of(sa_off, "offset"),
-        ];
-        self.dispatch(
-            "policy.wgsl",
-            "sample_into",
-            &[("WG", 64u32.into())],
-            words(&w),
-            &[
-                (1, Access::Read, &head.raw),
-                (6, Access::ReadWrite, &a.raw),
-                (7, Access::ReadWrite, &logp.raw),
-                (8, Access::ReadWrite, &eps.raw),
-                (9, Access::ReadWrite, &sa.raw),
-            ],
-            self.grid(rows, 64),
-        );
+        // PolicyParams: rows, A, padding, seed, stream, step, first element, the concat's stride, offset.
+        let [r, na, stride, off, noise @ ..] = sample.words();
+        let mut w = vec![r, na, 0, 0];
+        w.extend(noise);
+        w.extend([stride, off]);
+        let spec = vec![("WG", SAMPLE_WG.into())];
+        let bufs = [(1, &head.raw), (6, &a.raw), (7, &logp.raw), (8, &eps.raw), (9, &sa.raw)];
+        let bufs = bufs.map(|(b, r)| (b, if b == 1 { Access::Read } else { Access::ReadWrite }, r));
+        let groups = self.grid(rows, SAMPLE_WG);
+        if groups.1 > 1 {
+            self.dispatch("policy.wgsl", "sample_into", &spec, words(&w), &bufs, groups);
+            return;
+        }
+        // Held back: a second independent sample may join it (`held.rs`).
+        self.hold(HeldDispatch {
+            shader: "policy.wgsl",
+            entry: "sample_into",
+            spec,
+            params: words(&w).to_vec(),
+            bufs: bufs.iter().map(|&(b, a, r)| (b, a, r.clone())).collect(),
+            groups,
+            join: Join::SecondSample { rows },
+        });
     }
 
     fn means(&self, n: usize, xs: &[(&GpuBuf, usize)], metrics: &mut GpuBuf) {
@@ -2699,6 +2720,10 @@ impl Backend for WgpuBackend {
         slot: usize,
     ) {
         assert!(slot < metrics.raw.len);
+        let bufs = [&logp.raw, &alpha.raw, &metrics.raw, &g_log_alpha.raw];
+        if n > 0 && self.alpha_beside_soft_losses(n, bufs, target_entropy, slot) {
+            return;
+        }
         self.reduce(
             "alpha_loss_grad",
             n,
@@ -2885,17 +2910,16 @@ impl Backend for WgpuBackend {
             }
             head.extend_from_slice(&members);
             head.extend_from_slice(&taus);
-            let refs: Vec<(u32, Access, &Raw)> = bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect();
+            if wg == 0 {
+                continue;
+            }
             let groups =
                 crate::gpu::grid_1d(u32_of(wg, "workgroups"), self.ctx.limits.max_compute_workgroups_per_dimension);
-            self.dispatch(
-                "adam.wgsl",
-                "adam_many",
-                &[("WG", 256u32.into())],
-                words(&head),
-                &refs,
-                if wg == 0 { (0, 0, 0) } else { groups },
-            );
+            // Held back: exp of a member's new parameters (the learned α) may join it (`held.rs`).
+            let join = Join::Exp { members: chunk.iter().map(|s| (s.p.raw.id, s.p.raw.len)).collect() };
+            let spec = vec![("WG", 256u32.into())];
+            let params = words(&head).to_vec();
+            self.hold(HeldDispatch { shader: "adam.wgsl", entry: "adam_many", spec, params, bufs, groups, join });
         }
     }
 
