@@ -10,10 +10,11 @@
 # still returns the first parts.
 # `bash .device/c.sh short` (≈ 2.5 min) runs the headline, the spans and the probe only, for a
 # call with little device time left.
-# `bash .device/c.sh first` (≈ 4 min) runs only what NOTES' "What remains" asks of the next card
-# first: coop_probe (its k-group rows, device / host columns and grid-barrier rows), the span against the wall at
-# batch 256 and at the 32-wide floor, this build against JAX at 256, the k-split A/B at 1 024 /
-# 4 096 and JAX there, end to end (Hopper-v5, 64 envs).
+# `bash .device/c.sh first` (≈ 5 min) runs only what NOTES' "What remains" asks of the next card
+# first: this build against JAX at 256 with session 18's joins A/B'd (at 256, at the floor and
+# for SAC-v2), coop_probe (its k-group rows, device / host columns and grid-barrier rows), the
+# span against the wall at batch 256 and at the 32-wide floor, the k-split A/B at 1 024 / 4 096
+# and JAX there, end to end (Hopper-v5, 64 envs).
 #
 # Prepare here: `benches/device_prep.sh` (add `--base REV` for the full run's base build; b028d89
 # until a later build has been measured) builds and strips asac-gpu, coop_probe and learner_gpu
@@ -65,13 +66,13 @@ if [ "${1:-}" = short ]; then
   exit 0
 fi
 if [ "${1:-}" = first ]; then
-  timeout 60 $D/coop_probe > $OUT/0probe.txt 2>&1
   { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
     echo "-- this build, again"; bu X=1 $N bench-update $W --k 10
     echo "-- session 18's two joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then each alone"
     for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
     echo "-- SAC-v2 (session 18: 18 -> 13 dispatches; JOINS_OFF 17: the reordered forward stays merged), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
+  timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1
   { for e in ASAC_SPLIT_K=0 ASAC_SPLIT_K=1024; do echo "-- $e"; bu $e $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
       bu $e $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 10; done
