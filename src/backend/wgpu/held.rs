@@ -39,9 +39,10 @@ pub(super) enum Join {
     /// A policy sample of `rows` rows (its parameters are `PolicyParams`' 12 words, its grid
     /// one-dimensional): a second sample.
     SecondSample { rows: usize },
-    /// The soft losses over `n` rows of the buffers `logp` and `alpha`, into `metrics` at `slots`
-    /// (their parameter words 3 and 4 unused): the temperature's loss of the same three.
-    Alpha { n: usize, logp: u64, alpha: u64, metrics: u64, slots: [usize; 2] },
+    /// The soft losses over `n` rows of the buffers `logp` and `alpha`, into `metrics` at the
+    /// value and policy losses' slots `used` (their parameter words 3 and 4 unused): the
+    /// temperature's loss of the same three.
+    Alpha { n: usize, logp: u64, alpha: u64, metrics: u64, used: [Option<usize>; 2] },
     /// Adam on members whose parameter buffers are these (`p`'s id, elements), member j's
     /// `members[j].w` at parameter word 8 + 4j + 3: exp of a member's new parameters.
     Exp { members: Vec<(u64, usize)> },
@@ -91,11 +92,12 @@ impl Sample<'_> {
     }
 }
 
-impl HeldDispatch {
-    fn refs(&self) -> Vec<(u32, Access, &Raw)> {
-        self.bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect()
-    }
+/// `bufs` as `dispatch` takes them.
+fn refs(bufs: &[(u32, Access, Raw)]) -> Vec<(u32, Access, &Raw)> {
+    bufs.iter().map(|(b, a, r)| (*b, *a, r)).collect()
+}
 
+impl HeldDispatch {
     /// Whether an op reading `reads` and writing `writes` neither writes a buffer this dispatch
     /// binds nor reads one it writes, apart from the buffers in `shared` (read in the joined
     /// dispatch from what this one computes in the same invocation, not from memory).
@@ -126,7 +128,7 @@ impl WgpuBackend {
 
     /// Record `h` as its own dispatch.
     pub(super) fn record_held(&self, h: &HeldDispatch) {
-        self.dispatch(h.shader, h.entry, &h.spec, &h.params, &h.refs(), h.groups);
+        self.dispatch(h.shader, h.entry, &h.spec, &h.params, &refs(&h.bufs), h.groups);
     }
 
     /// The held dispatch if `fits` it (taken), else `None` (it stays held).
@@ -146,12 +148,11 @@ impl WgpuBackend {
         else {
             return false;
         };
-        assert_eq!(l.params.len(), 32, "the loss's parameters are RedParams' first 8 words");
-        let mut params = l.params.clone();
+        let HeldDispatch { mut spec, mut params, bufs: held, .. } = l;
+        assert_eq!(params.len(), 32, "the loss's parameters are RedParams' first 8 words");
         params.extend_from_slice(words(&s.words()));
-        let mut spec = l.spec.clone();
         spec.push(("SAMPLE", 1u32.into()));
-        let mut bufs = l.refs();
+        let mut bufs = refs(&held);
         bufs.push((14, Access::Read, s.head));
         bufs.extend((15..).zip(s.outs).map(|(b, r)| (b, Access::ReadWrite, r)));
         let groups = (u32_of(groups, "workgroups"), 1, 1);
@@ -170,15 +171,15 @@ impl WgpuBackend {
         }) else {
             return false;
         };
-        let Join::SecondSample { rows: rows1 } = h.join else { unreachable!("taken as a sample") };
+        let HeldDispatch { mut spec, mut params, bufs: held, join: Join::SecondSample { rows: rows1 }, .. } = h else {
+            unreachable!("taken as a sample")
+        };
         let g1 = rows1.div_ceil(WG);
-        assert_eq!(h.params.len(), 48, "a sample's parameters are PolicyParams' 12 words");
-        let mut params = h.params.clone();
+        assert_eq!(params.len(), 48, "a sample's parameters are PolicyParams' 12 words");
         params.extend_from_slice(words(&s.words()));
         params.extend_from_slice(words(&[u32_of(g1, "workgroups"), 0]));
-        let mut spec = h.spec.clone();
         spec.push(("TWO", 1u32.into()));
-        let mut bufs = h.refs();
+        let mut bufs = refs(&held);
         let [eps, a, logp, sa] = s.outs;
         bufs.extend([
             (10, Access::Read, s.head),
@@ -203,18 +204,17 @@ impl WgpuBackend {
         slot: usize,
     ) -> bool {
         let Some(h) = self.take_held(|h| {
-            matches!(h.join, Join::Alpha { n: hn, logp: l, alpha: a, metrics: m, slots }
-                if hn == n && l == logp.id && a == alpha.id && m == metrics.id && !slots.contains(&slot))
+            matches!(h.join, Join::Alpha { n: hn, logp: l, alpha: a, metrics: m, used }
+                if hn == n && l == logp.id && a == alpha.id && m == metrics.id && !used.contains(&Some(slot)))
                 && h.independent_of(&[], &[g_log_alpha], &[])
         }) else {
             return false;
         };
-        let mut params = h.params.clone();
+        let HeldDispatch { mut spec, mut params, bufs: held, .. } = h;
         params[12..16].copy_from_slice(&u32_of(slot, "slot").to_le_bytes());
         params[16..20].copy_from_slice(&target_entropy.to_bits().to_le_bytes());
-        let mut spec = h.spec.clone();
         spec.push(("ALPHA", 1u32.into()));
-        let mut bufs = h.refs();
+        let mut bufs = refs(&held);
         bufs.push((19, Access::ReadWrite, g_log_alpha));
         self.dispatch("reduce.wgsl", "soft_losses_alpha", &spec, &params, &bufs, (2, 1, 1));
         true
@@ -232,14 +232,13 @@ impl WgpuBackend {
             return false;
         };
         let j = member(&h).expect("taken for its member");
-        let mut params = h.params.clone();
+        let HeldDispatch { shader, entry, mut spec, mut params, bufs: held, groups, .. } = h;
         let at = 4 * (8 + 4 * j + 3);
         params[at..at + 4].copy_from_slice(&u32_of(n, "n").to_le_bytes());
-        let mut spec = h.spec.clone();
         spec.push(("EXP", 1u32.into()));
-        let mut bufs = h.refs();
+        let mut bufs = refs(&held);
         bufs.push((21, Access::ReadWrite, dst));
-        self.dispatch(h.shader, h.entry, &spec, &params, &bufs, h.groups);
+        self.dispatch(shader, entry, &spec, &params, &bufs, groups);
         true
     }
 
@@ -257,9 +256,9 @@ impl WgpuBackend {
         }) else {
             return false;
         };
-        let mut spec = h.spec.clone();
+        let HeldDispatch { shader, entry, mut spec, params, bufs: held, groups, .. } = h;
         spec.push(("TGB", 1u32.into()));
-        let mut bufs = h.refs();
+        let mut bufs = refs(&held);
         let [head, eps, a, _, g_logp] = t.ins;
         bufs.extend([
             (19, Access::Read, head),
@@ -268,7 +267,7 @@ impl WgpuBackend {
             (22, Access::Read, g_logp),
             (23, Access::ReadWrite, t.d_head),
         ]);
-        self.dispatch(h.shader, h.entry, &spec, &h.params, &bufs, h.groups);
+        self.dispatch(shader, entry, &spec, &params, &bufs, groups);
         true
     }
 }

@@ -1604,7 +1604,7 @@ impl WgpuBackend {
         let spec = vec![wg, sg, ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
         // Held back: the temperature's loss on the same log π and α may join it (`held.rs`).
         let (logp, alpha, metrics) = (logp.raw.id, alpha.raw.id, metrics.raw.id);
-        let slots = [value.map(|v| v.3), policy.map(|p| p.3)].map(|s| s.unwrap_or(usize::MAX));
+        let used = [value.map(|v| v.3), policy.map(|p| p.3)];
         self.hold(HeldDispatch {
             shader: "reduce.wgsl",
             entry: "soft_losses_grad",
@@ -1612,7 +1612,7 @@ impl WgpuBackend {
             params: words(&w).to_vec(),
             bufs: bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect(),
             groups: (1, 1, 1),
-            join: Join::Alpha { n, logp, alpha, metrics, slots },
+            join: Join::Alpha { n, logp, alpha, metrics, used },
         });
     }
 
