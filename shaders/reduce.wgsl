@@ -3,14 +3,14 @@
 // t, t + WG, t + 2·WG, … in order, then a fixed binary tree combines the WG partial sums. The
 // order is a function of (n, WG) only, so reruns are bitwise identical. WG = 1 is the simple
 // reference kernel: one invocation summing in index order, exactly the CPU backend's order.
-// Inputs in0..in6 (read-only), outputs out0..out5; `metrics[slot]` is one of the outputs.
+// Inputs in0..in6 (read-only), outputs out0..out5; `metrics[slot]` is one of the outputs. SAC's
+// soft losses have bindings and parameters of their own (sl_*), so that they can run beside the
+// critics' loss in one dispatch (`soft_losses_grad` with CRITIC).
 
 // #include "targets.wgsl"
-// #include "tanh_gaussian.wgsl"
 
 const WG: u32 = 256u; // @spec workgroup size (a power of two)
-const SAMPLE: u32 = 0u; // @spec the half_mse_grad_pair_sample entry and its bindings (see there)
-const ALPHA: u32 = 0u; // @spec the soft_losses_alpha entry and its binding (see there)
+const SOFT: u32 = 0u; // @spec the soft_losses_grad entry: its parameters and bindings (see there)
 
 struct RedParams {
     n: u32,
@@ -21,16 +21,16 @@ struct RedParams {
     f1: f32,     // half_mse_grad_pair with SETS: K as a float
     _pad1: f32,
     _pad2: f32,
-// #if SAMPLE
-    // half_mse_grad_pair_sample only: the policy sample of workgroups 1.. (policy.wgsl sample_into)
-    s_rows: u32,
-    s_na: u32,
-    s_stride: u32, // a also goes to s_sa[r·s_stride + s_off + j]
-    s_off: u32,
-    s_seed: vec2<u32>,
-    s_stream: vec2<u32>,
-    s_step: u32,
-    s_elem: u32,   // the noise's first element
+// #if SOFT
+    // soft_losses_grad only (the words above are the critics' loss's, with CRITIC)
+    sl_n: u32,
+    sl_value_slot: u32,
+    sl_policy_slot: u32,
+    sl_alpha_slot: u32, // with ALPHA
+    sl_h_bar: f32,      // with ALPHA: the target entropy H̄
+    _sl_pad0: u32,
+    _sl_pad1: u32,
+    _sl_pad2: u32,
 // #endif
 }
 
@@ -50,15 +50,19 @@ struct RedParams {
 @group(0) @binding(12) var<storage, read> in5: array<f32>;
 @group(0) @binding(13) var<storage, read> in6: array<f32>;
 // #endif
-// #if SAMPLE
-@group(0) @binding(14) var<storage, read> s_head: array<f32>;
-@group(0) @binding(15) var<storage, read_write> s_eps: array<f32>;
-@group(0) @binding(16) var<storage, read_write> s_a: array<f32>;
-@group(0) @binding(17) var<storage, read_write> s_logp: array<f32>;
-@group(0) @binding(18) var<storage, read_write> s_sa: array<f32>;
-// #endif
-// #if ALPHA
-@group(0) @binding(19) var<storage, read_write> out_ga: array<f32>;
+// #if SOFT
+@group(0) @binding(20) var<storage, read> sl_pred: array<f32>;
+@group(0) @binding(21) var<storage, read> sl_q1: array<f32>;
+@group(0) @binding(22) var<storage, read> sl_q2: array<f32>;
+@group(0) @binding(23) var<storage, read> sl_logp: array<f32>;
+@group(0) @binding(24) var<storage, read> sl_alpha: array<f32>;
+@group(0) @binding(25) var<storage, read_write> sl_target: array<f32>;
+@group(0) @binding(26) var<storage, read_write> sl_grad: array<f32>;
+@group(0) @binding(27) var<storage, read_write> sl_metrics: array<f32>;
+@group(0) @binding(28) var<storage, read_write> sl_g_q1: array<f32>;
+@group(0) @binding(29) var<storage, read_write> sl_g_q2: array<f32>;
+@group(0) @binding(30) var<storage, read_write> sl_g_logp: array<f32>;
+@group(0) @binding(31) var<storage, read_write> sl_g_log_alpha: array<f32>;
 // #endif
 
 var<workgroup> partial: array<f32, WG>;
@@ -255,36 +259,6 @@ fn mse_pair(inv: Inv) {
     }
 }
 
-// half_mse_grad_pair in workgroup 0 and, beside it in workgroups 1.., the policy sample of the same
-// gradient step, which it neither reads nor writes: exactly policy.wgsl's sample_into, one
-// invocation per row r = (workgroup − 1)·WG + lid, from head = s_head into ε = s_eps, a = s_a,
-// log π = s_logp and concat(s, a) = s_sa (src/backend/wgpu/held.rs). Two dependent
-// dispatches of a step become one.
-// #if SAMPLE
-@compute @workgroup_size(WG)
-fn half_mse_grad_pair_sample(inv: Inv, @builtin(workgroup_id) wid: vec3<u32>) {
-    if (wid.x == 0u) {
-        mse_pair(inv);
-        return;
-    }
-    let r = (wid.x - 1u) * WG + inv.lid;
-    if (r >= p.s_rows) {
-        return;
-    }
-    let na = p.s_na;
-    var lp = 0.0;
-    for (var j = 0u; j < na; j = j + 1u) {
-        let e = tg_noise(p.s_seed, p.s_stream, p.s_step, p.s_elem + r * na + j);
-        s_eps[r * na + j] = e;
-        let d = tg_sample(s_head[r * 2u * na + j], s_head[r * 2u * na + na + j], e);
-        s_a[r * na + j] = d.a;
-        s_sa[r * p.s_stride + p.s_off + j] = d.a;
-        lp = lp + d.lp;
-    }
-    s_logp[r] = lp;
-}
-// #endif
-
 // Up to three means of one length in one dispatch, each exactly as `mean`:
 // out0[slot_m] = (Σ in_m[..n]) / n for m < f0 (the count); slots p.slot, p.cols, p.off.
 @compute @workgroup_size(WG)
@@ -313,80 +287,92 @@ fn mean3(inv: Inv) {
     }
 }
 
-// SAC's soft losses from (q1, q2, logp, α) = (in1, in2, in3, in4[0]), each part compiled in
-// only when its `// @spec` flag is set, so one dispatch computes either or both:
+// SAC's soft losses from (q1, q2, logp, α) = (sl_q1, sl_q2, sl_logp, sl_alpha[0]) over sl_n rows,
+// each part compiled in only when its `// @spec` flag is set, so one dispatch computes either or
+// both, into sl_metrics:
 // VALUE (SAC-v1's value loss, exactly soft_value_target then half_mse_grad): t = min(q1, q2) −
-//   α·logp → out0 (the target); e = pred (in0) − t; grad (out1) = e / n; metrics (out2)[p.slot]
+//   α·logp → sl_target; e = pred (sl_pred) − t; grad (sl_grad) = e / n; metrics[sl_value_slot]
 //   = ½·(Σe² / n).
-// POLICY: J = mean(α·logp − min(q1, q2)) → metrics (out2)[p.cols]; g_q1 (out3) = −[q1 ≤ q2]/n,
-//   g_q2 (out4) = −[q1 > q2]/n (the min's gradient to q1 on ties), g_logp (out5) = α/n.
+// POLICY: J = mean(α·logp − min(q1, q2)) → metrics[sl_policy_slot]; g_q1 = −[q1 ≤ q2]/n,
+//   g_q2 = −[q1 > q2]/n (the min's gradient to q1 on ties), g_logp = α/n.
+// One workgroup each, in workgroup order (src/backend/wgpu/held.rs):
+// CRITIC: half_mse_grad_pair first (its parameters the first words, its bindings its own), which
+//   neither reads nor writes what the soft losses do (its metrics slots are others);
+// then the soft losses;
+// ALPHA: then the temperature's loss of the same step from the same logp and α, exactly
+//   alpha_loss_grad: m = Σ(logp + H̄)/n, metrics[sl_alpha_slot] = −α·m, sl_g_log_alpha[0] = −α·m.
 const VALUE: u32 = 1u;  // @spec compute the value loss
 const POLICY: u32 = 1u; // @spec compute the policy loss
+const CRITIC: u32 = 0u; // @spec the critics' loss in workgroup 0
+const ALPHA: u32 = 0u;  // @spec the temperature's loss in the last workgroup
 
+// #if SOFT
 @compute @workgroup_size(WG)
-fn soft_losses_grad(inv: Inv) {
-    soft_losses(inv);
-}
-
-// soft_losses_grad in workgroup 0 and, beside it in workgroup 1, the temperature's loss of the
-// same step from its logp (in3) and α (in4[0]): exactly alpha_loss_grad, with H̄ = f0, the metrics
-// (out2) slot p.off and g_log_alpha = out_ga (src/backend/wgpu/held.rs).
-// #if ALPHA
-@compute @workgroup_size(WG)
-fn soft_losses_alpha(inv: Inv, @builtin(workgroup_id) wid: vec3<u32>) {
-    if (wid.x == 0u) {
+fn soft_losses_grad(inv: Inv, @builtin(workgroup_id) wid: vec3<u32>) {
+    var w = wid.x;
+// #if CRITIC
+    if (w == 0u) {
+        mse_pair(inv);
+        return;
+    }
+    w = w - 1u;
+// #endif
+    if (w == 0u) {
         soft_losses(inv);
         return;
     }
+// #if ALPHA
     let lid = inv.lid;
     var s = 0.0;
-    for (var i = lid; i < p.n; i = i + WG) {
-        s = s + (in3[i] + p.f0);
+    for (var i = lid; i < p.sl_n; i = i + WG) {
+        s = s + (sl_logp[i] + p.sl_h_bar);
     }
     let total = tree_sum(inv, s);
     if (lid == 0u) {
-        let m = total / f32(p.n);
-        let al = in4[0];
-        out2[p.off] = -al * m;
-        out_ga[0] = -al * m;
+        let m = total / f32(p.sl_n);
+        let al = sl_alpha[0];
+        sl_metrics[p.sl_alpha_slot] = -al * m;
+        sl_g_log_alpha[0] = -al * m;
     }
-}
 // #endif
+}
 
-// The body of soft_losses_grad, run by one workgroup.
+// The soft losses, run by one workgroup.
 fn soft_losses(inv: Inv) {
     let lid = inv.lid;
-    let nf = f32(p.n);
-    let al = in4[0];
+    let n = p.sl_n;
+    let nf = f32(n);
+    let al = sl_alpha[0];
 // #if VALUE
     var s = 0.0;
-    for (var i = lid; i < p.n; i = i + WG) {
-        let t = min(in1[i], in2[i]) - al * in3[i];
-        out0[i] = t;
-        let e = in0[i] - t;
+    for (var i = lid; i < n; i = i + WG) {
+        let t = min(sl_q1[i], sl_q2[i]) - al * sl_logp[i];
+        sl_target[i] = t;
+        let e = sl_pred[i] - t;
         s = s + e * e;
-        out1[i] = e / nf;
+        sl_grad[i] = e / nf;
     }
     let total = tree_sum(inv, s);
     if (lid == 0u) {
-        out2[p.slot] = 0.5 * (total / nf);
+        sl_metrics[p.sl_value_slot] = 0.5 * (total / nf);
     }
     workgroupBarrier(); // `partial` is reused
 // #endif
 // #if POLICY
     var s2 = 0.0;
-    for (var i = lid; i < p.n; i = i + WG) {
-        let a = in1[i];
-        let b = in2[i];
-        s2 = s2 + (al * in3[i] - min(a, b));
+    for (var i = lid; i < n; i = i + WG) {
+        let a = sl_q1[i];
+        let b = sl_q2[i];
+        s2 = s2 + (al * sl_logp[i] - min(a, b));
         let first = a <= b;
-        out3[i] = select(0.0, -1.0 / nf, first);
-        out4[i] = select(-1.0 / nf, 0.0, first);
-        out5[i] = al / nf;
+        sl_g_q1[i] = select(0.0, -1.0 / nf, first);
+        sl_g_q2[i] = select(-1.0 / nf, 0.0, first);
+        sl_g_logp[i] = al / nf;
     }
     let total2 = tree_sum(inv, s2);
     if (lid == 0u) {
-        out2[p.cols] = total2 / nf;
+        sl_metrics[p.sl_policy_slot] = total2 / nf;
     }
 // #endif
 }
+// #endif

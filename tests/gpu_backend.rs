@@ -140,23 +140,25 @@ fn averaged_target_joins_critic_loss() {
     }
 }
 
-/// The critics' loss followed by the step's policy sample, at the learner's shapes, is ONE
-/// dispatch (`reduce.wgsl` `half_mse_grad_pair_sample`), on a given target and on the averaged
-/// target the loss forms; a sample that writes what the loss writes is not joined. Values: the
-/// suite's `policy_sample_after_critic_loss`.
+/// The critics' loss followed by SAC-v1's soft losses and the temperature's loss, at the
+/// learner's shapes, is ONE dispatch (`reduce.wgsl` `soft_losses_grad` with `CRITIC` and
+/// `ALPHA`), on a given target and on the averaged target the loss forms; soft losses that write
+/// what the loss reads, or into its metrics slot, are not joined. Values: the suite's
+/// `soft_losses_after_critic_loss`.
 #[test]
-fn policy_sample_joins_critic_loss() {
-    use asac_gpu::backend::{Backend, MlpLayout, NoiseAt};
+fn soft_losses_join_critic_loss() {
+    use asac_gpu::backend::{Backend, MlpLayout};
     let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
-    let (rows, obs, na, k) = (256, 17, 6, 10);
+    let (rows, obs, k) = (256, 17, 10);
     let buf = |n: usize| b.alloc(n);
-    let (r, d, target, pred, head) = (buf(rows), buf(rows), buf(rows), [buf(rows), buf(rows)], buf(rows * 2 * na));
-    let (mut y, mut g0, mut g1, mut met) = (buf(rows), buf(rows), buf(rows), buf(4));
-    let (mut eps, mut a, mut lp, mut sa) = (buf(rows * na), buf(rows * na), buf(rows), buf(rows * (obs + na)));
-    let noise = NoiseAt { seed: 1, stream: 2, step: 3, elem_offset: 0 };
+    let (r, d, target, mut pred, v) = (buf(rows), buf(rows), buf(rows), [buf(rows), buf(rows)], buf(rows));
+    let (q1, q2, logp, alpha) = (buf(rows), buf(rows), buf(rows), buf(1));
+    let (mut y, mut g0, mut g1, mut met) = (buf(rows), buf(rows), buf(rows), buf(8));
+    let (mut vt, mut dv, mut gq1, mut gq2, mut glp, mut g_alpha) =
+        (buf(rows), buf(rows), buf(rows), buf(rows), buf(rows), buf(1));
     let net = MlpLayout::with_hidden(obs, &[256, 256], 1);
     let (t, ring, s2) = (buf(net.n_params()), buf(k * net.n_params()), buf(rows * obs));
-    for (averaged, clash) in [(false, false), (true, false), (false, true)] {
+    for (averaged, clash) in [(false, 0), (true, 0), (false, 1), (true, 2)] {
         let d0 = b.dispatch_count().unwrap();
         let y_in = if averaged {
             let mut sets = vec![(&t, 0)];
@@ -167,11 +169,24 @@ fn policy_sample_joins_critic_loss() {
             &target
         };
         b.half_mse_grad_pair(rows, [&pred[0], &pred[1]], y_in, [&mut g0, &mut g1], &mut met, [0, 1]);
-        let logp = if clash { &mut g1 } else { &mut lp };
-        b.sample_policy_into(rows, na, &head, noise, &mut eps, &mut a, logp, (&mut sa, obs + na, obs));
+        // clash 1: the soft losses' target overwrites the critics' first prediction; clash 2: their
+        // value loss goes to the critics' first slot.
+        let vt_out = if clash == 1 { &mut pred[0] } else { &mut vt };
+        let slots = [if clash == 2 { 0 } else { 2 }, 3];
+        let soft = (&q1, &q2, &logp, &alpha);
+        b.value_and_policy_loss_grad(
+            rows,
+            &v,
+            soft,
+            (vt_out, &mut dv),
+            (&mut gq1, &mut gq2, &mut glp),
+            &mut met,
+            slots,
+        );
+        b.alpha_loss_grad(rows, &logp, &alpha, -3.0, &mut g_alpha, &mut met, 4);
         let n = b.dispatch_count().unwrap() - d0;
-        let want = if clash { 2 } else { 1 + u64::from(averaged) };
-        assert_eq!(n, want, "averaged {averaged} clash {clash}: the loss and the sample take {n} dispatches");
+        let want = if clash > 0 { 2 } else { 1 } + u64::from(averaged);
+        assert_eq!(n, want, "averaged {averaged} clash {clash}: the three losses take {n} dispatches");
     }
 }
 
@@ -201,7 +216,7 @@ fn policy_samples_share_a_dispatch() {
 }
 
 /// The temperature's loss after the soft losses on the same log π and α is ONE dispatch with them
-/// (`reduce.wgsl` `soft_losses_alpha`); on another log π it is not. Values: the suite's
+/// (`reduce.wgsl` `soft_losses_grad` with `ALPHA`); on another log π it is not. Values: the suite's
 /// `temperature_loss_after_soft_losses`.
 #[test]
 fn temperature_loss_joins_soft_losses() {

@@ -114,15 +114,18 @@ fn specialisations_validate() {
             ],
         ));
     }
-    for (value, policy) in [(1, 0), (0, 1)] {
-        cases.push(("reduce.wgsl", vec![("VALUE", u(value)), ("POLICY", u(policy))]));
-        // with the temperature's loss beside them
-        cases.push(("reduce.wgsl", vec![("VALUE", u(value)), ("POLICY", u(policy)), ("ALPHA", u(1))]));
+    // The soft losses: either or both, alone, after the critics' loss, before the temperature's.
+    for (value, policy) in [(1, 0), (0, 1), (1, 1)] {
+        for (critic, alpha) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+            let spec = [("VALUE", value), ("POLICY", policy), ("CRITIC", critic), ("ALPHA", alpha)];
+            cases.push(("reduce.wgsl", [("SOFT", u(1))].into_iter().chain(spec.map(|(n, v)| (n, u(v)))).collect()));
+        }
     }
     for twin in [0, 1] {
         cases.push(("reduce.wgsl", vec![("SETS", u(1)), ("TWIN", u(twin))]));
-        // The critics' loss with the step's policy sample beside it, with and without the target.
-        cases.push(("reduce.wgsl", vec![("SAMPLE", u(1)), ("SETS", u(twin)), ("TWIN", u(twin))]));
+        // The critics' loss forming the averaged target beside the soft losses and the temperature's.
+        let spec = vec![("SOFT", u(1)), ("CRITIC", u(1)), ("ALPHA", u(1)), ("SETS", u(1)), ("TWIN", u(twin))];
+        cases.push(("reduce.wgsl", spec));
     }
     // The reductions' subgroup tail at lavapipe's and NVIDIA's subgroup sizes, and a whole
     // workgroup of one subgroup.

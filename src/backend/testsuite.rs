@@ -28,7 +28,7 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
-            policy_sample_after_critic_loss, tanh_backward_after_action_gradient, policy_samples_back_to_back,
+            soft_losses_after_critic_loss, tanh_backward_after_action_gradient, policy_samples_back_to_back,
             temperature_loss_after_soft_losses, exp_after_adam,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
@@ -910,50 +910,85 @@ pub fn critic_loss_after_averaged_target<B: Backend>(b: &B) -> Vec<Vec<f32>> {
     all
 }
 
-/// The step's policy sample recorded right after the critics' loss (the order of a gradient
-/// step, which the wgpu backend records as one dispatch while the sample is independent of the
-/// loss): bitwise the same ops recorded with a flush after each — on a given target, on the
-/// averaged target the loss forms itself (K = 3), at batches that are not a multiple of a
-/// workgroup, and with the sample writing a buffer the loss writes (which must not join: the
-/// sample's value is the one left).
-pub fn policy_sample_after_critic_loss<B: Backend>(b: &B) {
-    use super::NoiseAt;
+/// The critics' loss recorded right before SAC's soft losses and the temperature's loss (the order
+/// of a gradient step, which the wgpu backend records as one dispatch while the losses are
+/// independent): bitwise the same ops recorded with a flush after each — on a given target and on
+/// the averaged targets the loss forms itself (SAC-v1's, K = 3; SAC-v2's twin pairs, K = 2, with
+/// its policy loss alone), at batches that are not a multiple of a workgroup, and with the soft
+/// losses writing what the critics' loss reads, or into its metrics slot (neither may join: the
+/// later value is the one left).
+pub fn soft_losses_after_critic_loss<B: Backend>(b: &B) {
     let mut rng = TestRng::new(34);
-    let (obs, na) = (11usize, 3usize);
+    let obs = 11usize;
     let v = MlpLayout::with_hidden(obs, &[64, 40], 1);
-    let (t, ring) = (
-        buffer_from(b, &v.init_params(1, draws::NET_V)),
-        buffer_from(b, &[v.init_params(2, draws::NET_V), v.init_params(3, draws::NET_V)].concat()),
-    );
-    for (rows, averaged, clash) in [(37usize, false, false), (300, true, false), (37, true, true), (256, false, true)] {
-        let s2 = buffer_from(b, &rng.vec(rows * obs, -1.5, 1.5));
+    let q = MlpLayout::with_hidden(obs + 3, &[64, 40], 1);
+    let nets = |l: &MlpLayout, seeds: std::ops::Range<u64>| {
+        buffer_from(b, &seeds.flat_map(|i| l.init_params(i, draws::NET_V)).collect::<Vec<_>>())
+    };
+    let (vt, v_ring, q_ring) = (nets(&v, 1..2), nets(&v, 2..4), nets(&q, 4..8));
+    // (rows, target: 0 given / 1 SAC-v1's averaged / 2 SAC-v2's averaged, clash: 0 none / 1 the
+    // soft losses write the critics' first prediction / 2 their first slot is the critics')
+    for (rows, target, clash) in [(37usize, 0u8, 0u8), (300, 1, 0), (256, 2, 0), (37, 1, 1), (256, 0, 2), (37, 2, 2)] {
+        let v1 = target != 2;
+        let s2 = buffer_from(b, &rng.vec(rows * (obs + 3), -1.5, 1.5));
         let r = buffer_from(b, &rng.vec(rows, -1.0, 1.0));
         let d = buffer_from(b, &(0..rows).map(|i| (i % 4 == 0) as u32 as f32).collect::<Vec<_>>());
         let given = buffer_from(b, &rng.vec(rows, -2.0, 2.0));
-        let pred = [buffer_from(b, &rng.vec(rows, -2.0, 2.0)), buffer_from(b, &rng.vec(rows, -2.0, 2.0))];
-        let head = buffer_from(b, &policy_head(&mut rng, rows, na, true));
-        let noise = NoiseAt { seed: 9, stream: streams::UPDATE_NOISE, step: 4, elem_offset: 7 };
+        let pred: Vec<_> = (0..3).map(|_| rng.vec(rows, -2.0, 2.0)).collect();
+        let (q1, q2) = (buffer_from(b, &rng.vec(rows, -2.0, 2.0)), buffer_from(b, &rng.vec(rows, -2.0, 2.0)));
+        let (logp, logp2) = (buffer_from(b, &rng.vec(rows, -3.0, 1.0)), buffer_from(b, &rng.vec(rows, -3.0, 1.0)));
+        let alpha = buffer_from(b, &[0.3]);
         let run = |alone: bool| -> Vec<Vec<f32>> {
             let fresh = |n: usize| buffer_from(b, &vec![3.0; n]);
-            let (mut y, mut g0, mut g1, mut met) = (fresh(rows), fresh(rows), fresh(rows), fresh(4));
-            let (mut eps, mut a, mut lp, mut sa) =
-                (fresh(rows * na), fresh(rows * na), fresh(rows), fresh(rows * (obs + na)));
-            if averaged {
-                let sets = [(&t, 0), (&ring, 0), (&ring, v.n_params())];
-                b.averaged_value_target(&v, &sets, &s2, &r, &d, 0.99, rows, &mut y);
-            } else {
-                b.copy(&given, &mut y);
+            let (mut y, mut g0, mut g1, mut met) = (fresh(rows), fresh(rows), fresh(rows), fresh(6));
+            let mut p: Vec<B::Buf> = pred.iter().map(|x| buffer_from(b, x)).collect();
+            let (mut t, mut dv, mut gq1, mut gq2, mut glp, mut ga) =
+                (fresh(rows), fresh(rows), fresh(rows), fresh(rows), fresh(rows), fresh(1));
+            match target {
+                0 => b.copy(&given, &mut y),
+                1 => {
+                    let sets = [(&vt, 0), (&v_ring, 0), (&v_ring, v.n_params())];
+                    b.averaged_value_target(&v, &sets, &s2, &r, &d, 0.99, rows, &mut y);
+                }
+                _ => {
+                    let sets = [
+                        [(&q_ring, 0), (&q_ring, q.n_params())],
+                        [(&q_ring, 2 * q.n_params()), (&q_ring, 3 * q.n_params())],
+                    ];
+                    b.averaged_twin_q_target(&q, &sets, &s2, &logp2, &alpha, &r, &d, 0.99, rows, &mut y);
+                }
             }
-            b.half_mse_grad_pair(rows, [&pred[0], &pred[1]], &y, [&mut g0, &mut g1], &mut met, [2, 0]);
+            let [p0, p1, pv] = &mut p[..] else { unreachable!() };
+            b.half_mse_grad_pair(rows, [&*p0, &*p1], &y, [&mut g0, &mut g1], &mut met, [1, 0]);
             if alone {
                 b.flush();
             }
-            let logp = if clash { &mut g1 } else { &mut lp };
-            b.sample_policy_into(rows, na, &head, noise, &mut eps, &mut a, logp, (&mut sa, obs + na, obs));
-            [&y, &g0, &g1, &met, &eps, &a, &lp, &sa].iter().map(|x| b.download(x)).collect()
+            let first = if clash == 2 { 1 } else { 2 };
+            let soft = (&q1, &q2, &logp, &alpha);
+            if v1 {
+                let t_out = if clash == 1 { &mut *p0 } else { &mut t };
+                b.value_and_policy_loss_grad(
+                    rows,
+                    pv,
+                    soft,
+                    (t_out, &mut dv),
+                    (&mut gq1, &mut gq2, &mut glp),
+                    &mut met,
+                    [first, 3],
+                );
+            } else {
+                let g_out = if clash == 1 { &mut *p0 } else { &mut gq1 };
+                b.policy_loss_grad(rows, &q1, &q2, &logp, &alpha, g_out, &mut gq2, &mut glp, &mut met, first);
+            }
+            if alone {
+                b.flush();
+            }
+            b.alpha_loss_grad(rows, &logp, &alpha, -3.0, &mut ga, &mut met, 4);
+            let outs = [&y, &g0, &g1, &met, &t, &dv, &gq1, &gq2, &glp, &ga];
+            outs.into_iter().chain(p.iter()).map(|x| b.download(x)).collect()
         };
         let together = run(false);
-        assert_eq!(together, run(true), "rows {rows} averaged {averaged} clash {clash}: back to back differ");
+        assert_eq!(together, run(true), "rows {rows} target {target} clash {clash}: back to back differ");
     }
 }
 

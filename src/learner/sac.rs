@@ -182,18 +182,20 @@ impl<B: Backend> Learner<B> {
             None => w.pi_s.forward(b, &self.pi.layout, &self.pi.params, &w.s),
         }
 
-        // --- The bootstrap target y, averaged over the K parameter sets. ---
+        // --- The policy's samples: SAC-v2's a' ~ π(·|s') (noise slot 1) into s2a2 = concat(s', a'),
+        // then ã ~ π(·|s) (noise slot 0) and Q_θᵢ(s, ã). Both are independent of the target below
+        // (the same values in either order); recorded first, that forward shares the K target
+        // sets' dispatch on a GPU backend, and the critics' loss is followed at once by the soft
+        // losses it runs beside. ---
         let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
         if self.cfg.variant == Variant::V2 {
-            // a' ~ π(·|s'), noise slot 1; s2a2 = concat(s', a').
             let noise2 = NoiseAt { elem_offset: (n * na) as u32, ..noise };
             let into = (&mut w.s2a2, o + na, o);
             b.sample_policy_into(n, na, w.pi_s2.out(), noise2, &mut w.eps2, &mut w.a2, &mut w.logp2, into);
-            // SAC-v2 also draws ã and evaluates Q_θᵢ(s, ã) before the target (SAC-v1: after the
-            // critics' loss): both are independent of it, and this way that forward shares the K
-            // target sets' dispatch (the same values in either order).
-            sample_and_q(b, [&self.q1, &self.q2], w, (n, o, na), noise);
         }
+        sample_and_q(b, [&self.q1, &self.q2], w, (n, o, na), noise);
+
+        // --- The bootstrap target y, averaged over the K parameter sets. ---
         averaged_target(
             b,
             &self.cfg,
@@ -207,7 +209,8 @@ impl<B: Backend> Learner<B> {
         );
 
         // --- Critics: J_Q(θᵢ) = ½·mean(Q_θᵢ(s, a) − y)², the twins as one paired ensemble (their
-        // backward runs beside the policy gradient's pass through them, below). ---
+        // backward runs beside the policy gradient's pass through them, below; a GPU backend runs
+        // this loss beside the soft losses that follow it). ---
         b.half_mse_grad_pair(
             n,
             [w.q1_sa.out(), w.q2_sa.out()],
@@ -216,11 +219,6 @@ impl<B: Backend> Learner<B> {
             &mut self.metrics,
             [slot::Q1_LOSS, slot::Q2_LOSS],
         );
-
-        // --- ã ~ π(·|s) reparameterised (noise slot 0), and Q_θᵢ(s, ã) (SAC-v2: above). ---
-        if self.cfg.variant == Variant::V1 {
-            sample_and_q(b, [&self.q1, &self.q2], w, (n, o, na), noise);
-        }
 
         // --- Value (SAC-v1): J_V(ψ) = ½·mean(V_ψ(s) − [min Q(s, ã) − α log π(ã|s)])² (its
         // backward runs beside π's, below), and the policy: J_π(φ) = mean(α log π(ã|s) −

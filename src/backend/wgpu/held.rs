@@ -3,20 +3,24 @@
 //!
 //! | held dispatch | the op that may join it | joined as |
 //! |---|---|---|
-//! | the critics' loss (`reduce.wgsl` `half_mse_grad_pair`) | the policy sample ã ~ π(·\|s) (`sample_policy_into`), independent of it | `half_mse_grad_pair_sample`: the loss in workgroup 0, the sample in workgroups 1.. |
+//! | the critics' loss (`reduce.wgsl` `half_mse_grad_pair`) | SAC's soft losses (`value_and_policy_loss_grad`, `policy_loss_grad`), independent of it but for other slots of the same metrics | `soft_losses_grad` with `CRITIC`: the critics' loss in workgroup 0, the soft losses in workgroup 1 |
 //! | a policy sample (`policy.wgsl` `sample_into`) that joined nothing | a second policy sample, independent of it (SAC-v2's ã ~ π(·\|s) after a' ~ π(·\|s')) | `sample_into` with `TWO`: the second sample in the workgroups after the first's |
-//! | SAC's soft losses (`reduce.wgsl` `soft_losses_grad`) | the temperature's loss on the same log π and α, into the same metrics (`alpha_loss_grad`) | `soft_losses_alpha`: the soft losses in workgroup 0, the temperature's in workgroup 1 |
+//! | SAC's soft losses (`reduce.wgsl` `soft_losses_grad`, beside the critics' loss or not) | the temperature's loss on the same log π and α, into the same metrics (`alpha_loss_grad`) | `soft_losses_grad` with `ALPHA`: the temperature's loss in the workgroup after the soft losses' |
 //! | Adam on the networks (`adam.wgsl` `adam_many`, the step's last dispatch) | exp of a member's new parameters (`exp`: the learned α = exp(log α)) | `adam_many` with `EXP`: the updating invocation also stores the exp |
 //! | the critics' input-layer backward beside the summed action gradient g_a (`dense.wgsl` `DUAL` + `BESIDE` + `SUM`) | the tanh-Gaussian backward of exactly that g_a (`tanh_gaussian_backward`) | the same dispatch with `TGB`: each g_a element's store also stores its two d_head elements |
 //!
 //! Any other op, and every submit, records the held dispatch alone first
 //! ([`WgpuBackend::flush_held`]). The values are the same bits either way: a joined dispatch runs
-//! the held kernel's own code and the joining op's arithmetic from `tanh_gaussian.wgsl`, which
-//! `policy.wgsl`'s kernels run too. `ASAC_LOSS_SAMPLE=0` / `ASAC_SAMPLE_PAIR=0` /
+//! the held kernel's own code and the joining op's arithmetic from the same function or library
+//! (`tanh_gaussian.wgsl`) as the standalone kernel. `ASAC_LOSS_SOFT=0` / `ASAC_SAMPLE_PAIR=0` /
 //! `ASAC_ALPHA_JOIN=0` / `ASAC_TANH_JOIN=0` / `ASAC_EXP_JOIN=0` record the held kind at once
 //! (for measuring each join on a card).
 
 use super::{Access, NoiseAt, Raw, SpecValue, WgpuBackend, u32_of, words};
+
+/// Storage bindings of the critics' loss beside the soft losses and the temperature's loss at
+/// most (`reduce.wgsl`: 11 + 11 + 1); a device with fewer per stage runs them apart.
+const LOSSES_BINDINGS: u32 = 23;
 
 /// `policy.wgsl`'s workgroup size for the samples.
 pub(super) const SAMPLE_WG: u32 = 64;
@@ -34,21 +38,36 @@ pub(super) struct HeldDispatch {
 
 /// What may join a held dispatch.
 pub(super) enum Join {
-    /// The critics' loss (its parameters are `RedParams`' first 8 words): a policy sample.
-    Sample,
+    /// The critics' loss (its parameters are `RedParams`' first 8 words), into `metrics` at
+    /// `slots`: the soft losses.
+    SoftLosses { metrics: u64, slots: [usize; 2] },
     /// A policy sample of `rows` rows (its parameters are `PolicyParams`' 12 words, its grid
     /// one-dimensional): a second sample.
     SecondSample { rows: usize },
-    /// The soft losses over `n` rows of the buffers `logp` and `alpha`, into `metrics` at the
-    /// value and policy losses' slots `used` (their parameter words 3 and 4 unused): the
-    /// temperature's loss of the same three.
-    Alpha { n: usize, logp: u64, alpha: u64, metrics: u64, used: [Option<usize>; 2] },
+    /// The soft losses (beside the critics' loss or not) over `n` rows of the buffers `logp` and
+    /// `alpha`, into `metrics` at the slots `used` (their parameter words 8 + 3 and 8 + 4
+    /// unused): the temperature's loss of the same three.
+    Alpha { n: usize, logp: u64, alpha: u64, metrics: u64, used: Vec<usize> },
     /// Adam on members whose parameter buffers are these (`p`'s id, elements), member j's
     /// `members[j].w` at parameter word 8 + 4j + 3: exp of a member's new parameters.
     Exp { members: Vec<(u64, usize)> },
     /// The input-layer backward whose summed action gradient goes to buffer `out` (`rows` × `cols`,
     /// row-major from element 0): the tanh-Gaussian backward of that gradient.
     TanhBackward { out: u64, rows: usize, cols: usize },
+}
+
+/// SAC's soft losses as `WgpuBackend::soft_losses` prepares them: `reduce.wgsl` `soft_losses_grad`'s
+/// parameter words after the critics' loss's 8, its `VALUE` / `POLICY` flags, its bindings (20..),
+/// the ids of its log π, α and metrics, and the metrics slots it writes.
+pub(super) struct SoftLosses {
+    pub n: usize,
+    pub words: [u32; 8],
+    pub spec: [(&'static str, SpecValue); 2],
+    pub bufs: Vec<(u32, Access, Raw)>,
+    pub logp: u64,
+    pub alpha: u64,
+    pub metrics: u64,
+    pub used: Vec<usize>,
 }
 
 /// A policy sample (`sample_policy_into`'s arguments).
@@ -112,7 +131,7 @@ impl WgpuBackend {
     /// `h`: held back for the next op, or recorded at once when its join is off.
     pub(super) fn hold(&self, h: HeldDispatch) {
         let off = match h.join {
-            Join::Sample => self.tune.no_loss_sample,
+            Join::SoftLosses { .. } => self.tune.no_loss_soft,
             Join::SecondSample { .. } => self.tune.no_sample_pair,
             Join::Alpha { .. } => self.tune.no_alpha_join,
             Join::Exp { .. } => self.tune.no_exp_join,
@@ -137,27 +156,45 @@ impl WgpuBackend {
         if held.as_ref().is_some_and(fits) { held.take() } else { None }
     }
 
-    /// Record `s` beside the held-back critics' loss in one dispatch, if that loss is held and
-    /// `s` is independent of it; `false` (nothing recorded) otherwise.
-    pub(super) fn sample_beside_loss(&self, s: &Sample) -> bool {
-        let wg = self.opts.reduce_wg;
-        let groups = 1 + s.rows.div_ceil(wg as usize);
-        let fits = groups <= self.ctx.limits.max_compute_workgroups_per_dimension as usize;
-        let Some(l) =
-            self.take_held(|h| fits && matches!(h.join, Join::Sample) && h.independent_of(&[s.head], &s.outs, &[]))
-        else {
-            return false;
+    /// The dispatch of the soft losses `op`: beside the held-back critics' loss (taken) in
+    /// workgroup 0 if that is held, writes other slots of the same metrics and is otherwise
+    /// independent of `op`; else alone. Not recorded: the caller holds it.
+    pub(super) fn soft_losses_dispatch(&self, op: SoftLosses) -> HeldDispatch {
+        let SoftLosses { n, words: w, spec, bufs, logp, alpha, metrics, mut used } = op;
+        let bindings = self.ctx.limits.max_storage_buffers_per_shader_stage >= LOSSES_BINDINGS;
+        let reads: Vec<&Raw> = bufs.iter().filter(|b| b.1 == Access::Read).map(|b| &b.2).collect();
+        let writes: Vec<&Raw> =
+            bufs.iter().filter(|b| b.1 == Access::ReadWrite && b.2.id != metrics).map(|b| &b.2).collect();
+        let held = self.take_held(|h| {
+            bindings
+                && matches!(h.join, Join::SoftLosses { metrics: m, slots } if m == metrics && !slots.iter().any(|s| used.contains(s)))
+                && h.independent_of(&reads, &writes, &[])
+        });
+        // The critics' loss's specialisation, 8 parameter words and bindings, or the bare kernel's.
+        let (mut all_spec, mut params, mut all_bufs, groups) = match held {
+            Some(HeldDispatch { spec, params, bufs, join: Join::SoftLosses { slots, .. }, .. }) => {
+                assert_eq!(params.len(), 32, "the critics' loss's parameters are RedParams' first 8 words");
+                used.extend(slots);
+                let mut spec = spec;
+                spec.push(("CRITIC", 1u32.into()));
+                (spec, params, bufs, 2)
+            }
+            Some(_) => unreachable!("taken as the critics' loss"),
+            None => (self.reduce_spec().to_vec(), words(&[0u32; 8]).to_vec(), vec![], 1),
         };
-        let HeldDispatch { mut spec, mut params, bufs: held, .. } = l;
-        assert_eq!(params.len(), 32, "the loss's parameters are RedParams' first 8 words");
-        params.extend_from_slice(words(&s.words()));
-        spec.push(("SAMPLE", 1u32.into()));
-        let mut bufs = refs(&held);
-        bufs.push((14, Access::Read, s.head));
-        bufs.extend((15..).zip(s.outs).map(|(b, r)| (b, Access::ReadWrite, r)));
-        let groups = (u32_of(groups, "workgroups"), 1, 1);
-        self.dispatch("reduce.wgsl", "half_mse_grad_pair_sample", &spec, &params, &bufs, groups);
-        true
+        all_spec.extend(spec);
+        all_spec.push(("SOFT", 1u32.into()));
+        params.extend_from_slice(words(&w));
+        all_bufs.extend(bufs);
+        HeldDispatch {
+            shader: "reduce.wgsl",
+            entry: "soft_losses_grad",
+            spec: all_spec,
+            params,
+            bufs: all_bufs,
+            groups: (groups, 1, 1),
+            join: Join::Alpha { n, logp, alpha, metrics, used },
+        }
     }
 
     /// Record `s` in the dispatch of a held-back sample, if one is held and `s` is independent of
@@ -204,19 +241,20 @@ impl WgpuBackend {
         slot: usize,
     ) -> bool {
         let Some(h) = self.take_held(|h| {
-            matches!(h.join, Join::Alpha { n: hn, logp: l, alpha: a, metrics: m, used }
-                if hn == n && l == logp.id && a == alpha.id && m == metrics.id && !used.contains(&Some(slot)))
+            matches!(&h.join, Join::Alpha { n: hn, logp: l, alpha: a, metrics: m, used }
+                if *hn == n && *l == logp.id && *a == alpha.id && *m == metrics.id && !used.contains(&slot))
                 && h.independent_of(&[], &[g_log_alpha], &[])
         }) else {
             return false;
         };
-        let HeldDispatch { mut spec, mut params, bufs: held, .. } = h;
-        params[12..16].copy_from_slice(&u32_of(slot, "slot").to_le_bytes());
-        params[16..20].copy_from_slice(&target_entropy.to_bits().to_le_bytes());
+        let HeldDispatch { shader, entry, mut spec, mut params, bufs: held, groups, .. } = h;
+        // The soft losses' words follow the critics' loss's 8: alpha_slot and H̄ are their 3 and 4.
+        params[44..48].copy_from_slice(&u32_of(slot, "slot").to_le_bytes());
+        params[48..52].copy_from_slice(&target_entropy.to_bits().to_le_bytes());
         spec.push(("ALPHA", 1u32.into()));
         let mut bufs = refs(&held);
-        bufs.push((19, Access::ReadWrite, g_log_alpha));
-        self.dispatch("reduce.wgsl", "soft_losses_alpha", &spec, &params, &bufs, (2, 1, 1));
+        bufs.push((31, Access::ReadWrite, g_log_alpha));
+        self.dispatch(shader, entry, &spec, &params, &bufs, (groups.0 + 1, 1, 1));
         true
     }
 

@@ -66,7 +66,7 @@ use crate::rng::streams;
 mod held;
 mod mlp;
 mod target;
-use held::{HeldDispatch, Join, SAMPLE_WG, Sample, TanhBackward};
+use held::{HeldDispatch, Join, SAMPLE_WG, Sample, SoftLosses, TanhBackward};
 use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
 use target::HeldTarget;
@@ -352,7 +352,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
-/// `ASAC_LOSS_SAMPLE=0` (the critics' loss as its own dispatch, not beside the policy sample),
+/// `ASAC_LOSS_SOFT=0` (the critics' loss as its own dispatch, not beside the soft losses),
 /// `ASAC_TANH_JOIN=0` (the tanh-Gaussian backward as its own dispatch, not in the epilogue of the
 /// summed action gradient), `ASAC_SAMPLE_PAIR=0` (two policy samples in two dispatches),
 /// `ASAC_ALPHA_JOIN=0` (the temperature's loss in its own dispatch, not beside the soft losses),
@@ -379,7 +379,7 @@ const TUNE_KNOBS: [&str; 23] = [
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
-    "ASAC_LOSS_SAMPLE",
+    "ASAC_LOSS_SOFT",
     "ASAC_TANH_JOIN",
     "ASAC_SAMPLE_PAIR",
     "ASAC_ALPHA_JOIN",
@@ -463,7 +463,7 @@ struct Tune {
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
-    no_loss_sample: bool,
+    no_loss_soft: bool,
     no_tanh_join: bool,
     no_sample_pair: bool,
     no_alpha_join: bool,
@@ -519,7 +519,7 @@ impl Tune {
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
-            no_loss_sample: num("ASAC_LOSS_SAMPLE") == Some(0),
+            no_loss_soft: num("ASAC_LOSS_SOFT") == Some(0),
             no_tanh_join: num("ASAC_TANH_JOIN") == Some(0),
             no_sample_pair: num("ASAC_SAMPLE_PAIR") == Some(0),
             no_alpha_join: num("ASAC_ALPHA_JOIN") == Some(0),
@@ -1560,7 +1560,8 @@ impl WgpuBackend {
 
     /// `reduce.wgsl` `soft_losses_grad` specialised to the value loss (`value`: prediction,
     /// target and gradient out, metrics slot), the policy loss (`policy`: the gradients w.r.t.
-    /// q1, q2 and logp, metrics slot) or both, of `soft` = (q1, q2, logp, α).
+    /// q1, q2 and logp, metrics slot) or both, of `soft` = (q1, q2, logp, α); beside the held-back
+    /// critics' loss where that is independent of it (`held.rs`).
     fn soft_losses(
         &self,
         n: usize,
@@ -1569,51 +1570,40 @@ impl WgpuBackend {
         policy: Option<(&GpuBuf, &GpuBuf, &GpuBuf, usize)>,
         metrics: &GpuBuf,
     ) {
-        let mut bufs = vec![
-            (2, Access::Read, &q1.raw),
-            (3, Access::Read, &q2.raw),
-            (4, Access::Read, &logp.raw),
-            (9, Access::Read, &alpha.raw),
-            (7, Access::ReadWrite, &metrics.raw),
-        ];
+        let mut reads = vec![(21, &q1.raw), (22, &q2.raw), (23, &logp.raw), (24, &alpha.raw)];
+        let mut writes = vec![];
         let mut lens = vec![q1.raw.len, q2.raw.len, logp.raw.len];
         let (mut slots, mut flags) = ([0u32; 2], [0u32; 2]);
         if let Some((pred, target, grad, slot)) = value {
-            bufs.extend([
-                (1, Access::Read, &pred.raw),
-                (5, Access::ReadWrite, &target.raw),
-                (6, Access::ReadWrite, &grad.raw),
-            ]);
+            reads.push((20, &pred.raw));
+            writes.extend([(25, &target.raw), (26, &grad.raw)]);
             lens.extend([pred.raw.len, target.raw.len, grad.raw.len]);
             assert!(slot < metrics.raw.len, "soft losses: metrics slot out of bounds");
             (slots[0], flags[0]) = (u32_of(slot, "slot"), 1);
         }
         if let Some((g_q1, g_q2, g_logp, slot)) = policy {
-            bufs.extend([
-                (8, Access::ReadWrite, &g_q1.raw),
-                (10, Access::ReadWrite, &g_q2.raw),
-                (11, Access::ReadWrite, &g_logp.raw),
-            ]);
+            writes.extend([(28, &g_q1.raw), (29, &g_q2.raw), (30, &g_logp.raw)]);
             lens.extend([g_q1.raw.len, g_q2.raw.len, g_logp.raw.len]);
             assert!(slot < metrics.raw.len, "soft losses: metrics slot out of bounds");
             (slots[1], flags[1]) = (u32_of(slot, "slot"), 1);
         }
         assert!(lens.iter().all(|&l| n <= l), "soft losses: n out of bounds");
-        let w = [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0];
-        let [wg, sg] = self.reduce_spec();
-        let spec = vec![wg, sg, ("VALUE", flags[0].into()), ("POLICY", flags[1].into())];
+        let mut bufs: Vec<(u32, Access, Raw)> = reads.iter().map(|&(b, r)| (b, Access::Read, r.clone())).collect();
+        bufs.extend(writes.iter().map(|&(b, r)| (b, Access::ReadWrite, r.clone())));
+        bufs.push((27, Access::ReadWrite, metrics.raw.clone()));
+        let op = SoftLosses {
+            n,
+            words: [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0],
+            spec: [("VALUE", flags[0].into()), ("POLICY", flags[1].into())],
+            bufs,
+            logp: logp.raw.id,
+            alpha: alpha.raw.id,
+            metrics: metrics.raw.id,
+            used: [value.map(|v| v.3), policy.map(|p| p.3)].into_iter().flatten().collect(),
+        };
         // Held back: the temperature's loss on the same log π and α may join it (`held.rs`).
-        let (logp, alpha, metrics) = (logp.raw.id, alpha.raw.id, metrics.raw.id);
-        let used = [value.map(|v| v.3), policy.map(|p| p.3)];
-        self.hold(HeldDispatch {
-            shader: "reduce.wgsl",
-            entry: "soft_losses_grad",
-            spec,
-            params: words(&w).to_vec(),
-            bufs: bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect(),
-            groups: (1, 1, 1),
-            join: Join::Alpha { n, logp, alpha, metrics, used },
-        });
+        let h = self.soft_losses_dispatch(op);
+        self.hold(h);
     }
 
     fn ew(&self, entry: &'static str, n: usize, k: u32, fl: &[f32], bufs: &[(u32, Access, &Raw)]) {
@@ -2125,7 +2115,7 @@ impl Backend for WgpuBackend {
         );
         let outs = [&eps.raw, &a.raw, &logp.raw, &sa.raw];
         let sample = Sample { rows, act_dim, head: &head.raw, noise, outs, sa_stride, sa_off };
-        if self.sample_beside_loss(&sample) || self.sample_beside_sample(&sample) {
+        if self.sample_beside_sample(&sample) {
             return;
         }
         // PolicyParams: rows, A, padding, seed, stream, step, first element, the concat's stride, offset.
@@ -2539,6 +2529,7 @@ impl Backend for WgpuBackend {
                 bufs.push((2, Access::Read, &target.raw));
             }
         }
+        // Held back: the step's soft losses may join it (`held.rs`).
         self.hold(HeldDispatch {
             shader: "reduce.wgsl",
             entry: "half_mse_grad_pair",
@@ -2546,7 +2537,7 @@ impl Backend for WgpuBackend {
             params: words(&w).to_vec(),
             bufs: bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect(),
             groups: (1, 1, 1),
-            join: Join::Sample,
+            join: Join::SoftLosses { metrics: metrics.raw.id, slots },
         });
     }
 
