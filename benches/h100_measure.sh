@@ -11,10 +11,11 @@
 # `bash .device/c.sh short` (≈ 2.5 min) runs the headline, the spans and the probe only, for a
 # call with little device time left.
 # `bash .device/c.sh first` (≈ 5 min) runs only what NOTES' "What remains" asks of the next card
-# first: this build against JAX at 256 with session 18's joins A/B'd (at 256, at the floor and
-# for SAC-v2), coop_probe (its k-group rows, device / host columns and grid-barrier rows), the
-# span against the wall at batch 256 and at the 32-wide floor, the k-split A/B at 1 024 / 4 096
-# and JAX there, end to end (Hopper-v5, 64 envs).
+# first: this build against JAX at 256 with the joins of sessions 18–19 A/B'd, and against the
+# previous session's build where device_prep.sh --prev made one (at 256, at the floor and for
+# SAC-v2), coop_probe (its k-group rows, device / host columns and grid-barrier rows), the span
+# against the wall at batch 256 and at the 32-wide floor, the k-split A/B at 1 024 / 4 096 and
+# JAX there, end to end (Hopper-v5, 64 envs).
 #
 # Prepare here: `benches/device_prep.sh` (add `--base REV` for the full run's base build; b028d89
 # until a later build has been measured) builds and strips asac-gpu, coop_probe and learner_gpu
@@ -27,13 +28,13 @@ for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig
 export VK_DRIVER_FILES=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
 export LD_LIBRARY_PATH=$PWD/.deps/mujoco/lib:${LD_LIBRARY_PATH:-}
 export XDG_RUNTIME_DIR=/tmp ASAC_DEPS_DIR=$PWD/.deps
-D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base
+D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base; P=$D/asac-gpu-prev
 { nvidia-smi -L; nvidia-smi --query-gpu=driver_version --format=csv; $N info 2>&1 | grep -v XDG; } > $OUT/info.txt 2>&1
 W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
-# Session 18's joins (src/backend/wgpu/held.rs) off: SAC-v1's 14 dispatches per step of before.
-JOINS_OFF="ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0"
+# The joins of src/backend/wgpu/held.rs (sessions 18–19) off: SAC-v1 14 dispatches per step, SAC-v2 17.
+JOINS_OFF="ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
@@ -68,9 +69,14 @@ fi
 if [ "${1:-}" = first ]; then
   { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
     echo "-- this build, again"; bu X=1 $N bench-update $W --k 10
-    echo "-- session 18's two joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then each alone"
-    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_LOSS_SAMPLE=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
-    echo "-- SAC-v2 (session 18: 18 -> 13 dispatches; JOINS_OFF 17: the reordered forward stays merged), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    if [ -x $P ]; then
+      echo "-- the previous build ($(cat $P.rev 2>/dev/null)) alternating with this one, at 256 and at the floor, SAC-v1 then SAC-v2"
+      for x in $P $N $P $N; do bu X=1 $x bench-update $W --k 10; bu X=1 $x bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+      for x in $P $N; do bu X=1 $x bench-update $W --k 10 --algo sac-v2; done
+    fi
+    echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's two alone"
+    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+    echo "-- SAC-v2 (12 dispatches; JOINS_OFF 17), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1
