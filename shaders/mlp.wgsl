@@ -41,6 +41,14 @@
 // On layer 0 the input tile is staged into the first BK columns of the activation tile hs (which
 // holds nothing yet). A last layer of at most THIN outputs (a value head, a policy head) uses one
 // invocation per (row, output) instead.
+// With SAMPLE, one tape job's set is a policy whose thin head is also sampled in the same
+// workgroup, ã ~ π(·|head) for each of its rows, exactly as policy.wgsl's sample_into
+// (`sample_rows`; src/backend/wgpu/mlp.rs): a forward and the policy sample of a gradient step in
+// one dispatch.
+
+// #if SAMPLE
+// #include "tanh_gaussian.wgsl"
+// #endif
 
 const NT: u32 = 256u;
 const R: u32 = 16u;      // @spec rows per workgroup (a multiple of 4)
@@ -53,6 +61,7 @@ const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a tim
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
+const SAMPLE: u32 = 0u;  // @spec 1: a job's thin head is sampled too (`smp`, `sample_rows`)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
@@ -75,6 +84,11 @@ struct MlpParams {
     jobs: array<Job, 4>,
     set_info: array<vec4<u32>, 3>, // a byte per set (4 per word): bits 0-2 its binding, 3-4 its job
     offs: array<vec4<u32>, 10>, // element offset of each set's parameters (≤ 40 sets)
+// #if SAMPLE
+    // the sampled set; its first output binding of ε, a, log π, concat(s, a) (four in a row); A;
+    // the concat's stride and offset; seed (2 words), stream (2), step, the noise's first element
+    smp: array<vec4<u32>, 3>,
+// #endif
 }
 
 @group(0) @binding(0) var<uniform> u: MlpParams;
@@ -539,6 +553,42 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
     return acc;
 }
 
+// #if SAMPLE
+// After the sampled set's thin head (nout = 2A outputs per row, in registers `hv` as the head's
+// loop spread them): the tile's head rows into hs, then one invocation per row draws ã exactly
+// as policy.wgsl's sample_into does from the head it stored — ε_j is draw_normal's element
+// elem + r·A + j — into the outputs smp[0].y.. (ε, a, log π; a also into concat(s, a)).
+fn sample_rows(hv: vec4<f32>, r0: u32, nout: u32, lid: u32) {
+    workgroupBarrier(); // every read of hs by the head is done
+    var q = 0u;
+    for (var e = lid; e < R * nout; e = e + NT) {
+        hs_st((e / nout) * HS + e % nout, hv[q]);
+        q = q + 1u;
+    }
+    workgroupBarrier();
+    let r = r0 + lid;
+    if (lid >= R || r >= u.rows) {
+        return;
+    }
+    let o = u.smp[0].y;
+    let na = u.smp[0].z;
+    let stride = u.smp[0].w;
+    let at = u.smp[1].x;
+    let seed = u.smp[1].yz;
+    let stream = vec2<u32>(u.smp[1].w, u.smp[2].x);
+    var lp = 0.0;
+    for (var j = 0u; j < na; j = j + 1u) {
+        let e = tg_noise(seed, stream, u.smp[2].y, u.smp[2].z + r * na + j);
+        store_o(o, r * na + j, e);
+        let d = tg_sample(hs_ld(lid * HS + j), hs_ld(lid * HS + na + j), e);
+        store_o(o + 1u, r * na + j, d.a);
+        store_o(o + 3u, r * stride + at + j, d.a);
+        lp = lp + d.lp;
+    }
+    store_o(o + 2u, r, lp);
+}
+// #endif
+
 // Thread lid's (column group, row group): with WT, lid = 32w + 8a + b is column group 8w + b of
 // row group a; else column group lid % 64 of row group lid / 64.
 fn place(lid: u32) -> vec2<u32> {
@@ -575,13 +625,23 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                 }
             }
             workgroupBarrier(); // the staged head and the previous layer's epilogue in hs
+            var hv = vec4<f32>(0.0); // this invocation's head values, for `sample_rows` (R·nout ≤ 4·NT)
+            var q = 0u;
             for (var e = lid; e < R * nout; e = e + NT) {
                 let r = e / nout;
                 let j = e % nout;
                 if (r0 + r < u.rows) {
-                    emit(jb, s, l, r0 + r, j, nout, thin_dot(l, xb, sel, off, kin, r0, r, j, staged) + load_p(sel, boff + j));
+                    let v = thin_dot(l, xb, sel, off, kin, r0, r, j, staged) + load_p(sel, boff + j);
+                    emit(jb, s, l, r0 + r, j, nout, v);
+                    hv[q] = v;
                 }
+                q = q + 1u;
             }
+// #if SAMPLE
+            if (s == u.smp[0].x) {
+                sample_rows(hv, r0, nout, lid);
+            }
+// #endif
         } else {
             var acc: Acc;
             acc.a0 = vec4<f32>(0.0); acc.a1 = vec4<f32>(0.0); acc.a2 = vec4<f32>(0.0); acc.a3 = vec4<f32>(0.0);

@@ -143,6 +143,10 @@ fn specialisations_validate() {
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("WT", u(0))]));
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("WV", u(0))]));
     cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64)), ("BK", u(8))]));
+    // A policy sample in the head's epilogue, at the smallest and largest row tiles.
+    for (r, hmax, bk) in [(4, 256, 16), (32, 64, 8), (16, 128, 32)] {
+        cases.push(("mlp.wgsl", vec![("R", u(r)), ("HMAX", u(hmax)), ("BK", u(bk)), ("SAMPLE", u(1))]));
+    }
     for (name, spec) in cases {
         let src = shaders::compose(name, &spec).unwrap();
         validate(&format!("{name} {spec:?}"), &src);

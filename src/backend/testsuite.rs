@@ -28,7 +28,7 @@ macro_rules! backend_testsuite {
             tanh_gaussian_sample, tanh_gaussian_backward,
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
-            soft_losses_after_critic_loss, tanh_backward_after_action_gradient, policy_samples_back_to_back,
+            soft_losses_after_critic_loss, policy_sample_after_forward, tanh_backward_after_action_gradient, policy_samples_back_to_back,
             temperature_loss_after_soft_losses, exp_after_adam,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
@@ -908,6 +908,99 @@ pub fn critic_loss_after_averaged_target<B: Backend>(b: &B) -> Vec<Vec<f32>> {
         }
     }
     all
+}
+
+/// The step's policy sample recorded right after the forward that computes its head (SAC-v1's
+/// critics on (s, a), then π and V on s, then ã ~ π(·|s); which the wgpu backend records as one
+/// dispatch, the sample drawn in the head's workgroups): bitwise the same ops recorded with a
+/// flush between — at batches that are not a multiple of a row tile, with π alone, with a head
+/// too wide for the kernel's per-output path (which must not join), with the sample's concat
+/// buffer being the forward's input (which must not join: the forward reads the old values), and
+/// SAC-v2's two samples after π on s' and on s.
+pub fn policy_sample_after_forward<B: Backend>(b: &B) {
+    use super::NoiseAt;
+    let mut rng = TestRng::new(38);
+    let obs = 11usize;
+    // (rows, A, hidden, the critics before π, clash, SAC-v2's two samples)
+    let cases = [
+        (37usize, 3usize, [64usize, 40], true, false, false),
+        (300, 2, [32, 32], false, false, false),
+        (256, 6, [64, 64], true, false, false),
+        (37, 17, [40, 40], false, false, false),
+        (37, 3, [64, 40], false, true, false),
+        (64, 3, [64, 40], true, false, true),
+    ];
+    for (rows, na, hidden, critics, clash, two) in cases {
+        let pi = MlpLayout::with_hidden(obs, &hidden, 2 * na);
+        let v = MlpLayout::with_hidden(obs, &hidden, 1);
+        let q = MlpLayout::with_hidden(obs + na, &hidden, 1);
+        let (ppi, pv) =
+            (buffer_from(b, &pi.init_params(1, draws::NET_PI)), buffer_from(b, &v.init_params(1, draws::NET_V)));
+        let pq = [buffer_from(b, &q.init_params(1, draws::NET_Q1)), buffer_from(b, &q.init_params(1, draws::NET_Q2))];
+        let (s0, s2, sa) = (
+            rng.vec(rows * (obs + na), -1.5, 1.5),
+            buffer_from(b, &rng.vec(rows * obs, -1.5, 1.5)),
+            buffer_from(b, &rng.vec(rows * (obs + na), -1.5, 1.5)),
+        );
+        let noise = NoiseAt { seed: 9, stream: streams::UPDATE_NOISE, step: 4, elem_offset: 5 };
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            let fresh = |n: usize| buffer_from(b, &vec![3.0; n]);
+            let tape = |net: &MlpLayout| -> Vec<B::Buf> { net.layers().map(|l| fresh(rows * l.out_dim)).collect() };
+            let (mut tq0, mut tq1, mut tpi, mut tv, mut tpi2) = (tape(&q), tape(&q), tape(&pi), tape(&v), tape(&pi));
+            // s (obs + A wide: the learner's concat(s, ã) holds s in its first columns)
+            let mut spa = buffer_from(b, &s0);
+            let (mut eps, mut a, mut lp) = (fresh(rows * na), fresh(rows * na), fresh(rows));
+            let (mut eps2, mut a2, mut lp2, mut s2a2) =
+                (fresh(rows * na), fresh(rows * na), fresh(rows), fresh(rows * (obs + na)));
+            let gap = || {
+                if alone {
+                    b.flush();
+                }
+            };
+            if two {
+                b.mlp_forward(&pi, &ppi, &s2, rows, &mut tpi2);
+            }
+            if critics {
+                b.mlp_forward_pair(&q, [&pq[0], &pq[1]], &sa, rows, [&mut tq0, &mut tq1]);
+            }
+            // π on s (the clash case: on spa itself, which the sample then writes).
+            let x = buffer_from(b, &s0[..rows * obs]);
+            if clash {
+                let pi_spa = MlpLayout::with_hidden(obs + na, &hidden, 2 * na);
+                let p = buffer_from(b, &pi_spa.init_params(2, draws::NET_PI));
+                b.mlp_forward(&pi_spa, &p, &spa, rows, &mut tpi);
+            } else if critics || two {
+                b.mlp_forward_two([&pi, &v], [&ppi, &pv], &x, rows, [&mut tpi, &mut tv]);
+            } else {
+                b.mlp_forward(&pi, &ppi, &x, rows, &mut tpi);
+            }
+            gap();
+            if two {
+                let n2 = NoiseAt { elem_offset: (rows * na) as u32, ..noise };
+                b.sample_policy_into(
+                    rows,
+                    na,
+                    &tpi2[pi.n_layers() - 1],
+                    n2,
+                    &mut eps2,
+                    &mut a2,
+                    &mut lp2,
+                    (&mut s2a2, obs + na, obs),
+                );
+                gap();
+            }
+            let head = &tpi[pi.n_layers() - 1];
+            b.sample_policy_into(rows, na, head, noise, &mut eps, &mut a, &mut lp, (&mut spa, obs + na, obs));
+            let outs = [&eps, &a, &lp, &spa, &eps2, &a2, &lp2, &s2a2];
+            [&tq0, &tq1, &tpi, &tv, &tpi2].iter().flat_map(|t| t.iter()).chain(outs).map(|x| b.download(x)).collect()
+        };
+        let together = run(false);
+        assert_eq!(
+            together,
+            run(true),
+            "rows {rows} A {na} critics {critics} clash {clash} two {two}: back to back differ"
+        );
+    }
 }
 
 /// The critics' loss recorded right before SAC's soft losses and the temperature's loss (the order

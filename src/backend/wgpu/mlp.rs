@@ -15,7 +15,13 @@
 //! ran one after another. In one dispatch they run side by side. The results do not depend on the
 //! grouping or on the row tile: every output is one accumulator in k order, whatever shares the
 //! dispatch (tests compare merged and separate forwards bitwise).
+//!
+//! A policy sample of a held-back policy's head joins the group too (`mlp.wgsl` `SAMPLE`, one
+//! per dispatch): the workgroups that compute the head draw ã from it in their epilogue, with
+//! the arithmetic of `policy.wgsl`'s `sample_into` (`tanh_gaussian.wgsl`), so a gradient step's
+//! forward on s and its sample ã ~ π(·|s) are one dispatch. [`WgpuBackend::sample_in_forward`].
 
+use super::held::Sample;
 use super::{Access, MlpLayout, Raw, WgpuBackend, u32_of, words};
 
 /// `mlp.wgsl`'s limits: threads per workgroup, last-layer width of the per-output path, sets and
@@ -73,6 +79,16 @@ pub(super) struct MlpJob {
     rows: usize,
     out: MlpOut,
     outs: Vec<Raw>,
+    /// A policy sample drawn from this job's head in the same workgroups.
+    sample: Option<JobSample>,
+}
+
+/// A policy sample in a fused forward: `Sample::words` (rows, A, the concat's stride and offset,
+/// the noise) and its outputs ε, a, log π, concat(s, a).
+#[derive(Clone, Debug)]
+struct JobSample {
+    words: [u32; 10],
+    outs: [Raw; 4],
 }
 
 impl MlpJob {
@@ -103,6 +119,7 @@ impl MlpJob {
             rows,
             out,
             outs: outs.iter().map(|&o| o.clone()).collect(),
+            sample: None,
         }
     }
 
@@ -115,7 +132,12 @@ impl MlpJob {
     }
 
     fn writes(&self) -> impl Iterator<Item = u64> + '_ {
-        self.outs.iter().map(|o| o.id)
+        self.outs.iter().chain(self.sample.iter().flat_map(|s| &s.outs)).map(|o| o.id)
+    }
+
+    /// Output bindings it takes.
+    fn n_outs(&self) -> usize {
+        self.outs.len() + if self.sample.is_some() { 4 } else { 0 }
     }
 }
 
@@ -284,7 +306,7 @@ impl WgpuBackend {
             }
             n += 1;
             sets += j.sets.len();
-            outs += j.outs.len();
+            outs += j.n_outs();
             widest = widest.max(Self::widest(&j.sizes));
             if !xs.contains(&j.x.id) {
                 xs.push(j.x.id);
@@ -338,6 +360,36 @@ impl WgpuBackend {
         true
     }
 
+    /// Draw the policy sample `s` in the held-back group's dispatch, from the head of the one-set
+    /// tape job that computes `s.head` (the module header), if there is one, nothing else is held
+    /// behind the group, the group has no sample yet and the output bindings for it, and the
+    /// sample is independent of the group's other work; `false` (nothing recorded) otherwise.
+    pub(super) fn sample_in_forward(&self, s: &Sample) -> bool {
+        let fuse = self.opts.fuse && !self.tune.no_forward_sample && self.opts.merge && !self.tune.no_mlp_merge;
+        if !fuse || self.held_target.borrow().is_some() || self.held_op.borrow().is_some() {
+            return false;
+        }
+        let mut pending = self.pending.borrow_mut();
+        let Some(g) = pending.as_mut() else { return false };
+        let outs: Vec<u64> = s.outs.iter().map(|o| o.id).collect();
+        let free =
+            g.jobs.iter().all(|j| j.sample.is_none() && j.reads().chain(j.writes()).all(|id| !outs.contains(&id)));
+        let bindings = g.jobs.iter().map(MlpJob::n_outs).sum::<usize>() + 4 <= MLP_OUT_BINDINGS;
+        let head = |j: &MlpJob| {
+            j.out == MlpOut::Tape
+                && j.sets.len() == 1
+                && j.rows == s.rows
+                && j.sizes[j.n_layers()] == 2 * s.act_dim
+                && 2 * s.act_dim <= MLP_THIN
+                && j.outs.last().is_some_and(|o| o.id == s.head.id)
+        };
+        let Some(j) = g.jobs.iter_mut().find(|j| head(j)).filter(|_| free && bindings && s.rows > 0) else {
+            return false;
+        };
+        j.sample = Some(JobSample { words: s.words(), outs: s.outs.map(Raw::clone) });
+        true
+    }
+
     /// The last layer of `net` for every set of `sets` on `x` into `out` (set-major, `MlpOut::Sets`),
     /// in chunks of at most [`MLP_MAX_SETS`] sets; `false`, recording nothing, when the fused
     /// kernel does not take them (the sets use more buffers than it binds, say).
@@ -377,8 +429,12 @@ impl WgpuBackend {
         let mut job_words = [0u32; 8 * MLP_JOBS];
         let mut set_info = [0u32; 12];
         let mut offs = [0u32; MLP_MAX_SETS];
+        let mut smp: Option<(u32, &JobSample)> = None; // the sampled set
         let mut s = 0;
         for (ji, j) in jobs.iter().enumerate() {
+            if let Some(js) = &j.sample {
+                smp = Some((s as u32, js));
+            }
             let (mode, out_off) = match j.out {
                 MlpOut::Sets { offset } => (0, offset),
                 MlpOut::Tape => (1, 0),
@@ -411,6 +467,13 @@ impl WgpuBackend {
         w.extend_from_slice(&job_words);
         w.extend_from_slice(&set_info);
         w.extend_from_slice(&offs);
+        if let Some((set, js)) = smp {
+            // mlp.wgsl's `smp`: the set, its first output binding, then Sample::words but its rows.
+            w.extend([set, outs.len() as u32]);
+            w.extend_from_slice(&js.words[1..]);
+            w.push(0);
+            outs.extend(js.outs.iter());
+        }
         let mut bufs: Vec<(u32, Access, Raw)> = Vec::with_capacity(MLP_INPUTS + MLP_PARAM_BINDINGS + MLP_OUT_BINDINGS);
         for i in 0..MLP_INPUTS {
             bufs.push((X_AT + i as u32, Access::Read, xs.get(i).copied().unwrap_or(xs[0]).clone()));
@@ -437,6 +500,7 @@ impl WgpuBackend {
                 ("HPAD", (if self.opts.mlp_pad { MLP_HPAD } else { 0 }).into()),
                 ("WT", u32::from(self.opts.mlp_warp_tile).into()),
                 ("WV", u32::from(self.opts.mlp_vec_stage).into()),
+                ("SAMPLE", u32::from(smp.is_some()).into()),
             ],
             words(&w),
             &refs,

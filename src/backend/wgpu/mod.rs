@@ -353,6 +353,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_LOSS_SOFT=0` (the critics' loss as its own dispatch, not beside the soft losses),
+/// `ASAC_FORWARD_SAMPLE=0` (the policy sample in its own dispatch, not in the forward of its head,
+/// see `mlp.rs`),
 /// `ASAC_TANH_JOIN=0` (the tanh-Gaussian backward as its own dispatch, not in the epilogue of the
 /// summed action gradient), `ASAC_SAMPLE_PAIR=0` (two policy samples in two dispatches),
 /// `ASAC_ALPHA_JOIN=0` (the temperature's loss in its own dispatch, not beside the soft losses),
@@ -363,7 +365,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 23] = [
+const TUNE_KNOBS: [&str; 24] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -380,6 +382,7 @@ const TUNE_KNOBS: [&str; 23] = [
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
     "ASAC_LOSS_SOFT",
+    "ASAC_FORWARD_SAMPLE",
     "ASAC_TANH_JOIN",
     "ASAC_SAMPLE_PAIR",
     "ASAC_ALPHA_JOIN",
@@ -464,6 +467,7 @@ struct Tune {
     no_mlp_merge: bool,
     no_target_join: bool,
     no_loss_soft: bool,
+    no_forward_sample: bool,
     no_tanh_join: bool,
     no_sample_pair: bool,
     no_alpha_join: bool,
@@ -520,6 +524,7 @@ impl Tune {
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
             no_loss_soft: num("ASAC_LOSS_SOFT") == Some(0),
+            no_forward_sample: num("ASAC_FORWARD_SAMPLE") == Some(0),
             no_tanh_join: num("ASAC_TANH_JOIN") == Some(0),
             no_sample_pair: num("ASAC_SAMPLE_PAIR") == Some(0),
             no_alpha_join: num("ASAC_ALPHA_JOIN") == Some(0),
@@ -2115,7 +2120,7 @@ impl Backend for WgpuBackend {
         );
         let outs = [&eps.raw, &a.raw, &logp.raw, &sa.raw];
         let sample = Sample { rows, act_dim, head: &head.raw, noise, outs, sa_stride, sa_off };
-        if self.sample_beside_sample(&sample) {
+        if self.sample_in_forward(&sample) || self.sample_beside_sample(&sample) {
             return;
         }
         // PolicyParams: rows, A, padding, seed, stream, step, first element, the concat's stride, offset.
