@@ -1,5 +1,6 @@
 // The tanh-Gaussian policy head of the wgpu backend (see Backend::tanh_gaussian_sample/backward;
-// the per-component sample is tanh_gaussian.wgsl's, which reduce.wgsl shares).
+// the per-component sample and backward are tanh_gaussian.wgsl's, which mlp.wgsl's sample in a
+// forward and dense.wgsl's TGB epilogue share).
 // head = rows × 2A (μ | raw log σ), eps = rows × A. Arithmetic in the CPU backend's order; exp,
 // tanh and softplus from math.wgsl (driver-independent, a few ulp).
 

@@ -1,7 +1,8 @@
 // The tanh-Gaussian policy's per-component sample and backward (a library: no entry points, no
 // bindings; `// #include "tanh_gaussian.wgsl"`): the one place their GPU arithmetic is written,
-// shared by policy.wgsl's kernels and by the dispatch one joins (dense.wgsl's summed action
-// gradient with the backward in its epilogue, `TGB`), so every path produces the same bits. The CPU twins are
+// shared by policy.wgsl's kernels and by the dispatches they join (mlp.wgsl's forward that
+// draws the sample from the head it computes, `SAMPLE`; dense.wgsl's summed action gradient with
+// the backward in its epilogue, `TGB`), so every path produces the same bits. The CPU twins are
 // `tanh_gaussian_sample` / `tanh_gaussian_backward` in src/backend/cpu.rs (exp, tanh and
 // softplus from math.wgsl: driver-independent, a few ulp).
 
