@@ -41,10 +41,10 @@
 // On layer 0 the input tile is staged into the first BK columns of the activation tile hs (which
 // holds nothing yet). A last layer of at most THIN outputs (a value head, a policy head) uses one
 // invocation per (row, output) instead.
-// With SAMPLE, one tape job's set is a policy whose thin head is also sampled in the same
-// workgroup, ã ~ π(·|head) for each of its rows, exactly as policy.wgsl's sample_into
-// (`sample_rows`; src/backend/wgpu/mlp.rs): a forward and the policy sample of a gradient step in
-// one dispatch.
+// With SAMPLE (1 or 2), that many tape jobs' sets are policies whose thin heads are also sampled
+// in the same workgroups, ã ~ π(·|head) for each of their rows, exactly as policy.wgsl's
+// sample_into (`sample_rows`; src/backend/wgpu/mlp.rs): a forward and the policy samples of a
+// gradient step in one dispatch.
 
 // #if SAMPLE
 // #include "tanh_gaussian.wgsl"
@@ -61,7 +61,7 @@ const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a tim
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
-const SAMPLE: u32 = 0u;  // @spec 1: a job's thin head is sampled too (`smp`, `sample_rows`)
+const SAMPLE: u32 = 0u;  // @spec 1 or 2: that many jobs' thin heads are sampled too (`smp`, `sample_rows`)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
 const WS4: u32 = HMAX / 4u + 1u; // padded row stride of the staged weight tile, in vec4s
@@ -85,9 +85,10 @@ struct MlpParams {
     set_info: array<vec4<u32>, 3>, // a byte per set (4 per word): bits 0-2 its binding, 3-4 its job
     offs: array<vec4<u32>, 10>, // element offset of each set's parameters (≤ 40 sets)
 // #if SAMPLE
-    // the sampled set; its first output binding of ε, a, log π, concat(s, a) (four in a row); A;
-    // the concat's stride and offset; seed (2 words), stream (2), step, the noise's first element
-    smp: array<vec4<u32>, 3>,
+    // per sample, three vec4s from smp[3i]: the sampled set; its first output binding of ε, a,
+    // log π, concat(s, a) (four in a row); A; the concat's stride and offset; seed (2 words),
+    // stream (2), step, the noise's first element
+    smp: array<vec4<u32>, 6>,
 // #endif
 }
 
@@ -557,8 +558,9 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
 // After the sampled set's thin head (nout = 2A outputs per row, in registers `hv` as the head's
 // loop spread them): the tile's head rows into hs, then one invocation per row draws ã exactly
 // as policy.wgsl's sample_into does from the head it stored — ε_j is draw_normal's element
-// elem + r·A + j — into the outputs smp[0].y.. (ε, a, log π; a also into concat(s, a)).
-fn sample_rows(hv: vec4<f32>, r0: u32, nout: u32, lid: u32) {
+// elem + r·A + j — into the outputs smp[b].y.. (ε, a, log π; a also into concat(s, a)), b the
+// sample's first vec4 in smp.
+fn sample_rows(b: u32, hv: vec4<f32>, r0: u32, nout: u32, lid: u32) {
     workgroupBarrier(); // every read of hs by the head is done
     var q = 0u;
     for (var e = lid; e < R * nout; e = e + NT) {
@@ -570,15 +572,15 @@ fn sample_rows(hv: vec4<f32>, r0: u32, nout: u32, lid: u32) {
     if (lid >= R || r >= u.rows) {
         return;
     }
-    let o = u.smp[0].y;
-    let na = u.smp[0].z;
-    let stride = u.smp[0].w;
-    let at = u.smp[1].x;
-    let seed = u.smp[1].yz;
-    let stream = vec2<u32>(u.smp[1].w, u.smp[2].x);
+    let o = u.smp[b].y;
+    let na = u.smp[b].z;
+    let stride = u.smp[b].w;
+    let at = u.smp[b + 1u].x;
+    let seed = u.smp[b + 1u].yz;
+    let stream = vec2<u32>(u.smp[b + 1u].w, u.smp[b + 2u].x);
     var lp = 0.0;
     for (var j = 0u; j < na; j = j + 1u) {
-        let e = tg_noise(seed, stream, u.smp[2].y, u.smp[2].z + r * na + j);
+        let e = tg_noise(seed, stream, u.smp[b + 2u].y, u.smp[b + 2u].z + r * na + j);
         store_o(o, r * na + j, e);
         let d = tg_sample(hs_ld(lid * HS + j), hs_ld(lid * HS + na + j), e);
         store_o(o + 1u, r * na + j, d.a);
@@ -639,7 +641,9 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
             }
 // #if SAMPLE
             if (s == u.smp[0].x) {
-                sample_rows(hv, r0, nout, lid);
+                sample_rows(0u, hv, r0, nout, lid);
+            } else if (SAMPLE > 1u && s == u.smp[3].x) {
+                sample_rows(3u, hv, r0, nout, lid);
             }
 // #endif
         } else {

@@ -192,49 +192,55 @@ fn soft_losses_join_critic_loss() {
 
 /// The policy sample of a held-back policy forward's head is drawn in that forward's dispatch
 /// (`mlp.wgsl` `SAMPLE`), also when the critics' forward shares it (SAC-v1's first group, 16
-/// output bindings); not when the head is too wide for the per-output path, nor when the sample
-/// writes what the forward reads, nor a second sample (one per dispatch). Values: the suite's
-/// `policy_sample_after_forward`.
+/// output bindings), and SAC-v2's two samples of π on s' and on s both; not when the head is too
+/// wide for the per-output path, nor when the sample writes what the forward reads, nor a second
+/// sample of the same head. Values: the suite's `policy_sample_after_forward`.
 #[test]
 fn policy_sample_joins_its_forward() {
     use asac_gpu::backend::{Backend, MlpLayout, NoiseAt};
     let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
     let (rows, obs) = (256, 17);
     let noise = NoiseAt { seed: 1, stream: 2, step: 3, elem_offset: 0 };
-    // (A, the critics beside, the sample writes the forward's input, a second sample, dispatches)
-    for (na, critics, clash, second, want) in [
-        (6, true, false, false, 1),
-        (6, false, false, false, 1),
-        (17, false, false, false, 2),
-        (6, false, true, false, 2),
-        (6, true, false, true, 2),
-    ] {
+    // (A, the critics beside, the sample writes the forward's input, a second sample (0: none,
+    // 1: of the same head, 2: SAC-v2's, of π on s' — V's place), dispatches)
+    let cases = [
+        (6, true, false, 0, 1),
+        (6, false, false, 0, 1),
+        (17, false, false, 0, 2),
+        (6, false, true, 0, 2),
+        (6, true, false, 1, 2),
+        (6, false, false, 2, 1),
+    ];
+    for (na, critics, clash, second, want) in cases {
         let pi = MlpLayout::with_hidden(obs + na, &[256, 256], 2 * na);
         let (v, q) =
             (MlpLayout::with_hidden(obs + na, &[256, 256], 1), MlpLayout::with_hidden(obs + na, &[256, 256], 1));
         let buf = |n: usize| b.alloc(n);
         let tape = |net: &MlpLayout| -> Vec<_> { net.layers().map(|l| buf(rows * l.out_dim)).collect() };
-        let (ppi, pv, pq, s, sa) = (
-            buf(pi.n_params()),
-            buf(v.n_params()),
-            [buf(q.n_params()), buf(q.n_params())],
-            buf(rows * (obs + na)),
-            buf(rows * (obs + na)),
-        );
-        let (mut tpi, mut tv, mut tq0, mut tq1) = (tape(&pi), tape(&v), tape(&q), tape(&q));
-        let mut spa = buf(rows * (obs + na));
+        let (ppi, pv, pq) = (buf(pi.n_params()), buf(v.n_params()), [buf(q.n_params()), buf(q.n_params())]);
+        let (s, s2, sa) = (buf(rows * (obs + na)), buf(rows * (obs + na)), buf(rows * (obs + na)));
+        let (mut tpi, mut tv, mut tq0, mut tq1, mut tpi2) = (tape(&pi), tape(&v), tape(&q), tape(&q), tape(&pi));
+        let (mut spa, mut s2a2) = (buf(rows * (obs + na)), buf(rows * (obs + na)));
         let mut outs = [buf(rows * na), buf(rows * na), buf(rows), buf(rows * na), buf(rows * na), buf(rows)];
         let d0 = b.dispatch_count().unwrap();
         if critics {
             b.mlp_forward_pair(&q, [&pq[0], &pq[1]], &sa, rows, [&mut tq0, &mut tq1]);
         }
-        b.mlp_forward_two([&pi, &v], [&ppi, &pv], if clash { &spa } else { &s }, rows, [&mut tpi, &mut tv]);
+        let x = if clash { &spa } else { &s };
+        if second == 2 {
+            b.mlp_forward(&pi, &ppi, &s2, rows, &mut tpi2);
+            b.mlp_forward(&pi, &ppi, x, rows, &mut tpi);
+        } else {
+            b.mlp_forward_two([&pi, &v], [&ppi, &pv], x, rows, [&mut tpi, &mut tv]);
+        }
         let [e, a, lp, e2, a2, lp2] = &mut outs;
         let head = &tpi[pi.n_layers() - 1];
+        if second == 2 {
+            b.sample_policy_into(rows, na, &tpi2[pi.n_layers() - 1], noise, e2, a2, lp2, (&mut s2a2, obs + na, obs));
+        }
         b.sample_policy_into(rows, na, head, noise, e, a, lp, (&mut spa, obs + na, obs));
-        if second {
-            let mut s2 = buf(rows * 2 * na);
-            b.sample_policy_into(rows, na, head, noise, e2, a2, lp2, (&mut s2, 2 * na, 0));
+        if second == 1 {
+            b.sample_policy_into(rows, na, head, noise, e2, a2, lp2, (&mut s2a2, obs + na, obs));
         }
         b.flush();
         let n = b.dispatch_count().unwrap() - d0;

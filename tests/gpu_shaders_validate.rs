@@ -143,9 +143,9 @@ fn specialisations_validate() {
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("WT", u(0))]));
     cases.push(("mlp.wgsl", vec![("R", u(16)), ("HMAX", u(256)), ("BK", u(16)), ("WV", u(0))]));
     cases.push(("mlp.wgsl", vec![("R", u(8)), ("HMAX", u(64)), ("BK", u(8))]));
-    // A policy sample in the head's epilogue, at the smallest and largest row tiles.
-    for (r, hmax, bk) in [(4, 256, 16), (32, 64, 8), (16, 128, 32)] {
-        cases.push(("mlp.wgsl", vec![("R", u(r)), ("HMAX", u(hmax)), ("BK", u(bk)), ("SAMPLE", u(1))]));
+    // One or two policy samples in their heads' epilogue, at the smallest and largest row tiles.
+    for (r, hmax, bk, samples) in [(4, 256, 16, 1), (32, 64, 8, 2), (16, 128, 32, 1), (8, 256, 16, 2)] {
+        cases.push(("mlp.wgsl", vec![("R", u(r)), ("HMAX", u(hmax)), ("BK", u(bk)), ("SAMPLE", u(samples))]));
     }
     for (name, spec) in cases {
         let src = shaders::compose(name, &spec).unwrap();

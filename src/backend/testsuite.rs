@@ -916,7 +916,8 @@ pub fn critic_loss_after_averaged_target<B: Backend>(b: &B) -> Vec<Vec<f32>> {
 /// flush between — at batches that are not a multiple of a row tile, with π alone, with a head
 /// too wide for the kernel's per-output path (which must not join), with the sample's concat
 /// buffer being the forward's input (which must not join: the forward reads the old values), and
-/// SAC-v2's two samples after π on s' and on s.
+/// SAC-v2's two samples after π on s' and on s (both joining; with the critics beside, which
+/// leave no output bindings for them).
 pub fn policy_sample_after_forward<B: Backend>(b: &B) {
     use super::NoiseAt;
     let mut rng = TestRng::new(38);
@@ -929,6 +930,7 @@ pub fn policy_sample_after_forward<B: Backend>(b: &B) {
         (37, 17, [40, 40], false, false, false),
         (37, 3, [64, 40], false, true, false),
         (64, 3, [64, 40], true, false, true),
+        (64, 3, [64, 40], false, false, true),
     ];
     for (rows, na, hidden, critics, clash, two) in cases {
         let pi = MlpLayout::with_hidden(obs, &hidden, 2 * na);
@@ -957,19 +959,20 @@ pub fn policy_sample_after_forward<B: Backend>(b: &B) {
                     b.flush();
                 }
             };
+            // π on s (the clash case: a π on spa itself, which the sample then writes). Every
+            // buffer is made before the first op: an upload records what is held back.
+            let x = buffer_from(b, &s0[..rows * obs]);
+            let pi_spa = MlpLayout::with_hidden(obs + na, &hidden, 2 * na);
+            let p_spa = buffer_from(b, &pi_spa.init_params(2, draws::NET_PI));
             if two {
                 b.mlp_forward(&pi, &ppi, &s2, rows, &mut tpi2);
             }
             if critics {
                 b.mlp_forward_pair(&q, [&pq[0], &pq[1]], &sa, rows, [&mut tq0, &mut tq1]);
             }
-            // π on s (the clash case: on spa itself, which the sample then writes).
-            let x = buffer_from(b, &s0[..rows * obs]);
             if clash {
-                let pi_spa = MlpLayout::with_hidden(obs + na, &hidden, 2 * na);
-                let p = buffer_from(b, &pi_spa.init_params(2, draws::NET_PI));
-                b.mlp_forward(&pi_spa, &p, &spa, rows, &mut tpi);
-            } else if critics || two {
+                b.mlp_forward(&pi_spa, &p_spa, &spa, rows, &mut tpi);
+            } else if critics {
                 b.mlp_forward_two([&pi, &v], [&ppi, &pv], &x, rows, [&mut tpi, &mut tv]);
             } else {
                 b.mlp_forward(&pi, &ppi, &x, rows, &mut tpi);

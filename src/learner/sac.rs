@@ -20,7 +20,7 @@
 //! `y = r + γ(1−d)·[(1/K)·Σₖ minᵢ Q̄ₖ,ᵢ(s', a') − α log π(a'|s')]`, `θ̄ᵢ ← τθᵢ + (1 − τ)θ̄ᵢ`.
 
 use super::config::{AlphaMode, LearnerConfig, SnapshotSource, Variant};
-use super::nets::{Net, Tape, backward_pair_beside, backward_two, forward_pair, forward_two};
+use super::nets::{Tape, backward_pair_beside, backward_two, forward_pair, forward_two};
 use super::replay::Replay;
 use super::{Learner, slot};
 use crate::backend::{AdamStep, Backend, GatherInto, MlpLayout, NoiseAt};
@@ -163,14 +163,18 @@ impl<B: Backend> Learner<B> {
         let b = &self.b;
         let w = &mut self.work;
 
-        // --- Every forward that needs only the minibatch, one after another: independent ops,
-        // which a GPU backend runs as one dispatch (the K target sets of `averaged_target` join
-        // them). Q_θᵢ(s, a) for the critics; π(·|s) and (SAC-v1) V_ψ(s); SAC-v2: π(·|s'). ---
-        if self.cfg.variant == Variant::V2 {
+        // --- The forwards that need only the minibatch, one after another: independent ops, which
+        // a GPU backend runs as one dispatch. π(·|s) and (SAC-v1) V_ψ(s); SAC-v2: π(·|s'); the
+        // critics' Q_θᵢ(s, a) — SAC-v1's here, SAC-v2's below beside Q_θᵢ(s, ã), so that the
+        // first dispatch has the output bindings for both of SAC-v2's samples. ---
+        let v2 = self.cfg.variant == Variant::V2;
+        if v2 {
             w.pi_s2.forward(b, &self.pi.layout, &self.pi.params, &w.s2);
         }
         let qp = [&self.q1.params, &self.q2.params];
-        forward_pair(b, &self.q1.layout, qp, &w.sa, [&mut w.q1_sa, &mut w.q2_sa]);
+        if !v2 {
+            forward_pair(b, &self.q1.layout, qp, &w.sa, [&mut w.q1_sa, &mut w.q2_sa]);
+        }
         match &self.v {
             Some(v) => forward_two(
                 b,
@@ -183,17 +187,22 @@ impl<B: Backend> Learner<B> {
         }
 
         // --- The policy's samples: SAC-v2's a' ~ π(·|s') (noise slot 1) into s2a2 = concat(s', a'),
-        // then ã ~ π(·|s) (noise slot 0) and Q_θᵢ(s, ã). Both are independent of the target below
-        // (the same values in either order); recorded first, that forward shares the K target
-        // sets' dispatch on a GPU backend, and the critics' loss is followed at once by the soft
-        // losses it runs beside. ---
+        // then ã ~ π(·|s) (noise slot 0) into concat(s, ã), and Q_θᵢ(s, ã). All are independent of
+        // the target below (the same values in either order). Recorded first, a GPU backend draws
+        // the samples in their heads' forward dispatch and runs Q(s, ã) beside the K target sets,
+        // and the critics' loss is followed at once by the soft losses it runs beside. ---
         let noise = NoiseAt { seed: self.seed, stream: streams::UPDATE_NOISE, step: t, elem_offset: 0 };
-        if self.cfg.variant == Variant::V2 {
+        if v2 {
             let noise2 = NoiseAt { elem_offset: (n * na) as u32, ..noise };
             let into = (&mut w.s2a2, o + na, o);
             b.sample_policy_into(n, na, w.pi_s2.out(), noise2, &mut w.eps2, &mut w.a2, &mut w.logp2, into);
         }
-        sample_and_q(b, [&self.q1, &self.q2], w, (n, o, na), noise);
+        let into = (&mut w.spa, o + na, o);
+        b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, into);
+        if v2 {
+            forward_pair(b, &self.q1.layout, qp, &w.sa, [&mut w.q1_sa, &mut w.q2_sa]);
+        }
+        forward_pair(b, &self.q1.layout, qp, &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 
         // --- The bootstrap target y, averaged over the K parameter sets. ---
         averaged_target(
@@ -327,20 +336,6 @@ impl<B: Backend> Learner<B> {
             self.ring.push(b, &set);
         }
     }
-}
-
-/// ã ~ π(·|s) from π's head on s with `noise` (slot 0) into concat(s, ã), and Q_θᵢ(s, ã) of
-/// the critics `q`; `(n, o, na)`: batch, observation and action sizes.
-fn sample_and_q<B: Backend>(
-    b: &B,
-    q: [&Net<B>; 2],
-    w: &mut Work<B>,
-    (n, o, na): (usize, usize, usize),
-    noise: NoiseAt,
-) {
-    let into = (&mut w.spa, o + na, o);
-    b.sample_policy_into(n, na, w.pi_s.out(), noise, &mut w.eps, &mut w.a_pi, &mut w.logp, into);
-    forward_pair(b, &q[0].layout, [&q[0].params, &q[1].params], &w.spa, [&mut w.q1_spa, &mut w.q2_spa]);
 }
 
 /// THE K averaged estimates: the current target (ψ̄₁, or the twin Q̄₁,₁/Q̄₁,₂) followed by the

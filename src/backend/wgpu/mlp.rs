@@ -16,8 +16,9 @@
 //! grouping or on the row tile: every output is one accumulator in k order, whatever shares the
 //! dispatch (tests compare merged and separate forwards bitwise).
 //!
-//! A policy sample of a held-back policy's head joins the group too (`mlp.wgsl` `SAMPLE`, one
-//! per dispatch): the workgroups that compute the head draw ã from it in their epilogue, with
+//! A policy sample of a held-back policy's head joins the group too (`mlp.wgsl` `SAMPLE`, up to
+//! [`MLP_SAMPLES`] per dispatch): the workgroups that compute the head draw ã from it in their
+//! epilogue, with
 //! the arithmetic of `policy.wgsl`'s `sample_into` (`tanh_gaussian.wgsl`), so a gradient step's
 //! forward on s and its sample ã ~ π(·|s) are one dispatch. [`WgpuBackend::sample_in_forward`].
 
@@ -35,6 +36,8 @@ pub(super) const MLP_TAPE_LAYERS: usize = 4;
 const MLP_INPUTS: usize = 3;
 const MLP_PARAM_BINDINGS: usize = 8;
 const MLP_OUT_BINDINGS: usize = 16;
+/// Policy samples one dispatch draws (`mlp.wgsl`'s `smp` blocks).
+const MLP_SAMPLES: usize = 2;
 /// Bindings 1.. of the inputs, parameters and outputs (binding 0 is the uniform slot).
 const X_AT: u32 = 1;
 const P_AT: u32 = X_AT + MLP_INPUTS as u32;
@@ -361,9 +364,10 @@ impl WgpuBackend {
     }
 
     /// Draw the policy sample `s` in the held-back group's dispatch, from the head of the one-set
-    /// tape job that computes `s.head` (the module header), if there is one, nothing else is held
-    /// behind the group, the group has no sample yet and the output bindings for it, and the
-    /// sample is independent of the group's other work; `false` (nothing recorded) otherwise.
+    /// tape job that computes `s.head` (the module header), if there is one without a sample,
+    /// nothing else is held behind the group, the group has room for one more sample and its
+    /// output bindings, and the sample is independent of the group's other work; `false`
+    /// (nothing recorded) otherwise.
     pub(super) fn sample_in_forward(&self, s: &Sample) -> bool {
         let fuse = self.opts.fuse && !self.tune.no_forward_sample && self.opts.merge && !self.tune.no_mlp_merge;
         if !fuse || self.held_target.borrow().is_some() || self.held_op.borrow().is_some() {
@@ -372,8 +376,8 @@ impl WgpuBackend {
         let mut pending = self.pending.borrow_mut();
         let Some(g) = pending.as_mut() else { return false };
         let outs: Vec<u64> = s.outs.iter().map(|o| o.id).collect();
-        let free =
-            g.jobs.iter().all(|j| j.sample.is_none() && j.reads().chain(j.writes()).all(|id| !outs.contains(&id)));
+        let room = g.jobs.iter().filter(|j| j.sample.is_some()).count() < MLP_SAMPLES;
+        let free = room && g.jobs.iter().all(|j| j.reads().chain(j.writes()).all(|id| !outs.contains(&id)));
         let bindings = g.jobs.iter().map(MlpJob::n_outs).sum::<usize>() + 4 <= MLP_OUT_BINDINGS;
         let head = |j: &MlpJob| {
             j.out == MlpOut::Tape
@@ -382,6 +386,7 @@ impl WgpuBackend {
                 && j.sizes[j.n_layers()] == 2 * s.act_dim
                 && 2 * s.act_dim <= MLP_THIN
                 && j.outs.last().is_some_and(|o| o.id == s.head.id)
+                && j.sample.is_none()
         };
         let Some(j) = g.jobs.iter_mut().find(|j| head(j)).filter(|_| free && bindings && s.rows > 0) else {
             return false;
@@ -429,11 +434,11 @@ impl WgpuBackend {
         let mut job_words = [0u32; 8 * MLP_JOBS];
         let mut set_info = [0u32; 12];
         let mut offs = [0u32; MLP_MAX_SETS];
-        let mut smp: Option<(u32, &JobSample)> = None; // the sampled set
+        let mut smp: Vec<(u32, &JobSample)> = Vec::with_capacity(MLP_SAMPLES); // the sampled sets
         let mut s = 0;
         for (ji, j) in jobs.iter().enumerate() {
             if let Some(js) = &j.sample {
-                smp = Some((s as u32, js));
+                smp.push((s as u32, js));
             }
             let (mode, out_off) = match j.out {
                 MlpOut::Sets { offset } => (0, offset),
@@ -467,12 +472,20 @@ impl WgpuBackend {
         w.extend_from_slice(&job_words);
         w.extend_from_slice(&set_info);
         w.extend_from_slice(&offs);
-        if let Some((set, js)) = smp {
-            // mlp.wgsl's `smp`: the set, its first output binding, then Sample::words but its rows.
-            w.extend([set, outs.len() as u32]);
-            w.extend_from_slice(&js.words[1..]);
-            w.push(0);
-            outs.extend(js.outs.iter());
+        if !smp.is_empty() {
+            // mlp.wgsl's `smp`, three vec4s a sample: the set, its first output binding, then
+            // Sample::words but its rows; no set matches an unused block.
+            for i in 0..MLP_SAMPLES {
+                match smp.get(i) {
+                    Some(&(set, js)) => {
+                        w.extend([set, outs.len() as u32]);
+                        w.extend_from_slice(&js.words[1..]);
+                        w.push(0);
+                        outs.extend(js.outs.iter());
+                    }
+                    None => w.extend([u32::MAX; 12]),
+                }
+            }
         }
         let mut bufs: Vec<(u32, Access, Raw)> = Vec::with_capacity(MLP_INPUTS + MLP_PARAM_BINDINGS + MLP_OUT_BINDINGS);
         for i in 0..MLP_INPUTS {
@@ -500,7 +513,7 @@ impl WgpuBackend {
                 ("HPAD", (if self.opts.mlp_pad { MLP_HPAD } else { 0 }).into()),
                 ("WT", u32::from(self.opts.mlp_warp_tile).into()),
                 ("WV", u32::from(self.opts.mlp_vec_stage).into()),
-                ("SAMPLE", u32::from(smp.is_some()).into()),
+                ("SAMPLE", (smp.len() as u32).into()),
             ],
             words(&w),
             &refs,
