@@ -34,7 +34,7 @@ W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
 # The joins of sessions 18–19 off (src/backend/wgpu/held.rs, and the sample in its forward's
-# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 11), SAC-v2 17 (from 12).
+# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 11), SAC-v2 17 (from 11).
 JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
@@ -77,7 +77,7 @@ if [ "${1:-}" = first ]; then
     fi
     echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's three alone"
     for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
-    echo "-- SAC-v2 (12 dispatches; JOINS_OFF 17), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    echo "-- SAC-v2 (11 dispatches; JOINS_OFF 17), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1
