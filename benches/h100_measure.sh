@@ -8,8 +8,8 @@
 # host's?); a per-kernel profile.
 # Most important first; every part is written under $OUT as it finishes, so a call cut short
 # still returns the first parts.
-# `bash .device/c.sh short` (≈ 2.5 min) runs the headline, the spans and the probe only, for a
-# call with little device time left.
+# `bash .device/c.sh short` (≈ 2.5 min) runs the headline (against JAX, the previous build and
+# the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh first` (≈ 5 min) runs only what NOTES' "What remains" asks of the next card
 # first: this build against JAX at 256 with the joins of sessions 18–19 A/B'd, and against the
 # previous session's build where device_prep.sh --prev made one (at 256, at the floor and for
@@ -61,6 +61,7 @@ if [ "${1:-}" = short ]; then
   # ≈ 2.5 min, for a call with little device time left: the headline against JAX at 256, the
   # span and the host's submit split at 256 and at the 32-wide floor, then the probe.
   { echo "-- this build"; bu X=1 $N bench-update $W --k 10; echo "-- JAX"; jx 10x256
+    if [ -x $P ]; then echo "-- the previous build ($(cat $P.rev 2>/dev/null)), then this one again"; bu X=1 $P bench-update $W --k 10; bu X=1 $N bench-update $W --k 10; fi
     echo "-- $JOINS_OFF"; bu "$JOINS_OFF" $N bench-update $W --k 10; } > $OUT/1headline.txt 2>&1
   spans > $OUT/2span.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/3probe.txt 2>&1
