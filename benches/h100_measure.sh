@@ -78,7 +78,7 @@ if [ "${1:-}" = first ]; then
     fi
     echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's three alone"
     for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
-    echo "-- SAC-v2 (11 dispatches; JOINS_OFF 17), this build and JOINS_OFF"; for e in X=1 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    echo "-- SAC-v2 (11 dispatches; ASAC_FORWARD_SAMPLE=0 12, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1
