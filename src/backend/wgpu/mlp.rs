@@ -18,9 +18,9 @@
 //!
 //! A policy sample of a held-back policy's head joins the group too (`mlp.wgsl` `SAMPLE`, up to
 //! [`MLP_SAMPLES`] per dispatch): the workgroups that compute the head draw ã from it in their
-//! epilogue, with
-//! the arithmetic of `policy.wgsl`'s `sample_into` (`tanh_gaussian.wgsl`), so a gradient step's
-//! forward on s and its sample ã ~ π(·|s) are one dispatch. [`WgpuBackend::sample_in_forward`].
+//! epilogue, with the arithmetic of `policy.wgsl`'s `sample_into` (`tanh_gaussian.wgsl`), so a
+//! gradient step's forward on s and its sample ã ~ π(·|s) are one dispatch
+//! ([`WgpuBackend::sample_in_forward`]).
 
 use super::held::Sample;
 use super::{Access, MlpLayout, Raw, WgpuBackend, u32_of, words};
