@@ -21,6 +21,9 @@ use super::{Access, NoiseAt, Raw, SpecValue, WgpuBackend, u32_of, words};
 /// Storage bindings of the critics' loss beside the soft losses and the temperature's loss at
 /// most (`reduce.wgsl`: 11 + 11 + 1); a device with fewer per stage runs them apart.
 const LOSSES_BINDINGS: u32 = 23;
+/// Byte offset of the soft losses' parameter words in `reduce.wgsl`'s `RedParams` (after the
+/// critics' loss's 8 words, which a soft-losses dispatch alone leaves zero).
+const SOFT_PARAMS: usize = 4 * 8;
 
 /// `policy.wgsl`'s workgroup size for the samples.
 pub(super) const SAMPLE_WG: u32 = 64;
@@ -92,8 +95,9 @@ pub(super) struct TanhBackward<'a> {
 }
 
 impl Sample<'_> {
-    /// The sample's parameters as a joined kernel reads them after the held one's: rows, A, the
-    /// concat's stride and offset, seed, stream, step, the noise's first element.
+    /// The sample's parameters as a second sample (`policy.wgsl` `TWO`) and a forward's sample
+    /// (`mlp.wgsl` `smp`, without the rows) read them: rows, A, the concat's stride and offset,
+    /// seed, stream, step, the noise's first element.
     pub fn words(&self) -> [u32; 10] {
         let n = &self.noise;
         [
@@ -173,14 +177,14 @@ impl WgpuBackend {
         // The critics' loss's specialisation, 8 parameter words and bindings, or the bare kernel's.
         let (mut all_spec, mut params, mut all_bufs, groups) = match held {
             Some(HeldDispatch { spec, params, bufs, join: Join::SoftLosses { slots, .. }, .. }) => {
-                assert_eq!(params.len(), 32, "the critics' loss's parameters are RedParams' first 8 words");
+                assert_eq!(params.len(), SOFT_PARAMS, "the critics' loss's parameters are RedParams' first 8 words");
                 used.extend(slots);
                 let mut spec = spec;
                 spec.push(("CRITIC", 1u32.into()));
                 (spec, params, bufs, 2)
             }
             Some(_) => unreachable!("taken as the critics' loss"),
-            None => (self.reduce_spec().to_vec(), words(&[0u32; 8]).to_vec(), vec![], 1),
+            None => (self.reduce_spec().to_vec(), vec![0; SOFT_PARAMS], vec![], 1),
         };
         all_spec.extend(spec);
         all_spec.push(("SOFT", 1u32.into()));
@@ -248,9 +252,10 @@ impl WgpuBackend {
             return false;
         };
         let HeldDispatch { shader, entry, mut spec, mut params, bufs: held, groups, .. } = h;
-        // The soft losses' words follow the critics' loss's 8: alpha_slot and H̄ are their 3 and 4.
-        params[44..48].copy_from_slice(&u32_of(slot, "slot").to_le_bytes());
-        params[48..52].copy_from_slice(&target_entropy.to_bits().to_le_bytes());
+        // The soft losses' words 3 and 4: sl_alpha_slot and H̄.
+        let at = SOFT_PARAMS + 4 * 3;
+        params[at..at + 4].copy_from_slice(&u32_of(slot, "slot").to_le_bytes());
+        params[at + 4..at + 8].copy_from_slice(&target_entropy.to_bits().to_le_bytes());
         spec.push(("ALPHA", 1u32.into()));
         let mut bufs = refs(&held);
         bufs.push((31, Access::ReadWrite, g_log_alpha));

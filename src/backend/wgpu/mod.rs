@@ -1575,32 +1575,30 @@ impl WgpuBackend {
         policy: Option<(&GpuBuf, &GpuBuf, &GpuBuf, usize)>,
         metrics: &GpuBuf,
     ) {
-        let mut reads = vec![(21, &q1.raw), (22, &q2.raw), (23, &logp.raw), (24, &alpha.raw)];
-        let mut writes = vec![];
+        // reduce.wgsl's sl_* bindings: 20.. read, 25.. written (27 the metrics).
+        let (r, w) = (Access::Read, Access::ReadWrite);
+        let mut bufs =
+            vec![(21, r, &q1.raw), (22, r, &q2.raw), (23, r, &logp.raw), (24, r, &alpha.raw), (27, w, &metrics.raw)];
         let mut lens = vec![q1.raw.len, q2.raw.len, logp.raw.len];
         let (mut slots, mut flags) = ([0u32; 2], [0u32; 2]);
         if let Some((pred, target, grad, slot)) = value {
-            reads.push((20, &pred.raw));
-            writes.extend([(25, &target.raw), (26, &grad.raw)]);
+            bufs.extend([(20, r, &pred.raw), (25, w, &target.raw), (26, w, &grad.raw)]);
             lens.extend([pred.raw.len, target.raw.len, grad.raw.len]);
             assert!(slot < metrics.raw.len, "soft losses: metrics slot out of bounds");
             (slots[0], flags[0]) = (u32_of(slot, "slot"), 1);
         }
         if let Some((g_q1, g_q2, g_logp, slot)) = policy {
-            writes.extend([(28, &g_q1.raw), (29, &g_q2.raw), (30, &g_logp.raw)]);
+            bufs.extend([(28, w, &g_q1.raw), (29, w, &g_q2.raw), (30, w, &g_logp.raw)]);
             lens.extend([g_q1.raw.len, g_q2.raw.len, g_logp.raw.len]);
             assert!(slot < metrics.raw.len, "soft losses: metrics slot out of bounds");
             (slots[1], flags[1]) = (u32_of(slot, "slot"), 1);
         }
         assert!(lens.iter().all(|&l| n <= l), "soft losses: n out of bounds");
-        let mut bufs: Vec<(u32, Access, Raw)> = reads.iter().map(|&(b, r)| (b, Access::Read, r.clone())).collect();
-        bufs.extend(writes.iter().map(|&(b, r)| (b, Access::ReadWrite, r.clone())));
-        bufs.push((27, Access::ReadWrite, metrics.raw.clone()));
         let op = SoftLosses {
             n,
             words: [u32_of(n, "n"), slots[0], slots[1], 0, 0, 0, 0, 0],
             spec: [("VALUE", flags[0].into()), ("POLICY", flags[1].into())],
-            bufs,
+            bufs: bufs.into_iter().map(|(b, a, x)| (b, a, x.clone())).collect(),
             logp: logp.raw.id,
             alpha: alpha.raw.id,
             metrics: metrics.raw.id,
