@@ -10,12 +10,12 @@
 # still returns the first parts.
 # `bash .device/c.sh short` (≈ 2.5 min) runs the headline (against JAX, the previous build and
 # the joins off), the spans and the probe only, for a call with little device time left.
-# `bash .device/c.sh first` (≈ 5 min) runs only what NOTES' "What remains" asks of the next card
-# first: this build against JAX at 256 with the joins of sessions 18–19 A/B'd, and against the
-# previous session's build where device_prep.sh --prev made one (at 256, at the floor and for
-# SAC-v2), coop_probe (its k-group rows, device / host columns and grid-barrier rows), the span
-# against the wall at batch 256 and at the 32-wide floor, the k-split A/B at 1 024 / 4 096 and
-# JAX there, end to end (Hopper-v5, 64 envs).
+# `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
+# "What remains" asks of the next card first: this build against JAX at 256 with the joins of
+# sessions 18–19 A/B'd, and against the previous session's build where device_prep.sh --prev made
+# one (at 256, at the floor and for SAC-v2), coop_probe (its k-group rows, device / host columns
+# and grid-barrier rows), the span against the wall at batch 256 and at the 32-wide floor, the
+# k-split A/B at 1 024 / 4 096 and JAX there, end to end (Hopper-v5, 64 envs).
 #
 # Prepare here: `benches/device_prep.sh` (add `--base REV` for the full run's base build; b028d89
 # until a later build has been measured) builds and strips asac-gpu, coop_probe and learner_gpu
