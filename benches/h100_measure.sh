@@ -12,7 +12,7 @@
 # the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
-# sessions 18–19 A/B'd, and against the previous session's build where device_prep.sh --prev made
+# sessions 18–20 A/B'd, and against the previous session's build where device_prep.sh --prev made
 # one (at 256, at the floor and for SAC-v2), coop_probe (its k-group rows, device / host columns
 # and grid-barrier rows), the span against the wall at batch 256 and at the 32-wide floor, the
 # k-split A/B at 1 024 / 4 096 and JAX there, end to end (Hopper-v5, 64 envs).
@@ -33,9 +33,9 @@ D=.device/h100; N=$D/asac-gpu; B=$D/asac-gpu-base; P=$D/asac-gpu-prev
 W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
-# The joins of sessions 18–19 off (src/backend/wgpu/held.rs, and the sample in its forward's
-# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 11), SAC-v2 17 (from 11).
-JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0"
+# The joins of sessions 18–20 off (src/backend/wgpu/held.rs, and the sample in its forward's
+# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 10), SAC-v2 17 (from 10).
+JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0 ASAC_GATHER_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
@@ -76,9 +76,9 @@ if [ "${1:-}" = first ]; then
       for x in $P $N $P $N; do bu X=1 $x bench-update $W --k 10; bu X=1 $x bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
       for x in $P $N; do bu X=1 $x bench-update $W --k 10 --algo sac-v2; done
     fi
-    echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's three alone"
-    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
-    echo "-- SAC-v2 (11 dispatches; ASAC_FORWARD_SAMPLE=0 12, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's four alone (session 20's minibatch beside Adam first)"
+    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_GATHER_JOIN=0 X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+    echo "-- SAC-v2 (10 dispatches; ASAC_GATHER_JOIN=0 11; ASAC_FORWARD_SAMPLE=0 11, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_GATHER_JOIN=0 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1

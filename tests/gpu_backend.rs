@@ -309,8 +309,83 @@ fn temperature_exp_joins_adam() {
         b.adam_many(&mut sets, AdamStep::new(3e-4, 0.9, 0.999, 1e-8, 1));
         drop(sets);
         b.exp(1, if of_other { &other } else { &nets[1][0] }, &mut alpha);
+        b.flush(); // Adam with the exp is held back again, for the next step's minibatch
         let n = b.dispatch_count().unwrap() - d0;
         assert_eq!(n, want, "Adam and exp (of another buffer {of_other}): {n} dispatches");
+    }
+}
+
+/// The next step's minibatch after Adam is ONE dispatch with it (`adam.wgsl` `GATHER`): SAC-v1's
+/// (four networks, one Polyak target; six outputs) and SAC-v2's (two targets, the temperature's
+/// exp; seven outputs); a minibatch that reads what Adam writes is not. In a learner, every step
+/// of an update but the first is then one dispatch fewer, for either variant. Values: the suite's
+/// `minibatch_after_adam`.
+#[test]
+fn minibatch_joins_adam() {
+    use asac_gpu::backend::{AdamSet, AdamStep, Backend, GatherInto};
+    use asac_gpu::learner::{AlphaMode, Learner, LearnerConfig, Variant};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (rows, cap, o, na) = (256, 1000, 11, 3);
+    let mut nets: Vec<[_; 5]> = [70_000, 70_000, 68_000, 1].map(|n| [(); 5].map(|_| b.alloc(n))).into();
+    let (obs, act, rew, next, term) =
+        (b.alloc(cap * o), b.alloc(cap * na), b.alloc(cap), b.alloc(cap * o), b.alloc(cap));
+    let mut outs: Vec<_> = [o, o + na, o + na, 1, o, 1, o + na].map(|w| b.alloc(rows * w)).into();
+    let (mut idx, mut alpha) = (b.alloc_idx(rows), b.alloc(1));
+    for (v2, of_params, want) in [(false, false, 1), (true, false, 1), (false, true, 2)] {
+        let d0 = b.dispatch_count().unwrap();
+        let mut sets: Vec<AdamSet<'_, WgpuBackend>> = nets
+            .iter_mut()
+            .enumerate()
+            .map(|(j, [p, g, m, v, t])| {
+                let target = if v2 { j < 2 } else { j == 3 };
+                AdamSet { p, g: &*g, m, v, polyak: target.then_some((t, 0.005)) }
+            })
+            .collect();
+        b.adam_many(&mut sets, AdamStep::new(3e-4, 0.9, 0.999, 1e-8, 1));
+        drop(sets);
+        if v2 {
+            b.exp(1, &nets[3][0], &mut alpha);
+        }
+        let s_src = if of_params { &nets[2][0] } else { &obs };
+        let n_outs = if v2 { 7 } else { 6 };
+        let [s, sa, spa, r, s2, d, s2a2] = &mut outs[..] else { unreachable!() };
+        let mut g = vec![
+            GatherInto { dst: s, stride: o, from: vec![(s_src, o, 0)] },
+            GatherInto { dst: sa, stride: o + na, from: vec![(&obs, o, 0), (&act, na, o)] },
+            GatherInto { dst: spa, stride: o + na, from: vec![(&obs, o, 0)] },
+            GatherInto { dst: r, stride: 1, from: vec![(&rew, 1, 0)] },
+            GatherInto { dst: s2, stride: o, from: vec![(&next, o, 0)] },
+            GatherInto { dst: d, stride: 1, from: vec![(&term, 1, 0)] },
+            GatherInto { dst: s2a2, stride: o + na, from: vec![(&next, o, 0)] },
+        ];
+        g.truncate(n_outs);
+        b.sample_and_gather(3, 1, cap as u32, rows, &mut idx, &mut g);
+        drop(g);
+        b.flush();
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(n, want, "Adam and the minibatch (SAC-v2 {v2}, reading Adam's output {of_params}): {n} dispatches");
+    }
+    drop((nets, outs));
+    for (variant, alpha_mode) in [(Variant::V1, AlphaMode::Fixed), (Variant::V2, AlphaMode::Auto)] {
+        let cfg = LearnerConfig {
+            variant,
+            alpha_mode,
+            k: 1,
+            hidden: vec![32, 32],
+            batch_size: 32,
+            ..LearnerConfig::default()
+        };
+        let mut l = Learner::new(WgpuBackend::for_tests(WgpuOptions::default()).unwrap(), cfg, 6, 3, 1).unwrap();
+        let r = asac_gpu::learner::testsuite::random_replay(l.backend(), 300, 6, 3, 2);
+        let count = |l: &mut Learner<WgpuBackend>, steps| {
+            let d0 = l.backend().dispatch_count().unwrap();
+            l.update(&r, steps);
+            l.backend().dispatch_count().unwrap() - d0
+        };
+        count(&mut l, 2);
+        let (one, three) = (count(&mut l, 1), count(&mut l, 3));
+        // A lone step also records its minibatch and the last step's means.
+        assert_eq!(three - one, 2 * (one - 2), "{variant:?}: an update of one step ({one}), of three ({three})");
     }
 }
 

@@ -131,6 +131,17 @@ fn specialisations_validate() {
     // workgroup of one subgroup.
     cases.push(("policy.wgsl", vec![("TWO", u(1))])); // two samples in one dispatch
     cases.push(("adam.wgsl", vec![("EXP", u(1))])); // Adam with the temperature's exp
+    // Adam with the next step's minibatch beside it: SAC-v1's (one Polyak target, six outputs)
+    // and SAC-v2's with the temperature (two targets, seven outputs), and every binding present.
+    let joined = |exp, t: [u32; 4], d6, d7| {
+        let mut v = vec![("GATHER", u(1)), ("GB", u(22)), ("EXP", u(exp)), ("G_S5", u(0)), ("G_D6", u(d6))];
+        v.extend([("G_D7", u(d7)), ("T0", u(t[0])), ("T1", u(t[1])), ("T2", u(t[2])), ("T3", u(t[3]))]);
+        v
+    };
+    cases.push(("adam.wgsl", joined(0, [0, 0, 0, 1], 0, 0)));
+    cases.push(("adam.wgsl", joined(1, [1, 1, 0, 0], 1, 0)));
+    cases.push(("adam.wgsl", joined(1, [1, 1, 1, 1], 1, 1)));
+    cases.push(("gather.wgsl", vec![("G_S5", u(0)), ("G_D6", u(0)), ("G_D7", u(0))]));
     for (wg, sg) in [(256, 8), (256, 32), (32, 32)] {
         cases.push(("reduce.wgsl", vec![("WG", u(wg)), ("SG", u(sg)), ("SETS", u(1)), ("TWIN", u(1))]));
     }

@@ -29,7 +29,7 @@ macro_rules! backend_testsuite {
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
             soft_losses_after_critic_loss, policy_sample_after_forward, tanh_backward_after_action_gradient, policy_samples_back_to_back,
-            temperature_loss_after_soft_losses, exp_after_adam,
+            temperature_loss_after_soft_losses, exp_after_adam, minibatch_after_adam,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
@@ -1529,6 +1529,107 @@ pub fn exp_after_adam<B: Backend>(b: &B) {
         };
         let together = run(false);
         assert_eq!(together, run(true), "sizes {sizes:?} exp of {of} ({n}) into m {into_m}: back to back differ");
+    }
+}
+
+/// The next gradient step's minibatch recorded right after this step's Adam (and the learned α's
+/// exp), as `Learner::update` records them (the wgpu backend runs the minibatch in Adam's
+/// dispatch): bitwise the same ops with a flush between — SAC-v1's networks (one Polyak target)
+/// and minibatch (five sources, six outputs), SAC-v2's (two targets, the exp, seven outputs),
+/// more networks than one Adam dispatch takes, the most sources and outputs a minibatch has and
+/// fewer than the joined kernel binds, and a minibatch that reads what Adam writes or writes
+/// what it reads (neither may join).
+pub fn minibatch_after_adam<B: Backend>(b: &B) {
+    use super::{AdamSet, GatherInto};
+    let mut rng = TestRng::new(41);
+    let (rows, cap, o, na) = (37usize, 300usize, 11usize, 3usize);
+    // (network sizes, Polyak targets, exp of the last network, the minibatch's sources (of obs,
+    // act, rew, next obs, term) per output (a list of (source, columns offset)), the clash: 0 none,
+    // 1 a source is a network's parameters, 2 an output is a network's gradient)
+    type Case = (Vec<usize>, Vec<bool>, bool, Vec<Vec<(usize, usize)>>, u8);
+    let s = |f: usize| vec![(f, 0)];
+    let v1: Vec<Vec<(usize, usize)>> = vec![s(0), vec![(0, 0), (1, o)], s(0), s(2), s(3), s(4)];
+    let mut v2 = v1.clone();
+    v2.push(s(3));
+    let mut eight = v2.clone();
+    eight.push(s(1));
+    let cases: Vec<Case> = vec![
+        (vec![300, 300, 257, 64], vec![false, false, false, true], false, v1.clone(), 0),
+        (vec![300, 300, 257, 1], vec![true, true, false, false], true, v2.clone(), 0),
+        (vec![300, 300, 257, 64, 1], vec![false, false, false, true, false], true, v1.clone(), 0),
+        (vec![300, 1], vec![true, false], false, eight, 0),
+        (vec![300, 64], vec![false, true], false, vec![s(0), s(2)], 0),
+        (vec![300, 300, 257, 64], vec![false, false, false, true], false, v1.clone(), 1),
+        (vec![300, 300, 257, 64], vec![false, false, false, true], false, v1, 2),
+    ];
+    for (sizes, polyak, exp, parts, clash) in cases {
+        let init: Vec<[Vec<f32>; 5]> = sizes
+            .iter()
+            .map(|&k| {
+                [
+                    rng.vec(k, -1.0, 1.0),
+                    rng.vec(k, -2.0, 2.0),
+                    rng.vec(k, -0.1, 0.1),
+                    rng.vec(k, 0.0, 0.1),
+                    rng.vec(k, -1.0, 1.0),
+                ]
+            })
+            .collect();
+        let fields = [cap * o, cap * na, cap, cap * o, cap].map(|n| rng.vec(n, -1.0, 1.0));
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            // Every buffer first: an upload records what is held back.
+            let mut nets: Vec<[B::Buf; 5]> = init.iter().map(|x| x.each_ref().map(|v| buffer_from(b, v))).collect();
+            let src: Vec<B::Buf> = fields.iter().map(|f| buffer_from(b, f)).collect();
+            let widths = [o, na, 1, o, 1];
+            let stride = |p: &[(usize, usize)]| p.iter().map(|&(f, off)| off + widths[f]).max().unwrap();
+            let mut outs: Vec<B::Buf> = parts.iter().map(|p| buffer_from(b, &vec![5.0; rows * stride(p)])).collect();
+            let mut idx = b.alloc_idx(rows);
+            let mut alpha = buffer_from(b, &[7.0]);
+            let h = AdamStep::new(3e-3, 0.9, 0.999, 1e-8, 4);
+            let mut sets: Vec<AdamSet<'_, B>> = nets
+                .iter_mut()
+                .zip(&polyak)
+                .map(|([p, g, m, v, t], &pol)| AdamSet { p, g: &*g, m, v, polyak: pol.then_some((t, 0.01)) })
+                .collect();
+            b.adam_many(&mut sets, h);
+            drop(sets);
+            if exp {
+                b.exp(1, &nets[sizes.len() - 1][0], &mut alpha);
+            }
+            if alone {
+                b.flush();
+            }
+            let mut gathers: Vec<GatherInto<'_, B>> = outs
+                .iter_mut()
+                .zip(&parts)
+                .map(|(dst, p)| GatherInto {
+                    stride: stride(p),
+                    from: p.iter().map(|&(f, off)| (&src[f], widths[f], off)).collect(),
+                    dst,
+                })
+                .collect();
+            let (first, rest) = nets.split_at_mut(1);
+            if clash == 1 {
+                gathers[0].from = vec![(&first[0][0], 1, 0)]; // Adam's new parameters of network 0
+            }
+            if clash == 2 {
+                let [_, g, ..] = &mut rest[0];
+                gathers[1] = GatherInto { dst: g, stride: 1, from: vec![(&src[2], 1, 0)] }; // Adam read it
+            }
+            b.sample_and_gather(9, 5, (cap - 3) as u32, rows, &mut idx, &mut gathers);
+            drop(gathers);
+            let mut all: Vec<Vec<f32>> = outs.iter().map(|x| b.download(x)).collect();
+            all.push(b.download_idx(&idx).iter().map(|&i| i as f32).collect());
+            all.push(b.download(&alpha));
+            all.extend(nets.iter().flat_map(|x| [&x[0], &x[1], &x[2], &x[3], &x[4]]).map(|t| b.download(t)));
+            all
+        };
+        let together = run(false);
+        assert_eq!(
+            together,
+            run(true),
+            "sizes {sizes:?} Polyak {polyak:?} exp {exp} clash {clash}: back to back differ"
+        );
     }
 }
 

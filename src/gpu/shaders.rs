@@ -5,7 +5,8 @@
 //!
 //! * **Includes.** A line `// #include "name.wgsl"` is replaced by the composed text of that file
 //!   (recursively; each file is included at most once per composed shader, so diamond includes are
-//!   fine). Library files such as `rng.wgsl` have no entry points and no bindings.
+//!   fine). Library files such as `rng.wgsl` have no entry points and no bindings (`minibatch.wgsl`
+//!   declares its bindings from a `// @spec` base, so that its includers place them).
 //! * **Specialisation by rewriting `const`s.** A top-level line of the form
 //!   `const NAME: TYPE = VALUE; // @spec ...` declares a specialisation constant with a default.
 //!   [`compose`] rewrites its value for every `(NAME, value)` pair it is given; naming a constant
@@ -32,6 +33,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("elementwise.wgsl", include_str!("../../shaders/elementwise.wgsl")),
     ("gather.wgsl", include_str!("../../shaders/gather.wgsl")),
     ("math.wgsl", include_str!("../../shaders/math.wgsl")),
+    ("minibatch.wgsl", include_str!("../../shaders/minibatch.wgsl")),
     ("mlp.wgsl", include_str!("../../shaders/mlp.wgsl")),
     ("policy.wgsl", include_str!("../../shaders/policy.wgsl")),
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),

@@ -7,14 +7,18 @@
 //! | a policy sample (`policy.wgsl` `sample_into`) that joined nothing | a second policy sample, independent of it (SAC-v2's ã ~ π(·\|s) after a' ~ π(·\|s')) | `sample_into` with `TWO`: the second sample in the workgroups after the first's |
 //! | SAC's soft losses (`reduce.wgsl` `soft_losses_grad`, beside the critics' loss or not) | the temperature's loss on the same log π and α, into the same metrics (`alpha_loss_grad`) | `soft_losses_grad` with `ALPHA`: the temperature's loss in the workgroup after the soft losses' |
 //! | Adam on the networks (`adam.wgsl` `adam_many`, the step's last dispatch) | exp of a member's new parameters (`exp`: the learned α = exp(log α)) | `adam_many` with `EXP`: the updating invocation also stores the exp |
+//! | Adam on the networks (with the exp or not) | the next step's minibatch (`sample_and_gather`), independent of it: it reads the replay and writes the batch buffers, which no later op of the step reads | `adam_many` with `GATHER`: the minibatch (`minibatch.wgsl`) in the workgroups after Adam's |
 //! | the critics' input-layer backward beside the summed action gradient g_a (`dense.wgsl` `DUAL` + `BESIDE` + `SUM`) | the tanh-Gaussian backward of exactly that g_a (`tanh_gaussian_backward`) | the same dispatch with `TGB`: each g_a element's store also stores its two d_head elements |
 //!
 //! Any other op, and every submit, records the held dispatch alone first
 //! ([`WgpuBackend::flush_held`]). The values are the same bits either way: a joined dispatch runs
 //! the held kernel's own code and the joining op's arithmetic from the same function or library
-//! (`tanh_gaussian.wgsl`) as the standalone kernel. `ASAC_LOSS_SOFT=0` / `ASAC_SAMPLE_PAIR=0` /
-//! `ASAC_ALPHA_JOIN=0` / `ASAC_TANH_JOIN=0` / `ASAC_EXP_JOIN=0` record the held kind at once
-//! (for measuring each join on a card).
+//! (`tanh_gaussian.wgsl`, `minibatch.wgsl`) as the standalone kernel. `ASAC_LOSS_SOFT=0` /
+//! `ASAC_SAMPLE_PAIR=0` / `ASAC_ALPHA_JOIN=0` / `ASAC_TANH_JOIN=0` / `ASAC_EXP_JOIN=0` /
+//! `ASAC_GATHER_JOIN=0` keep that join from happening (for measuring each join on a card).
+//!
+//! The minibatch joins across a step boundary: `Learner::update` records step t's Adam, then step
+//! t + 1's minibatch, so every step of an update but the first has no dispatch for its minibatch.
 
 use super::{Access, NoiseAt, Raw, SpecValue, WgpuBackend, u32_of, words};
 
@@ -52,8 +56,10 @@ pub(super) enum Join {
     /// unused): the temperature's loss of the same three.
     Alpha { n: usize, logp: u64, alpha: u64, metrics: u64, used: Vec<usize> },
     /// Adam on members whose parameter buffers are these (`p`'s id, elements), member j's
-    /// `members[j].w` at parameter word 8 + 4j + 3: exp of a member's new parameters.
-    Exp { members: Vec<(u64, usize)> },
+    /// `members[j].w` at parameter word 8 + 4j + 3, over `workgroups` workgroups, member j with a
+    /// Polyak target where `polyak[j]`: exp of a member's new parameters (while `exp`: once one has
+    /// joined, no other), and the next step's minibatch.
+    Adam { members: Vec<(u64, usize)>, exp: bool, workgroups: u32, polyak: [bool; 4] },
     /// The input-layer backward whose summed action gradient goes to buffer `out` (`rows` × `cols`,
     /// row-major from element 0): the tanh-Gaussian backward of that gradient.
     TanhBackward { out: u64, rows: usize, cols: usize },
@@ -138,7 +144,7 @@ impl WgpuBackend {
             Join::SoftLosses { .. } => self.tune.no_loss_soft,
             Join::SecondSample { .. } => self.tune.no_sample_pair,
             Join::Alpha { .. } => self.tune.no_alpha_join,
-            Join::Exp { .. } => self.tune.no_exp_join,
+            Join::Adam { exp, .. } => (!exp || self.tune.no_exp_join) && self.tune.no_gather_join,
             Join::TanhBackward { .. } => self.tune.no_tanh_join,
         };
         if off {
@@ -263,24 +269,93 @@ impl WgpuBackend {
         true
     }
 
-    /// Record `exp(n, src, dst)` in the held-back Adam dispatch that updates `src`, if that is held
-    /// and `dst` is independent of it; `false` (nothing recorded) otherwise.
+    /// Join `exp(n, src, dst)` to the held-back Adam dispatch that updates `src`, if that is held
+    /// and `dst` is independent of it (held back again, for the next step's minibatch); `false`
+    /// (nothing recorded) otherwise.
     pub(super) fn exp_in_adam(&self, n: usize, src: &Raw, dst: &Raw) -> bool {
         let member = |h: &HeldDispatch| match &h.join {
-            Join::Exp { members } => members.iter().position(|&(p, len)| p == src.id && n <= len),
+            Join::Adam { members, exp: true, .. } => members.iter().position(|&(p, len)| p == src.id && n <= len),
             _ => None,
         };
-        let Some(h) = self.take_held(|h| n > 0 && member(h).is_some() && h.independent_of(&[src], &[dst], &[src.id]))
-        else {
+        let Some(h) = self.take_held(|h| {
+            !self.tune.no_exp_join && n > 0 && member(h).is_some() && h.independent_of(&[src], &[dst], &[src.id])
+        }) else {
             return false;
         };
         let j = member(&h).expect("taken for its member");
-        let HeldDispatch { shader, entry, mut spec, mut params, bufs: held, groups, .. } = h;
+        let HeldDispatch { shader, entry, mut spec, mut params, mut bufs, groups, join } = h;
+        let Join::Adam { members, workgroups, polyak, .. } = join else { unreachable!("taken as Adam") };
         let at = 4 * (8 + 4 * j + 3);
         params[at..at + 4].copy_from_slice(&u32_of(n, "n").to_le_bytes());
         spec.push(("EXP", 1u32.into()));
-        let mut bufs = refs(&held);
-        bufs.push((21, Access::ReadWrite, dst));
+        bufs.push((21, Access::ReadWrite, dst.clone()));
+        let join = Join::Adam { members, exp: false, workgroups, polyak };
+        self.hold(HeldDispatch { shader, entry, spec, params, bufs, groups, join });
+        true
+    }
+
+    /// Record the minibatch of `sample_and_gather` — `gather.wgsl`'s parameter words `words`, its
+    /// index output `idx`, sources `srcs` and outputs `dsts`, `elems` invocations — in the
+    /// workgroups after the held-back Adam dispatch's, if that is held, the minibatch is independent
+    /// of it and the two kernels' bindings fit the device; `false` (nothing recorded) otherwise.
+    pub(super) fn minibatch_in_adam(
+        &self,
+        words_: &[u32],
+        idx: &Raw,
+        srcs: &[&Raw],
+        dsts: &[&Raw],
+        elems: usize,
+    ) -> bool {
+        const GB: u32 = 22; // minibatch.wgsl's first binding after Adam's 21
+        const FILLER: usize = 24; // dummies of unused outputs, after Adam's 20
+        let limit = self.ctx.limits.max_storage_buffers_per_shader_stage as usize;
+        // The minibatch binds idx, five or six sources, six to eight outputs.
+        let (ns, nd) = (srcs.len().max(5), dsts.len().max(6));
+        let fits = |h: &HeldDispatch| {
+            let Join::Adam { polyak, .. } = &h.join else { return false };
+            let targets_unbound = polyak.iter().filter(|p| !**p).count();
+            h.bufs.len() - targets_unbound + 1 + ns + nd <= limit
+        };
+        let mut writes: Vec<&Raw> = dsts.to_vec();
+        writes.push(idx);
+        let Some(h) = self.take_held(|h| {
+            !self.tune.no_gather_join
+                && matches!(h.join, Join::Adam { .. })
+                && srcs.len() <= 6
+                && dsts.len() <= 8
+                && fits(h)
+                && h.independent_of(srcs, &writes, &[])
+        }) else {
+            return false;
+        };
+        let HeldDispatch { shader, entry, mut spec, mut params, bufs: held, join, .. } = h;
+        let Join::Adam { workgroups, polyak, .. } = join else { unreachable!("taken as Adam") };
+        assert_eq!(params.len(), 4 * 40, "Adam's parameters are AdamParams' 40 words");
+        spec.push(("GATHER", 1u32.into()));
+        spec.push(("GB", GB.into()));
+        for (j, t) in ["T0", "T1", "T2", "T3"].into_iter().enumerate() {
+            spec.push((t, u32::from(polyak[j]).into()));
+        }
+        spec.extend([("G_S5", ns > 5), ("G_D6", nd > 6), ("G_D7", nd > 7)].map(|(n, on)| (n, u32::from(on).into())));
+        // Adam's bindings but the targets of members without one.
+        let mut bufs: Vec<(u32, Access, &Raw)> = refs(&held)
+            .into_iter()
+            .filter(|(b, _, _)| !(b % 5 == 0 && (1..=20).contains(b) && !polyak[(*b / 5 - 1) as usize]))
+            .collect();
+        let fillers: Vec<Raw> = (dsts.len()..nd).map(|j| self.dummy(FILLER + j)).collect();
+        bufs.push((GB, Access::ReadWrite, idx));
+        for j in 0..ns {
+            bufs.push((GB + 1 + j as u32, Access::Read, srcs.get(j).copied().unwrap_or(srcs[0])));
+        }
+        for j in 0..nd {
+            let d = dsts.get(j).copied().unwrap_or_else(|| &fillers[j - dsts.len()]);
+            bufs.push((GB + 7 + j as u32, Access::ReadWrite, d));
+        }
+        params.extend_from_slice(words(&[workgroups, 0, 0, 0]));
+        params.extend_from_slice(words(words_));
+        let total = workgroups as usize + elems.div_ceil(256);
+        let groups =
+            crate::gpu::grid_1d(u32_of(total, "workgroups"), self.ctx.limits.max_compute_workgroups_per_dimension);
         self.dispatch(shader, entry, &spec, &params, &bufs, groups);
         true
     }

@@ -28,7 +28,8 @@
 //! twin critics run as paired dispatches (`dense.wgsl` `PAIR`); a hidden layer's weight
 //! and data gradient are one dispatch (`DUAL`), the bias gradient a ones column of the weight
 //! gradient; Adam for every network with the Polyak update is `adam.wgsl`; the minibatch is
-//! `gather.wgsl`; the policy sample draws its noise inline. Each keeps the summation order of the
+//! `gather.wgsl` (`minibatch.wgsl`, which also runs beside the previous step's Adam, see
+//! `held.rs`); the policy sample draws its noise inline. Each keeps the summation order of the
 //! chain of simple dispatches it replaces, which `fuse: false` records instead (tests compare
 //! the two bitwise). [`Backend::dispatch_count`] counts what was recorded; `ASAC_PROFILE=1`
 //! times every dispatch with timestamp queries ([`Backend::profile_report`]), `ASAC_PROFILE=span`
@@ -358,14 +359,15 @@ const SPLIT_SCRATCH: usize = 8;
 /// `ASAC_TANH_JOIN=0` (the tanh-Gaussian backward as its own dispatch, not in the epilogue of the
 /// summed action gradient), `ASAC_SAMPLE_PAIR=0` (two policy samples in two dispatches),
 /// `ASAC_ALPHA_JOIN=0` (the temperature's loss in its own dispatch, not beside the soft losses),
-/// `ASAC_EXP_JOIN=0` (α = exp(log α) in its own dispatch, not in Adam's; all five see `held.rs`),
+/// `ASAC_EXP_JOIN=0` (α = exp(log α) in its own dispatch, not in Adam's), `ASAC_GATHER_JOIN=0` (the
+/// minibatch in its own dispatch, not beside the previous step's Adam; all six see `held.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 24] = [
+const TUNE_KNOBS: [&str; 25] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -387,6 +389,7 @@ const TUNE_KNOBS: [&str; 24] = [
     "ASAC_SAMPLE_PAIR",
     "ASAC_ALPHA_JOIN",
     "ASAC_EXP_JOIN",
+    "ASAC_GATHER_JOIN",
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
     "ASAC_SPLIT_K",
@@ -472,6 +475,7 @@ struct Tune {
     no_sample_pair: bool,
     no_alpha_join: bool,
     no_exp_join: bool,
+    no_gather_join: bool,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
@@ -529,6 +533,7 @@ impl Tune {
             no_sample_pair: num("ASAC_SAMPLE_PAIR") == Some(0),
             no_alpha_join: num("ASAC_ALPHA_JOIN") == Some(0),
             no_exp_join: num("ASAC_EXP_JOIN") == Some(0),
+            no_gather_join: num("ASAC_GATHER_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
@@ -2068,6 +2073,10 @@ impl Backend for WgpuBackend {
             }
         }
         w.extend_from_slice(&table);
+        let dsts: Vec<&Raw> = outs.iter().map(|o| &o.dst.raw).collect();
+        if self.minibatch_in_adam(&w, &idx.raw, &srcs, &dsts, total) {
+            return;
+        }
         let mut bufs: Vec<(u32, Access, Raw)> = vec![(1, Access::ReadWrite, idx.raw.clone())];
         for j in 0..SRCS {
             bufs.push((2 + j as u32, Access::Read, srcs.get(j).copied().unwrap_or(srcs[0]).clone()));
@@ -2909,8 +2918,16 @@ impl Backend for WgpuBackend {
             }
             let groups =
                 crate::gpu::grid_1d(u32_of(wg, "workgroups"), self.ctx.limits.max_compute_workgroups_per_dimension);
-            // Held back: exp of a member's new parameters (the learned α) may join it (`held.rs`).
-            let join = Join::Exp { members: chunk.iter().map(|s| (s.p.raw.id, s.p.raw.len)).collect() };
+            // Held back: exp of a member's new parameters (the learned α) and the next step's
+            // minibatch may join it (`held.rs`).
+            let mut polyak = [false; MEMBERS];
+            chunk.iter().enumerate().for_each(|(j, s)| polyak[j] = s.polyak.is_some());
+            let join = Join::Adam {
+                members: chunk.iter().map(|s| (s.p.raw.id, s.p.raw.len)).collect(),
+                exp: true,
+                workgroups: u32_of(wg, "workgroups"),
+                polyak,
+            };
             let spec = vec![("WG", 256u32.into())];
             let params = words(&head).to_vec();
             self.hold(HeldDispatch { shader: "adam.wgsl", entry: "adam_many", spec, params, bufs, groups, join });
