@@ -60,6 +60,18 @@
 // head (19), ε (20), a (21) and g_logp (22) into d_head (23) — so that backward needs no dispatch
 // of its own (src/backend/wgpu/held.rs).
 //
+// With HEAD = 1 (and PAIR, DUAL, BESIDE; never TWO), the dispatch is also the backward of the
+// layer above, a rank-one head (the critics' Q heads, src/backend/wgpu/held.rs): the head's data
+// gradient, the A of jobs 0–2, is formed where those jobs load A — element i is exactly what the
+// head's own dispatch computes for it, from the head's output gradient (the A bindings 1, 6, 13,
+// 16 hold it now), its W (from the bias binding, = the parameters) and its input's ReLU mask
+// (24, 26, 28, 30), by pu.j1b's arithmetic — and stored once (by the first tile column of jobs 1
+// and 2) to the head's data-gradient buffers (25, 27, 29, 31), as that dispatch would; a fourth
+// job, the workgroups from pu.splitb.x on (pu.splitb.y per row), is the head's weight gradient
+// pu.j0b with B = its input (24, 26) into c. pu.splitb.z = 1 where the head's own dispatch ran
+// tiled over a padded k (its sum then ends in + 0). TWO's member-1 fields hold these: the two
+// never meet.
+//
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
 
@@ -84,6 +96,7 @@ const DW: u32 = 0u;    // @spec 1 (TX a multiple of 8, TY of 4): a warp is 8 × 
 const TPAD: u32 = 0u;  // @spec padding of the staged tiles' k rows (0 or 4 floats)
 const KSPLIT: u32 = 0u; // @spec 1 (dense_tiled, no PAIR sum / DUAL): the first pass of a k-split product
 const TGB: u32 = 0u;   // @spec 1 (with DUAL, BESIDE, SUM): the tanh-Gaussian backward of job 2's sum (bindings 19–23)
+const HEAD: u32 = 0u;  // @spec 1 (with PAIR, DUAL, BESIDE): the rank-one head above in this dispatch (bindings 24–31)
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -118,7 +131,7 @@ struct DualParams {
     // workgroup of job 2)
     split: vec4<u32>,
     j2: DenseParams, // BESIDE only
-    j0b: DenseParams, // TWO only: member 1's jobs and split
+    j0b: DenseParams, // TWO only: member 1's jobs and split (HEAD: the head's jobs and split)
     j1b: DenseParams,
     splitb: vec4<u32>,
 }
@@ -137,6 +150,8 @@ var<private> p: DenseParams;
 var<private> member: u32;
 var<private> job: u32;
 var<private> k_range: u32; // KSPLIT: the workgroup's k range
+var<private> hbatch: u32;   // HEAD: the batch whose head gradient jobs 0–2 form (1 for job 2)
+var<private> hstore: bool;  // HEAD: whether this invocation stores the head gradient it forms
 
 // #if PAIR
 @group(0) @binding(6) var<storage, read> a1: array<f32>;
@@ -177,6 +192,9 @@ fn b_src0(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); 
 fn w_src0(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return bias[i]; }
 
 fn ld_a4(i: vec4<u32>) -> vec4<f32> {
+    if (HEAD == 1u && job < 3u) {
+        return vec4<f32>(hd_src(i.x), hd_src(i.y), hd_src(i.z), hd_src(i.w));
+    }
     if (BESIDE == 1u && job == 2u) {
         return vec4<f32>(a_src2(i.x), a_src2(i.y), a_src2(i.z), a_src2(i.w));
     }
@@ -188,6 +206,9 @@ fn ld_a4(i: vec4<u32>) -> vec4<f32> {
 
 // B of the job: job 1 of a dual dispatch reads B = W from the bias binding.
 fn ld_b4(i: vec4<u32>) -> vec4<f32> {
+    if (HEAD == 1u && job == 3u) {
+        return vec4<f32>(hx_src(i.x), hx_src(i.y), hx_src(i.z), hx_src(i.w));
+    }
     let m1 = PAIR == 1u && member == 1u;
     if (DUAL == 1u && job >= 1u) {
         if (m1) { return vec4<f32>(w_src1(i.x), w_src1(i.y), w_src1(i.z), w_src1(i.w)); }
@@ -207,7 +228,11 @@ fn wr_c2(i: u32, v: f32) { c2[i] = v; }
 // #endif
 // Jobs 1 and 2 (the data gradients) read B = W from the bias binding; job 1 stores to c2, job 2
 // to its own output.
-fn ld_b(i: u32) -> f32 { if (job >= 1u) { return ld_bias(i); } return rd_b(i); }
+fn ld_b(i: u32) -> f32 {
+    if (HEAD == 1u && job == 3u) { return hd_x(i); }
+    if (job >= 1u) { return ld_bias(i); }
+    return rd_b(i);
+}
 fn st_c(i: u32, v: f32) {
     if (job == 2u) { wr_c3(i, v); } else if (job == 1u) { wr_c2(i, v); } else { wr_c(i, v); }
 }
@@ -247,25 +272,40 @@ fn pick_job(wx: u32) -> vec2<u32> {
         let t = wx - pu.splitb.x;
         return vec2<u32>(t % pu.splitb.z, t / pu.splitb.z);
     }
+    if (HEAD == 1u && wx >= pu.splitb.x) {
+        job = 3u;
+        p = pu.j0b;
+        hbatch = 0u;
+        hstore = false;
+        let t = wx - pu.splitb.x;
+        return vec2<u32>(t % pu.splitb.y, t / pu.splitb.y);
+    }
     if (wx < pu.split.x) {
         job = 0u;
         p = pu.j0;
+        hbatch = 0u;
+        hstore = false;
         return vec2<u32>(wx % pu.split.y, wx / pu.split.y);
     }
+    var t = wx - pu.split.x;
+    job = 1u;
+    p = pu.j1;
     if (BESIDE == 1u && wx >= pu.split.w) {
         job = 2u;
         p = pu.j2;
-        let t = wx - pu.split.w;
-        return vec2<u32>(t % pu.split.z, t / pu.split.z);
+        t = wx - pu.split.w;
     }
-    job = 1u;
-    p = pu.j1;
-    let t = wx - pu.split.x;
-    return vec2<u32>(t % pu.split.z, t / pu.split.z);
+    let tile = vec2<u32>(t % pu.split.z, t / pu.split.z);
+    hbatch = select(0u, 1u, job == 2u);
+    hstore = tile.x == 0u; // the first tile column of a data gradient loads every A element once
+    return tile;
 }
 
 // The k extent of this workgroup's job, from uniform values only (it bounds a loop with barriers).
 fn k_of(wx: u32, z: u32) -> u32 {
+    if (HEAD == 1u && wx >= pu.splitb.x) {
+        return pu.j0b.k;
+    }
     if (TWO == 1u && z == 1u) {
         return select(pu.j1b.k, pu.j0b.k, wx < pu.splitb.x);
     }
@@ -286,7 +326,7 @@ fn idle(wx: u32, z: u32) -> bool {
 
 // Whether workgroup wx does job 2 (BESIDE), from uniform values only.
 fn in_job2(wx: u32) -> bool {
-    return BESIDE == 1u && wx >= pu.split.w;
+    return BESIDE == 1u && wx >= pu.split.w && !(HEAD == 1u && wx >= pu.splitb.x);
 }
 // #else
 fn ld_b(i: u32) -> f32 { return rd_b(i); }
@@ -348,6 +388,9 @@ fn ld_mask_j(i: u32) -> f32 {
 
 // The job's A in the naive kernel.
 fn ld_a_j(i: u32) -> f32 {
+    if (HEAD == 1u && job < 3u) {
+        return hd_a(i);
+    }
     if (BESIDE == 1u && job == 2u) {
         return ld_a2(i);
     }
@@ -403,6 +446,71 @@ fn tgb_store(r: u32, j: u32, ga: f32) {
 }
 // #endif
 
+// #if HEAD
+@group(0) @binding(24) var<storage, read> hx: array<f32>;
+@group(0) @binding(25) var<storage, read_write> hdx: array<f32>;
+@group(0) @binding(26) var<storage, read> hx1: array<f32>;
+@group(0) @binding(27) var<storage, read_write> hdx1: array<f32>;
+@group(0) @binding(28) var<storage, read> hx2: array<f32>;
+@group(0) @binding(29) var<storage, read_write> hdx2: array<f32>;
+@group(0) @binding(30) var<storage, read> hx21: array<f32>;
+@group(0) @binding(31) var<storage, read_write> hdx21: array<f32>;
+
+// The head's input (its ReLU mask; job 3's B) of the member and batch.
+fn hd_x(i: u32) -> f32 {
+    if (hbatch == 1u) {
+        if (member == 1u) { return hx21[i]; }
+        return hx2[i];
+    }
+    if (member == 1u) { return hx1[i]; }
+    return hx[i];
+}
+
+fn hd_store(i: u32, v: f32) {
+    if (hbatch == 1u) {
+        if (member == 1u) { hdx21[i] = v; } else { hdx2[i] = v; }
+    } else if (member == 1u) {
+        hdx1[i] = v;
+    } else {
+        hdx[i] = v;
+    }
+}
+
+// Element i of the head's data gradient: naive_dot and finish of the head's dispatch (pu.j1b,
+// its C row-major from element 0), the + 0 of its padded tiled k where it ran so (an x + 0 only
+// turns −0 into +0), and the store it made.
+fn hd_a(i: u32) -> f32 {
+    let q = pu.j1b;
+    let mm = i / q.c_sm;
+    let nn = i % q.c_sm;
+    var acc = 0.0;
+    for (var kk = 0u; kk < q.k; kk = kk + 1u) {
+        let ai = q.a_off + mm * q.a_sm + kk * q.a_sk;
+        var a = 0.0;
+        if (hbatch == 1u) { a = ld_a2(ai); } else { a = ld_a(ai); }
+        acc = acc + a * ld_bias(q.b_off + nn * q.b_sn + kk * q.b_sk);
+    }
+    if (pu.splitb.z != 0u) {
+        acc = acc + 0.0;
+    }
+    var v = q.alpha * acc;
+    if ((q.flags & 4u) != 0u) {
+        if (!(hd_x(q.mask_off + mm * q.c_sm + nn * q.c_sn) > 0.0)) { // NaN masks out too
+            v = 0.0;
+        }
+    }
+    if (hstore) {
+        hd_store(i, v);
+    }
+    return v;
+}
+// #else
+fn hd_x(i: u32) -> f32 { return 0.0; } // never called without HEAD
+fn hd_a(i: u32) -> f32 { return 0.0; }
+// #endif
+fn hd_src(i: u32) -> f32 { if (i == NONE) { return 0.0; } return hd_a(i); }
+fn hx_src(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return hd_x(i); }
+
 fn naive_dot(mm: u32, nn: u32) -> f32 {
     // Eight loads issued before the eight dependent adds (one accumulator, k in index order): the
     // loads' latency overlaps instead of serialising the chain (a k loop that a driver does not
@@ -456,6 +564,7 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
         let t = pick_job(wid.x);
         nn = t.x * NX + lid3.x;
         mm = t.y * NY + lid3.y;
+        hstore = hstore && nn == 0u; // HEAD: one invocation per row loads the row's every A element
     }
     if (mm >= p.m || nn >= p.n) {
         return;

@@ -389,6 +389,61 @@ fn minibatch_joins_adam() {
     }
 }
 
+/// The twin critics' backward through their rank-one heads (beside Q(s, ã)'s), then the hidden
+/// layer's below through exactly those data gradients, is ONE dispatch at the learner's shapes
+/// (`dense.wgsl` `HEAD`); a hidden layer reading another output gradient is not joined. In a
+/// learner that takes a step from 10 to 9 dispatches for either variant. Values: the suite's
+/// `hidden_backward_after_head`.
+#[test]
+fn critic_heads_join_the_hidden_layer() {
+    use asac_gpu::backend::{Backend, DataGradPair, MlpLayout};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    let (rows, h) = (256, 256);
+    let net = MlpLayout::with_hidden(14, &[h, h], 1);
+    let (mid, head) = (net.layer(1), net.layer(2));
+    let p = [b.alloc(net.n_params()), b.alloc(net.n_params())];
+    let mut g = [b.alloc(net.n_params()), b.alloc(net.n_params())];
+    let m = |n: usize| [b.alloc(rows * n), b.alloc(rows * n)];
+    let (x1, x2, dq, bx1, bx2, gq) = (m(h), m(h), m(1), m(h), m(h), m(1));
+    let (mut d2, mut d1, mut e2, mut e1, other) = (m(h), m(h), m(h), m(h), m(h));
+    for (another, want) in [(false, 1), (true, 2)] {
+        let d0 = b.dispatch_count().unwrap();
+        let [ga, gb] = &mut g;
+        let [d2a, d2b] = &mut d2;
+        let [e2a, e2b] = &mut e2;
+        let beside = DataGradPair { dy: [&gq[0], &gq[1]], relu_input: [&bx2[0], &bx2[1]], dx: [&mut *e2a, &mut *e2b] };
+        b.linear_backward_pair_beside(
+            head,
+            [&p[0], &p[1]],
+            [&x2[0], &x2[1]],
+            [&dq[0], &dq[1]],
+            rows,
+            [&mut *ga, &mut *gb],
+            [&mut *d2a, &mut *d2b],
+            beside,
+        );
+        let dy = if another { [&other[0], &other[1]] } else { [&*d2a, &*d2b] };
+        let [d1a, d1b] = &mut d1;
+        let [e1a, e1b] = &mut e1;
+        let beside = DataGradPair { dy: [&*e2a, &*e2b], relu_input: [&bx1[0], &bx1[1]], dx: [&mut *e1a, &mut *e1b] };
+        b.linear_backward_pair_beside(
+            mid,
+            [&p[0], &p[1]],
+            [&x1[0], &x1[1]],
+            dy,
+            rows,
+            [&mut *ga, &mut *gb],
+            [&mut *d1a, &mut *d1b],
+            beside,
+        );
+        let n = b.dispatch_count().unwrap() - d0;
+        assert_eq!(
+            n, want,
+            "the heads' and the hidden layer's backward (another output gradient {another}): {n} dispatches"
+        );
+    }
+}
+
 /// After a download (the GPU has drained) the recorded work is submitted after 16 dispatches,
 /// then after 32, 64, … up to the arena's 256, so the GPU starts on an update's first gradient
 /// step at once; the values do not depend on where the submissions fall (the bitwise learner

@@ -99,6 +99,7 @@ fn specialisations_validate() {
         cases.push((
             "dense.wgsl",
             vec![
+                ("HEAD", u(0)),
                 ("TGB", u(tgb)),
                 ("PAIR", u(pair)),
                 ("DUAL", u(dual)),
@@ -113,6 +114,14 @@ fn specialisations_validate() {
                 ("TPAD", u(4)),
             ],
         ));
+    }
+    // The critics' hidden layers' backward with their rank-one heads above (tiled and naive).
+    for tiled in [true, false] {
+        let mut spec = vec![("HEAD", u(1)), ("PAIR", u(1)), ("DUAL", u(1)), ("BESIDE", u(1))];
+        if tiled {
+            spec.extend([("A_KC", u(2)), ("B_KC", u(2)), ("BV", u(1)), ("TPAD", u(4))]);
+        }
+        cases.push(("dense.wgsl", spec));
     }
     // The soft losses: either or both, alone, after the critics' loss, before the temperature's.
     for (value, policy) in [(1, 0), (0, 1), (1, 1)] {

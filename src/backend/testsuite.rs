@@ -29,7 +29,7 @@ macro_rules! backend_testsuite {
             soft_value_target, half_mse_grad, policy_loss_grad, alpha_loss_grad,
             averaged_value_target, averaged_twin_q_target, critic_loss_after_averaged_target,
             soft_losses_after_critic_loss, policy_sample_after_forward, tanh_backward_after_action_gradient, policy_samples_back_to_back,
-            temperature_loss_after_soft_losses, exp_after_adam, minibatch_after_adam,
+            temperature_loss_after_soft_losses, exp_after_adam, minibatch_after_adam, hidden_backward_after_head,
             paired_dense_ops, half_mse_grad_pair, mlp_forward_tapes, mlp_forwards_in_sequence,
             layer_backward_fused,
             adam_golden, adam_matches_reference, polyak, adam_many,
@@ -1529,6 +1529,75 @@ pub fn exp_after_adam<B: Backend>(b: &B) {
         };
         let together = run(false);
         assert_eq!(together, run(true), "sizes {sizes:?} exp of {of} ({n}) into m {into_m}: back to back differ");
+    }
+}
+
+/// The twin critics' backward through their rank-one heads beside a second batch's, then the
+/// hidden layer's below through exactly the data gradients the first wrote (as `nets::
+/// backward_pair_beside` records them; the wgpu backend forms those gradients inside the hidden
+/// layer's dispatch): bitwise the same ops with a flush between — at a small odd batch, at the
+/// learner's shapes, past 256 rows, and where the hidden layer writes what the heads read or
+/// reads another output gradient (neither may join).
+pub fn hidden_backward_after_head<B: Backend>(b: &B) {
+    use super::DataGradPair;
+    let mut rng = TestRng::new(43);
+    // (rows, input width, hidden widths, the case: 0 plain, 1 the hidden layer's data gradient
+    // written into the heads' input, 2 the hidden layer reading another output gradient)
+    for (rows, inp, hidden, case) in [
+        (37usize, 9usize, [48usize, 40usize], 0u8),
+        (256, 14, [256, 256], 0),
+        (300, 5, [40, 48], 0),
+        (37, 9, [40, 48], 1),
+        (37, 9, [48, 40], 2),
+    ] {
+        let net = MlpLayout::with_hidden(inp, &hidden, 1);
+        let (mid, head) = (net.layer(1), net.layer(2));
+        let np = net.n_params();
+        let [h1, h2] = hidden;
+        // Per member: parameters, gradients; per batch: the hidden layer's input, the heads'
+        // input, the heads' output gradient.
+        let init: Vec<Vec<f32>> = [np, np, np, np]
+            .into_iter()
+            .chain([rows * h1, rows * h2, rows, rows * h1, rows * h2, rows].into_iter().flat_map(|n| [n, n]))
+            .map(|n| rng.vec(n, -1.0, 1.0))
+            .collect();
+        let other = rng.vec(rows * h2, -1.0, 1.0);
+        let run = |alone: bool| -> Vec<Vec<f32>> {
+            // Every buffer first: an upload records what is held back.
+            let mut v: Vec<B::Buf> = init.iter().map(|x| buffer_from(b, x)).collect();
+            let other = buffer_from(b, &other);
+            let mut outs: Vec<B::Buf> =
+                [h2, h2, h1, h1, h2, h2, h1, h1].map(|w| buffer_from(b, &vec![9.0; rows * w])).into();
+            let (pg, rest) = v.split_at_mut(4);
+            let (params, grads) = pg.split_at_mut(2);
+            let [x1a, x1b, x2a, x2b, dqa, dqb, bx1a, bx1b, bx2a, bx2b, ga, gb] = rest else { unreachable!() };
+            let [d2a, d2b, d1a, d1b, e2a, e2b, e1a, e1b] = &mut outs[..] else { unreachable!() };
+            let p = [&params[0], &params[1]];
+            let [ga0, gb0] = grads else { unreachable!() };
+            let beside = DataGradPair { dy: [&*ga, &*gb], relu_input: [&*bx2a, &*bx2b], dx: [&mut *e2a, &mut *e2b] };
+            b.linear_backward_pair_beside(
+                head,
+                p,
+                [&*x2a, &*x2b],
+                [&*dqa, &*dqb],
+                rows,
+                [&mut *ga0, &mut *gb0],
+                [&mut *d2a, &mut *d2b],
+                beside,
+            );
+            if alone {
+                b.flush();
+            }
+            let dy: [&B::Buf; 2] = if case == 2 { [&other, &*d2b] } else { [&*d2a, &*d2b] };
+            let beside = DataGradPair { dy: [&*e2a, &*e2b], relu_input: [&*bx1a, &*bx1b], dx: [&mut *e1a, &mut *e1b] };
+            let dx: [&mut B::Buf; 2] = if case == 1 { [&mut *x2a, &mut *d1b] } else { [&mut *d1a, &mut *d1b] };
+            b.linear_backward_pair_beside(mid, p, [&*x1a, &*x1b], dy, rows, [&mut *ga0, &mut *gb0], dx, beside);
+            let mut all: Vec<Vec<f32>> = outs.iter().map(|x| b.download(x)).collect();
+            all.extend(v.iter().map(|x| b.download(x)));
+            all
+        };
+        let together = run(false);
+        assert_eq!(together, run(true), "rows {rows} in {inp} hidden {hidden:?} case {case}: back to back differ");
     }
 }
 

@@ -7,6 +7,7 @@
 //! | a policy sample (`policy.wgsl` `sample_into`) that joined nothing | a second policy sample, independent of it (SAC-v2's ã ~ π(·\|s) after a' ~ π(·\|s')) | `sample_into` with `TWO`: the second sample in the workgroups after the first's |
 //! | SAC's soft losses (`reduce.wgsl` `soft_losses_grad`, beside the critics' loss or not) | the temperature's loss on the same log π and α, into the same metrics (`alpha_loss_grad`) | `soft_losses_grad` with `ALPHA`: the temperature's loss in the workgroup after the soft losses' |
 //! | Adam on the networks (`adam.wgsl` `adam_many`, the step's last dispatch) | exp of a member's new parameters (`exp`: the learned α = exp(log α)) | `adam_many` with `EXP`: the updating invocation also stores the exp |
+//! | the critics' rank-one heads' backward beside Q(s, ã)'s (`dense.wgsl` `PAIR` + `DUAL` + `BESIDE`, out = 1) | the backward of the hidden layer below, through exactly the data gradients it writes (`linear_backward_pair_beside`) | the hidden layer's dispatch with `HEAD`: the head's data gradient formed where the hidden jobs load it (and stored once), its weight gradient as a fourth job |
 //! | Adam on the networks (with the exp or not) | the next step's minibatch (`sample_and_gather`), independent of it: it reads the replay and writes the batch buffers, which no later op of the step reads | `adam_many` with `GATHER`: the minibatch (`minibatch.wgsl`) in the workgroups after Adam's |
 //! | the critics' input-layer backward beside the summed action gradient g_a (`dense.wgsl` `DUAL` + `BESIDE` + `SUM`) | the tanh-Gaussian backward of exactly that g_a (`tanh_gaussian_backward`) | the same dispatch with `TGB`: each g_a element's store also stores its two d_head elements |
 //!
@@ -15,12 +16,19 @@
 //! the held kernel's own code and the joining op's arithmetic from the same function or library
 //! (`tanh_gaussian.wgsl`, `minibatch.wgsl`) as the standalone kernel. `ASAC_LOSS_SOFT=0` /
 //! `ASAC_SAMPLE_PAIR=0` / `ASAC_ALPHA_JOIN=0` / `ASAC_TANH_JOIN=0` / `ASAC_EXP_JOIN=0` /
-//! `ASAC_GATHER_JOIN=0` keep that join from happening (for measuring each join on a card).
+//! `ASAC_GATHER_JOIN=0` / `ASAC_HEAD_JOIN=0` keep that join from happening (for measuring each
+//! join on a card). The head's join is the one that crosses a dependency: the joining dispatch
+//! forms what it reads from the held one's inputs with the held one's arithmetic (`dense.wgsl`
+//! `hd_a`), so each value is still computed as the held dispatch computes it.
 //!
 //! The minibatch joins across a step boundary: `Learner::update` records step t's Adam, then step
 //! t + 1's minibatch, so every step of an update but the first has no dispatch for its minibatch.
 
-use super::{Access, NoiseAt, Raw, SpecValue, WgpuBackend, u32_of, words};
+use super::{Access, DenseKernel, Gemm, Layer, NoiseAt, Raw, SpecValue, WgpuBackend, u32_of, words};
+
+/// Storage bindings of a hidden layer's `BESIDE` backward with the head above it (`dense.wgsl`
+/// `HEAD`: 18 + 8).
+const HEAD_BINDINGS: u32 = 26;
 
 /// Storage bindings of the critics' loss beside the soft losses and the temperature's loss at
 /// most (`reduce.wgsl`: 11 + 11 + 1); a device with fewer per stage runs them apart.
@@ -63,6 +71,58 @@ pub(super) enum Join {
     /// The input-layer backward whose summed action gradient goes to buffer `out` (`rows` × `cols`,
     /// row-major from element 0): the tanh-Gaussian backward of that gradient.
     TanhBackward { out: u64, rows: usize, cols: usize },
+    /// The twin critics' backward through their rank-one heads beside a second batch's: the
+    /// backward of the hidden layer below through exactly its data gradients.
+    Head(Box<HeadBackward>),
+}
+
+/// A held-back rank-one head's `PAIR` + `DUAL` + `BESIDE` backward (`WgpuBackend::backward_dual`'s
+/// arguments and jobs), per member: output gradient, input (h, also the ReLU mask), data
+/// gradient written, for the batch with the weight gradients and (`b…`) the one beside.
+pub(super) struct HeadBackward {
+    pub rows: usize,
+    pub layer: Layer,
+    /// The weight-gradient and data-gradient jobs (load orders as flags).
+    pub jobs: (Gemm, Gemm),
+    /// Whether its dispatch runs tiled over a padded k (its data gradient's k = 1 < BK).
+    pub pad: bool,
+    pub params: [u64; 2],
+    pub grads: [u64; 2],
+    pub dy: [Raw; 2],
+    pub x: [Raw; 2],
+    pub dx: [Raw; 2],
+    pub bdy: [Raw; 2],
+    pub bx: [Raw; 2],
+    pub bdx: [Raw; 2],
+}
+
+impl HeadBackward {
+    /// Whether the head's dispatch pads k: tiled with a staged depth that the data gradient's k
+    /// does not fill.
+    pub fn pads(kernel: DenseKernel, data_grad: &Gemm) -> bool {
+        matches!(kernel, DenseKernel::Tiled(t) if !data_grad.k.is_multiple_of(t.bk))
+    }
+}
+
+/// The hidden layer's `PAIR` + `DUAL` + `BESIDE` backward as `WgpuBackend::backward_dual` prepared
+/// it: its layer, rows, tile, uniform words (j0, j1, split, j2), bindings, grid width, and per
+/// member the buffers it reads as output gradients (`dy`, `bdy`), reads (`reads`), writes apart
+/// from the gradients (`writes`), and the parameter and gradient buffers.
+pub(super) struct HiddenBackward<'a> {
+    pub layer: Layer,
+    pub rows: usize,
+    pub tile: (u32, u32),
+    pub entry: &'static str,
+    pub spec: &'a [(&'static str, SpecValue)],
+    pub uni: &'a [u8],
+    pub bufs: &'a [(u32, Access, &'a Raw)],
+    pub width: u32,
+    pub dy: [u64; 2],
+    pub bdy: [u64; 2],
+    pub reads: Vec<&'a Raw>,
+    pub writes: Vec<&'a Raw>,
+    pub params: [u64; 2],
+    pub grads: [u64; 2],
 }
 
 /// SAC's soft losses as `WgpuBackend::soft_losses` prepares them: `reduce.wgsl` `soft_losses_grad`'s
@@ -146,6 +206,7 @@ impl WgpuBackend {
             Join::Alpha { .. } => self.tune.no_alpha_join,
             Join::Adam { exp, .. } => (!exp || self.tune.no_exp_join) && self.tune.no_gather_join,
             Join::TanhBackward { .. } => self.tune.no_tanh_join,
+            Join::Head(_) => self.tune.no_head_join,
         };
         if off {
             self.record_held(&h);
@@ -386,6 +447,70 @@ impl WgpuBackend {
             (23, Access::ReadWrite, t.d_head),
         ]);
         self.dispatch(shader, entry, &spec, &params, &bufs, groups);
+        true
+    }
+    /// Record the hidden layer's backward `hb` with the held-back head above it (`dense.wgsl`
+    /// `HEAD`), if one is held whose data gradients are exactly what `hb` reads as its output
+    /// gradients, through the same parameters into the same gradient buffers (another layer's
+    /// elements), and `hb` is otherwise independent of it; `false` (nothing recorded) otherwise.
+    pub(super) fn hidden_below_head(&self, hb: &HiddenBackward) -> bool {
+        let disjoint = |a: &Layer, b: &Layer| {
+            let end = |l: &Layer| l.bias_offset() + l.out_dim;
+            end(a) <= b.offset || end(b) <= a.offset
+        };
+        let ids = |r: &[Raw; 2]| [r[0].id, r[1].id];
+        let bindings = self.ctx.limits.max_storage_buffers_per_shader_stage >= HEAD_BINDINGS;
+        let Some(h) = self.take_held(|h| {
+            let Join::Head(hd) = &h.join else { return false };
+            let shared: Vec<u64> = hd.dx.iter().chain(&hd.bdx).map(|r| r.id).collect();
+            bindings
+                && hd.rows == hb.rows
+                && hd.layer.in_dim == hb.layer.out_dim
+                && disjoint(&hd.layer, &hb.layer)
+                && ids(&hd.dx) == hb.dy
+                && ids(&hd.bdx) == hb.bdy
+                && hd.params == hb.params
+                && hd.grads == hb.grads
+                && h.independent_of(&hb.reads, &hb.writes, &shared)
+        }) else {
+            return false;
+        };
+        let Join::Head(hd) = h.join else { unreachable!("taken as a head") };
+        let (bm, bn) = hb.tile;
+        let (g0, g1) = hd.jobs;
+        let gx3 = g0.n.div_ceil(bn);
+        let t3 = gx3 * g0.m.div_ceil(bm);
+        let width = hb.width + t3;
+        if width > self.ctx.limits.max_compute_workgroups_per_dimension {
+            self.record_held(&HeldDispatch { join: Join::Head(hd), ..h });
+            return false;
+        }
+        let mut spec = hb.spec.to_vec();
+        spec.push(("HEAD", 1u32.into()));
+        // DualParams: the hidden layer's j0, j1, split, j2, then in TWO's member-1 fields the
+        // head's weight gradient (job 3), data gradient and split.
+        let mut uni = hb.uni.to_vec();
+        uni.extend_from_slice(bytemuck::bytes_of(&g0));
+        uni.extend_from_slice(bytemuck::bytes_of(&g1));
+        uni.extend_from_slice(words(&[hb.width, gx3, u32::from(hd.pad), 0]));
+        // The A bindings now hold the head's output gradients; the head's inputs and data
+        // gradients follow.
+        let a_of = [(1, &hd.dy[0]), (6, &hd.dy[1]), (13, &hd.bdy[0]), (16, &hd.bdy[1])];
+        let mut bufs: Vec<(u32, Access, &Raw)> = hb
+            .bufs
+            .iter()
+            .map(|&(b, a, r)| match a_of.iter().find(|(slot, _)| *slot == b) {
+                Some((_, dy)) => (b, a, *dy),
+                None => (b, a, r),
+            })
+            .collect();
+        for (m, base) in [(0, 24u32), (1, 26)] {
+            bufs.push((base, Access::Read, &hd.x[m]));
+            bufs.push((base + 1, Access::ReadWrite, &hd.dx[m]));
+            bufs.push((base + 4, Access::Read, &hd.bx[m]));
+            bufs.push((base + 5, Access::ReadWrite, &hd.bdx[m]));
+        }
+        self.dispatch("dense.wgsl", hb.entry, &spec, &uni, &bufs, (width, 1, 2));
         true
     }
 }

@@ -67,7 +67,7 @@ use crate::rng::streams;
 mod held;
 mod mlp;
 mod target;
-use held::{HeldDispatch, Join, SAMPLE_WG, Sample, SoftLosses, TanhBackward};
+use held::{HeadBackward, HeldDispatch, HiddenBackward, Join, SAMPLE_WG, Sample, SoftLosses, TanhBackward};
 use mlp::{HeldBack, MLP_TAPE_LAYERS, MlpJob, MlpOut};
 pub use mlp::{MLP_BKS, MLP_ROWS};
 use target::HeldTarget;
@@ -360,14 +360,15 @@ const SPLIT_SCRATCH: usize = 8;
 /// summed action gradient), `ASAC_SAMPLE_PAIR=0` (two policy samples in two dispatches),
 /// `ASAC_ALPHA_JOIN=0` (the temperature's loss in its own dispatch, not beside the soft losses),
 /// `ASAC_EXP_JOIN=0` (α = exp(log α) in its own dispatch, not in Adam's), `ASAC_GATHER_JOIN=0` (the
-/// minibatch in its own dispatch, not beside the previous step's Adam; all six see `held.rs`),
+/// minibatch in its own dispatch, not beside the previous step's Adam), `ASAC_HEAD_JOIN=0` (the
+/// critics' heads' backward in its own dispatch, not in the hidden layer's; all seven see `held.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 25] = [
+const TUNE_KNOBS: [&str; 26] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_DENSE_AV",
@@ -390,6 +391,7 @@ const TUNE_KNOBS: [&str; 25] = [
     "ASAC_ALPHA_JOIN",
     "ASAC_EXP_JOIN",
     "ASAC_GATHER_JOIN",
+    "ASAC_HEAD_JOIN",
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
     "ASAC_SPLIT_K",
@@ -476,6 +478,7 @@ struct Tune {
     no_alpha_join: bool,
     no_exp_join: bool,
     no_gather_join: bool,
+    no_head_join: bool,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
@@ -534,6 +537,7 @@ impl Tune {
             no_alpha_join: num("ASAC_ALPHA_JOIN") == Some(0),
             no_exp_join: num("ASAC_EXP_JOIN") == Some(0),
             no_gather_join: num("ASAC_GATHER_JOIN") == Some(0),
+            no_head_join: num("ASAC_HEAD_JOIN") == Some(0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
@@ -1414,6 +1418,52 @@ impl WgpuBackend {
         for m in 0..members {
             let job2 = beside.as_ref().map(|bs| (bs.dy[m], bs.x[m], bs.dx[m]));
             bufs.extend(dual_bindings(m, (dy[m], x[m], params[m]), (grads[m], dx[m]), job2));
+        }
+        if let Some(bs) = beside.as_ref().filter(|_| members == 2) {
+            // The twin critics' backward (HEAD never meets TWO: the same layer for both members).
+            let two_ids = |r: &[&Raw]| [r[0].id, r[1].id];
+            let hidden = HiddenBackward {
+                layer: layers[0],
+                rows,
+                tile: (bm, bn),
+                entry,
+                spec: &spec,
+                uni: &uni,
+                bufs: &bufs,
+                width,
+                dy: two_ids(dy),
+                bdy: two_ids(&bs.dy),
+                reads: [x, params, &bs.x[..]].concat(),
+                writes: [dx, &bs.dx[..]].concat(),
+                params: two_ids(params),
+                grads: two_ids(grads),
+            };
+            if self.hidden_below_head(&hidden) {
+                return true;
+            }
+            if layers[0].out_dim == 1 {
+                // A rank-one head: held back for the hidden layer below to form its data gradient.
+                let r2 = |r: &[&Raw]| [r[0].clone(), r[1].clone()];
+                let head = HeadBackward {
+                    rows,
+                    layer: layers[0],
+                    jobs: jobs[0],
+                    pad: HeadBackward::pads(kernel, &jobs[0].1),
+                    params: two_ids(params),
+                    grads: two_ids(grads),
+                    dy: r2(dy),
+                    x: r2(x),
+                    dx: r2(dx),
+                    bdy: r2(&bs.dy),
+                    bx: r2(&bs.x),
+                    bdx: r2(&bs.dx),
+                };
+                let bufs = bufs.into_iter().map(|(b, a, r)| (b, a, r.clone())).collect();
+                let groups = (width, 1, 2);
+                let join = Join::Head(Box::new(head));
+                self.hold(HeldDispatch { shader: "dense.wgsl", entry, spec, params: uni, bufs, groups, join });
+                return true;
+            }
         }
         self.dispatch("dense.wgsl", entry, &spec, &uni, &bufs, (width, 1, members as u32));
         true
