@@ -34,8 +34,8 @@ W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
 # The joins of sessions 18–20 off (src/backend/wgpu/held.rs, and the sample in its forward's
-# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 10), SAC-v2 17 (from 10).
-JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0 ASAC_GATHER_JOIN=0"
+# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 9), SAC-v2 17 (from 9).
+JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0 ASAC_GATHER_JOIN=0 ASAC_HEAD_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
@@ -76,9 +76,9 @@ if [ "${1:-}" = first ]; then
       for x in $P $N $P $N; do bu X=1 $x bench-update $W --k 10; bu X=1 $x bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
       for x in $P $N; do bu X=1 $x bench-update $W --k 10 --algo sac-v2; done
     fi
-    echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's four alone (session 20's minibatch beside Adam first)"
-    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_GATHER_JOIN=0 X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
-    echo "-- SAC-v2 (10 dispatches; ASAC_GATHER_JOIN=0 11; ASAC_FORWARD_SAMPLE=0 11, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_GATHER_JOIN=0 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's five alone (session 20's two first)"
+    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_HEAD_JOIN=0 ASAC_GATHER_JOIN=0 X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+    echo "-- SAC-v2 (9 dispatches; ASAC_HEAD_JOIN=0 10; ASAC_FORWARD_SAMPLE=0 10, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_HEAD_JOIN=0 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1
