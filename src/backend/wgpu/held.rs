@@ -463,7 +463,12 @@ impl WgpuBackend {
         let Some(h) = self.take_held(|h| {
             let Join::Head(hd) = &h.join else { return false };
             let shared: Vec<u64> = hd.dx.iter().chain(&hd.bdx).map(|r| r.id).collect();
+            // `hd_a` reads the head's data gradient as row-major from element 0, masked, unscaled
+            // by anything but α, with no bias, accumulation or ones column (bits 4–5: load orders).
+            let g1 = &hd.jobs.1;
+            let plain = g1.c_off == 0 && g1.c_sn == 1 && g1.flags & !(4 | 16 | 32) == 0;
             bindings
+                && plain
                 && hd.rows == hb.rows
                 && hd.layer.in_dim == hb.layer.out_dim
                 && disjoint(&hd.layer, &hb.layer)
