@@ -449,6 +449,7 @@ impl WgpuBackend {
         self.dispatch(shader, entry, &spec, &params, &bufs, groups);
         true
     }
+
     /// Record the hidden layer's backward `hb` with the held-back head above it (`dense.wgsl`
     /// `HEAD`), if one is held whose data gradients are exactly what `hb` reads as its output
     /// gradients, through the same parameters into the same gradient buffers (another layer's
