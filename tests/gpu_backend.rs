@@ -309,7 +309,6 @@ fn temperature_exp_joins_adam() {
         b.adam_many(&mut sets, AdamStep::new(3e-4, 0.9, 0.999, 1e-8, 1));
         drop(sets);
         b.exp(1, if of_other { &other } else { &nets[1][0] }, &mut alpha);
-        b.flush(); // Adam with the exp is held back again, for the next step's minibatch
         let n = b.dispatch_count().unwrap() - d0;
         assert_eq!(n, want, "Adam and exp (of another buffer {of_other}): {n} dispatches");
     }
@@ -361,8 +360,7 @@ fn minibatch_joins_adam() {
         g.truncate(n_outs);
         b.sample_and_gather(3, 1, cap as u32, rows, &mut idx, &mut g);
         drop(g);
-        b.flush();
-        let n = b.dispatch_count().unwrap() - d0;
+        let n = b.dispatch_count().unwrap() - d0; // counts what is held back too
         assert_eq!(n, want, "Adam and the minibatch (SAC-v2 {v2}, reading Adam's output {of_params}): {n} dispatches");
     }
     drop((nets, outs));
