@@ -387,15 +387,31 @@ fn minibatch_joins_adam() {
     }
 }
 
-/// The twin critics' backward through their rank-one heads (beside Q(s, ã)'s), then the hidden
-/// layer's below through exactly those data gradients, is ONE dispatch at the learner's shapes
-/// (`dense.wgsl` `HEAD`); a hidden layer reading another output gradient is not joined. In a
-/// learner that takes a step from 10 to 9 dispatches for either variant. Values: the suite's
-/// `hidden_backward_after_head`.
+/// With [`WgpuOptions::head_join`] (off by default), the twin critics' backward through their
+/// rank-one heads (beside Q(s, ã)'s), then the hidden layer's below through exactly those data
+/// gradients, is ONE dispatch at the learner's shapes (`dense.wgsl` `HEAD`); a hidden layer
+/// reading another output gradient is not joined, and nothing is with the default options. In a
+/// learner the join takes a step from 10 to 9 dispatches for either variant (`learner_gpu`).
+/// Values: the suite's `hidden_backward_after_head`, in `head_join_values`.
 #[test]
 fn critic_heads_join_the_hidden_layer() {
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions { head_join: true, ..WgpuOptions::default() }) else { return };
+    heads_then_hidden_layer(&b, [1, 2]);
+    heads_then_hidden_layer(&WgpuBackend::for_tests(WgpuOptions::default()).unwrap(), [2, 2]);
+}
+
+/// The suite's head-then-hidden-layer backward with the head join on: the joined dispatch's
+/// values against the CPU's and the f64 references (the default suite runs them apart).
+#[test]
+fn head_join_values() {
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions { head_join: true, ..WgpuOptions::default() }) else { return };
+    asac_gpu::backend::testsuite::hidden_backward_after_head(&b);
+}
+
+/// The heads' backward then the hidden layer's through their data gradients (`want[0]`
+/// dispatches) and through another output gradient (`want[1]`).
+fn heads_then_hidden_layer(b: &WgpuBackend, want: [u64; 2]) {
     use asac_gpu::backend::{Backend, DataGradPair, MlpLayout};
-    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
     let (rows, h) = (256, 256);
     let net = MlpLayout::with_hidden(14, &[h, h], 1);
     let (mid, head) = (net.layer(1), net.layer(2));
@@ -404,7 +420,7 @@ fn critic_heads_join_the_hidden_layer() {
     let m = |n: usize| [b.alloc(rows * n), b.alloc(rows * n)];
     let (x1, x2, dq, bx1, bx2, gq) = (m(h), m(h), m(1), m(h), m(h), m(1));
     let (mut d2, mut d1, mut e2, mut e1, other) = (m(h), m(h), m(h), m(h), m(h));
-    for (another, want) in [(false, 1), (true, 2)] {
+    for (another, want) in [(false, want[0]), (true, want[1])] {
         let d0 = b.dispatch_count().unwrap();
         let [ga, gb] = &mut g;
         let [d2a, d2b] = &mut d2;

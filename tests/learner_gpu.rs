@@ -110,6 +110,12 @@ fn fused_kernels_match_unfused() {
         println!("{variant:?} K={k}: {} dispatches fused, {} unfused", a.2, b.2);
         assert!(a.2 < b.2, "fusion must record fewer dispatches");
         assert_same_bits(&a, &b, &format!("{variant:?} K={k}, fused against unfused kernels"));
+        // The critics' heads inside the hidden layer's backward (off by default): one dispatch
+        // fewer per step, the same bits.
+        let head = WgpuBackend::for_tests(WgpuOptions { head_join: true, ..WgpuOptions::default() }).unwrap();
+        let c = train(head, &cfg, 300, 60);
+        assert_eq!(c.2 + 60, a.2, "{variant:?} K={k}: the head join saves one dispatch per step");
+        assert_same_bits(&c, &b, &format!("{variant:?} K={k}, the head join against unfused kernels"));
     }
 }
 

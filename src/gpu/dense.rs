@@ -154,9 +154,10 @@ pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
 /// The shortest k a thin product is tiled at (below it the naive kernel).
 pub const THIN_MIN_K: u32 = 32;
 
-/// The shortest k from which splitting a weight gradient should pay (batch 1 024 on; the
-/// analysis in benches/NOTES.md session 12). The backend splits only when asked
-/// (`WgpuOptions::split_min_k`, `ASAC_SPLIT_K`) until a card has timed it.
+/// The shortest k from which splitting a weight gradient pays (batch 1 024 on; the analysis in
+/// benches/NOTES.md session 12, timed in session 21: +18 % at batch 1 024, +84 % at 4 096 on an
+/// H200; splitting at 256 was 17 % slower). The backend's default `WgpuOptions::split_min_k`;
+/// `ASAC_SPLIT_K` overrides it.
 pub const SPLIT_MIN_K: u32 = 1024;
 /// The shortest k range [`auto_split`] gives a workgroup.
 pub const SPLIT_MIN_RANGE: u32 = 256;

@@ -16,9 +16,10 @@
 //! the held kernel's own code and the joining op's arithmetic from the same function or library
 //! (`tanh_gaussian.wgsl`, `minibatch.wgsl`) as the standalone kernel. `ASAC_LOSS_SOFT=0` /
 //! `ASAC_SAMPLE_PAIR=0` / `ASAC_ALPHA_JOIN=0` / `ASAC_TANH_JOIN=0` / `ASAC_EXP_JOIN=0` /
-//! `ASAC_GATHER_JOIN=0` / `ASAC_HEAD_JOIN=0` keep that join from happening (for measuring each
-//! join on a card). The head's join is the one that crosses a dependency: the joining dispatch
-//! forms what it reads from the held one's inputs with the held one's arithmetic (`dense.wgsl`
+//! `ASAC_GATHER_JOIN=0` keep that join from happening (for measuring each join on a card). The
+//! head's join is off by default (`WgpuOptions::head_join`, `ASAC_HEAD_JOIN=1`): on an H200 it
+//! was ≈ 1.7 % slower at batch 256 (benches/NOTES.md, session 21). It is the one join that
+//! crosses a dependency: the joining dispatch forms what it reads from the held one's inputs with the held one's arithmetic (`dense.wgsl`
 //! `hd_a`), so each value is still computed as the held dispatch computes it.
 //!
 //! The minibatch joins across a step boundary: `Learner::update` records step t's Adam, then step
@@ -206,7 +207,7 @@ impl WgpuBackend {
             Join::Alpha { .. } => self.tune.no_alpha_join,
             Join::Adam { exp, .. } => (!exp || self.tune.no_exp_join) && self.tune.no_gather_join,
             Join::TanhBackward { .. } => self.tune.no_tanh_join,
-            Join::Head(_) => self.tune.no_head_join,
+            Join::Head(_) => !self.opts.head_join,
         };
         if off {
             self.record_held(&h);
@@ -219,6 +220,11 @@ impl WgpuBackend {
     /// Record `h` as its own dispatch.
     pub(super) fn record_held(&self, h: &HeldDispatch) {
         self.dispatch(h.shader, h.entry, &h.spec, &h.params, &refs(&h.bufs), h.groups);
+    }
+
+    /// Whether the held dispatch is a rank-one head's backward ([`Join::Head`]).
+    pub(super) fn holds_head(&self) -> bool {
+        matches!(self.held_op.borrow().as_ref(), Some(HeldDispatch { join: Join::Head(_), .. }))
     }
 
     /// The held dispatch if `fits` it (taken), else `None` (it stays held).

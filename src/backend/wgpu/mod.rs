@@ -140,10 +140,16 @@ pub struct WgpuOptions {
     /// The shortest k at which a weight gradient (with `fuse`) is split into k ranges summed by
     /// separate workgroups and then added in range order ([`auto_split`]: the weight gradients
     /// from this batch size on); `u32::MAX` never splits. The one option that changes values:
-    /// a split product sums its k in a different order (fixed by the shapes). Off by default
-    /// until a card has timed it (benches/NOTES.md session 12); `ASAC_SPLIT_K=`[`SPLIT_MIN_K`](crate::gpu::dense::SPLIT_MIN_K)
-    /// turns it on.
+    /// a split product sums its k in a different order (fixed by the shapes). Default
+    /// [`SPLIT_MIN_K`](crate::gpu::dense::SPLIT_MIN_K) = 1 024, timed on an H200 in session 21
+    /// (benches/NOTES.md: +20 % at batch 1 024, +84 % at 4 096); `ASAC_SPLIT_K=0` turns it off.
     pub split_min_k: u32,
+    /// The critics' rank-one heads' backward joins the hidden layer's below (`dense.wgsl`
+    /// `HEAD`, `held.rs`): one dispatch fewer per step, but each tile of the hidden layer's data
+    /// gradient forms the head's data gradient again. Off by default: on an H200 (session 21) the
+    /// join was ≈ 1.7 % slower at batch 256, where the card, not the dispatch count, is the bound.
+    /// The same values either way. `ASAC_HEAD_JOIN=1` turns it on.
+    pub head_join: bool,
 }
 
 impl Default for WgpuOptions {
@@ -160,7 +166,8 @@ impl Default for WgpuOptions {
             mlp_vec_stage: true,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
-            split_min_k: u32::MAX,
+            split_min_k: crate::gpu::dense::SPLIT_MIN_K,
+            head_join: false,
         }
     }
 }
@@ -181,6 +188,7 @@ impl WgpuOptions {
             dense_layouts: Layouts::NONE,
             subgroups: false,
             split_min_k: u32::MAX,
+            head_join: false,
         }
     }
 }
@@ -360,13 +368,14 @@ const SPLIT_SCRATCH: usize = 8;
 /// summed action gradient), `ASAC_SAMPLE_PAIR=0` (two policy samples in two dispatches),
 /// `ASAC_ALPHA_JOIN=0` (the temperature's loss in its own dispatch, not beside the soft losses),
 /// `ASAC_EXP_JOIN=0` (α = exp(log α) in its own dispatch, not in Adam's), `ASAC_GATHER_JOIN=0` (the
-/// minibatch in its own dispatch, not beside the previous step's Adam), `ASAC_HEAD_JOIN=0` (the
-/// critics' heads' backward in its own dispatch, not in the hidden layer's; all seven see `held.rs`),
+/// minibatch in its own dispatch, not beside the previous step's Adam), `ASAC_HEAD_JOIN=0|1` (the
+/// critics' heads' backward in the hidden layer's dispatch, off by default, [`WgpuOptions::head_join`];
+/// all seven see `held.rs`),
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
-/// weight gradient is split at ([`WgpuOptions::split_min_k`]; off by default, `0`: never).
+/// weight gradient is split at ([`WgpuOptions::split_min_k`]; default 1 024, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
 const TUNE_KNOBS: [&str; 26] = [
     "ASAC_DENSE_TILE",
@@ -478,7 +487,7 @@ struct Tune {
     no_alpha_join: bool,
     no_exp_join: bool,
     no_gather_join: bool,
-    no_head_join: bool,
+    head_join: Option<bool>,
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
@@ -500,6 +509,7 @@ impl Tune {
                 pad: self.dense_pad.unwrap_or(l.pad),
             },
             subgroups: self.subgroups.unwrap_or(opts.subgroups),
+            head_join: self.head_join.unwrap_or(opts.head_join),
             split_min_k: self.split_min_k.map_or(opts.split_min_k, |k| if k == 0 { u32::MAX } else { k }),
             ..opts
         }
@@ -537,7 +547,7 @@ impl Tune {
             no_alpha_join: num("ASAC_ALPHA_JOIN") == Some(0),
             no_exp_join: num("ASAC_EXP_JOIN") == Some(0),
             no_gather_join: num("ASAC_GATHER_JOIN") == Some(0),
-            no_head_join: num("ASAC_HEAD_JOIN") == Some(0),
+            head_join: num("ASAC_HEAD_JOIN").map(|v| v != 0),
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
@@ -1422,26 +1432,30 @@ impl WgpuBackend {
         if let Some(bs) = beside.as_ref().filter(|_| members == 2) {
             // The twin critics' backward (HEAD never meets TWO: the same layer for both members).
             let two_ids = |r: &[&Raw]| [r[0].id, r[1].id];
-            let hidden = HiddenBackward {
-                layer: layers[0],
-                rows,
-                tile: (bm, bn),
-                entry,
-                spec: &spec,
-                uni: &uni,
-                bufs: &bufs,
-                width,
-                dy: two_ids(dy),
-                bdy: two_ids(&bs.dy),
-                reads: [x, params, &bs.x[..]].concat(),
-                writes: [dx, &bs.dx[..]].concat(),
-                params: two_ids(params),
-                grads: two_ids(grads),
-            };
-            if self.hidden_below_head(&hidden) {
-                return true;
+            // The join's read and write lists only where a head is held (a step's other BESIDE
+            // backwards would build them for nothing).
+            if self.holds_head() {
+                let hidden = HiddenBackward {
+                    layer: layers[0],
+                    rows,
+                    tile: (bm, bn),
+                    entry,
+                    spec: &spec,
+                    uni: &uni,
+                    bufs: &bufs,
+                    width,
+                    dy: two_ids(dy),
+                    bdy: two_ids(&bs.dy),
+                    reads: [x, params, &bs.x[..]].concat(),
+                    writes: [dx, &bs.dx[..]].concat(),
+                    params: two_ids(params),
+                    grads: two_ids(grads),
+                };
+                if self.hidden_below_head(&hidden) {
+                    return true;
+                }
             }
-            if layers[0].out_dim == 1 {
+            if self.opts.head_join && layers[0].out_dim == 1 {
                 // A rank-one head: held back for the hidden layer below to form its data gradient.
                 let r2 = |r: &[&Raw]| [r[0].clone(), r[1].clone()];
                 let head = HeadBackward {
@@ -3081,11 +3095,15 @@ mod tests {
         let av = Tune { dense_av: Some(true), mlp_quad: Some(true), ..Tune::default() };
         assert!(!on.dense_layouts.adjacent_rows && !on.mlp_quad);
         assert!(av.apply(on).dense_layouts.adjacent_rows && av.apply(on).mlp_quad);
-        // The k-split: off by default, `ASAC_SPLIT_K=N` from k = N, `=0` off again.
-        assert_eq!(on.split_min_k, u32::MAX);
+        // The k-split: from k = 1 024 by default, `ASAC_SPLIT_K=N` from k = N, `=0` never.
+        assert_eq!(on.split_min_k, 1024);
         let split = |k| Tune { split_min_k: Some(k), ..Tune::default() };
-        assert_eq!(split(1024).apply(on).split_min_k, 1024);
-        assert_eq!(split(0).apply(split(1024).apply(on)).split_min_k, u32::MAX);
+        assert_eq!(split(2048).apply(on).split_min_k, 2048);
+        assert_eq!(split(0).apply(on).split_min_k, u32::MAX);
+        // The head join: off by default, `ASAC_HEAD_JOIN=1` on, `=0` off.
+        assert!(!on.head_join);
+        let head = |v| Tune { head_join: Some(v), ..Tune::default() };
+        assert!(head(true).apply(on).head_join && !head(false).apply(head(true).apply(on)).head_join);
     }
 
     #[test]
