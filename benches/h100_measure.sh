@@ -10,6 +10,8 @@
 # still returns the first parts.
 # `bash .device/c.sh short` (≈ 2.5 min) runs the headline (against JAX, the previous build and
 # the joins off), the spans and the probe only, for a call with little device time left.
+# `bash .device/c.sh defaults` (≈ 4 min) A/Bs session 21's defaults and runs the issue's sweep;
+# `bash .device/c.sh profile` (≈ 1.5 min) the per-kernel device time at 256, 1 024 and the floor.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
 # sessions 18–20 A/B'd, and against the previous session's build where device_prep.sh --prev made
@@ -34,7 +36,8 @@ W="--backend wgpu --steps 400 --reps 3 --batch-size 256"
 MLP="ASAC_MLP_QUAD=0 ASAC_MLP_PAD=0 ASAC_MLP_WT=0 ASAC_MLP_WV=0"; DEN="ASAC_DENSE_AV=0 ASAC_DENSE_BV=0 ASAC_DENSE_DW=0 ASAC_DENSE_PAD=0"
 OFF="$MLP $DEN"
 # The joins of sessions 18–20 off (src/backend/wgpu/held.rs, and the sample in its forward's
-# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 9), SAC-v2 17 (from 9).
+# dispatch, mlp.rs): SAC-v1 14 dispatches per step (from 10), SAC-v2 17 (from 10). The head
+# join is off by default since session 21 (`ASAC_HEAD_JOIN=1` on: 9).
 JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_PAIR=0 ASAC_ALPHA_JOIN=0 ASAC_EXP_JOIN=0 ASAC_GATHER_JOIN=0 ASAC_HEAD_JOIN=0"
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
@@ -68,6 +71,42 @@ if [ "${1:-}" = short ]; then
   cat $OUT/*.txt | tail -120
   exit 0
 fi
+if [ "${1:-}" = profile ]; then
+  # ≈ 1.5 min: where the card's time per step goes, kernel by kernel (a timestamp after every
+  # dispatch), at batch 256 (SAC-v1 and SAC-v2, K = 10), at 1 024 (the k-split) and at the
+  # 32-wide floor; the span and the unprofiled rate beside each.
+  pr() { echo "-- $*"; bu X=1 $N bench-update --backend wgpu --steps 400 --reps 2 "$@"
+    sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 "$@"
+    ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 "$@" 2>&1 | grep -v -i warn | tail -30; }
+  { pr --batch-size 256 --k 10; pr --batch-size 256 --k 10 --algo sac-v2
+    ASAC_HEAD_JOIN=1 ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30
+  } > $OUT/1profile256.txt 2>&1
+  { pr --batch-size 1024 --k 10; pr --batch-size 32 --hidden 32,32 --k 10; } > $OUT/2profile_other.txt 2>&1
+  cat $OUT/*.txt | tail -250
+  exit 0
+fi
+if [ "${1:-}" = defaults ]; then
+  # ≈ 4 min: session 21's defaults (the k-split from k = 1 024, the head join off) against the
+  # old ones (ASAC_SPLIT_K=0 ASAC_HEAD_JOIN=1) alternating at 256, 1 024, 2 048, 4 096; the
+  # issue's sweep (K = 1, 5, 20 at 256; K = 1, 10 at 1 024 and 4 096; SAC-v2) and the anchor's
+  # whole sweep beside it; the GPU learner tests; end to end.
+  OLD="ASAC_SPLIT_K=0 ASAC_HEAD_JOIN=1"
+  { for r in 1 2; do for e in X=1 "$OLD"; do echo "-- round $r: $e"; bu "$e" $N bench-update $W --k 10
+      bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
+      bu "$e" $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 2048 --k 10
+      bu "$e" $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 10; done; done
+    echo "-- ASAC_HEAD_JOIN=1 alone, then the build, at 256"; bu ASAC_HEAD_JOIN=1 $N bench-update $W --k 10; bu X=1 $N bench-update $W --k 10
+  } > $OUT/1defaults.txt 2>&1
+  { bu X=1 $N bench-update $W --k 1,5,20
+    bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 1
+    bu X=1 $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 1
+    bu X=1 $N bench-update $W --k 10 --algo sac-v2
+    echo "-- JAX, the anchor's sweep"; timeout 150 python3 .device/anchors/jax_sac.py 11 2>&1 | grep jax-scan; } > $OUT/2sweep.txt 2>&1
+  { echo "== learner_gpu"; ASAC_REQUIRE_GPU=1 timeout 90 $D/learner_gpu -q 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/3tests.txt 2>&1
+  { echo "-- end to end, this build"; e2e $N; } > $OUT/4train.txt 2>&1
+  cat $OUT/*.txt | tail -200
+  exit 0
+fi
 if [ "${1:-}" = first ]; then
   { echo "-- this build"; bu X=1 $N bench-update $W --k 1,10; echo "-- JAX"; jx 10x256 1x256
     echo "-- this build, again"; bu X=1 $N bench-update $W --k 10
@@ -77,8 +116,8 @@ if [ "${1:-}" = first ]; then
       for x in $P $N; do bu X=1 $x bench-update $W --k 10 --algo sac-v2; done
     fi
     echo "-- the joins off (JOINS_OFF), alternating with this build, at 256 and at the floor; then SAC-v1's five alone (session 20's two first)"
-    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_HEAD_JOIN=0 ASAC_GATHER_JOIN=0 X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
-    echo "-- SAC-v2 (9 dispatches; ASAC_HEAD_JOIN=0 10; ASAC_FORWARD_SAMPLE=0 10, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_HEAD_JOIN=0 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    for e in "$JOINS_OFF" X=1 "$JOINS_OFF" X=1 ASAC_HEAD_JOIN=1 ASAC_GATHER_JOIN=0 X=1 ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0; do bu "$e" $N bench-update $W --k 10; bu "$e" $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10; done
+    echo "-- SAC-v2 (10 dispatches; ASAC_HEAD_JOIN=1 9; ASAC_FORWARD_SAMPLE=0 11, the same forward groups; JOINS_OFF 17), this build and each"; for e in X=1 ASAC_HEAD_JOIN=1 ASAC_FORWARD_SAMPLE=0 "$JOINS_OFF"; do bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
   } > $OUT/1headline.txt 2>&1
   timeout 60 $D/coop_probe > $OUT/1probe.txt 2>&1
   spans > $OUT/2span.txt 2>&1
