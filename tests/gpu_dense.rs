@@ -6,7 +6,7 @@
 //! Skips with "SKIP: no wgpu adapter" when there is none.
 
 use asac_gpu::gpu::context::test_context;
-use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Layouts, THIN_TILE, Tiling, dense_host};
+use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Layouts, SPLIT_THIN_TILE, THIN_TILE, Tiling, dense_host};
 use asac_gpu::rng::Philox;
 
 fn rand_vec(p: &mut Philox, n: usize) -> Vec<f32> {
@@ -66,6 +66,7 @@ const TILINGS: &[Tiling] = &[
     Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4 },
     Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
     Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 },
+    THIN_TILE,
     Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
     Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
     Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
@@ -93,7 +94,7 @@ const TILINGS_ALL_OFF: &[Tiling] = &[
 /// like the others): the backend's two tilings for them, and a third with ragged ranges.
 const SPLITS: &[(Tiling, u32)] = &[
     (Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }, 3),
-    (THIN_TILE, 2),
+    (SPLIT_THIN_TILE, 2),
     (Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 }, 5),
 ];
 

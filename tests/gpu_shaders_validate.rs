@@ -3,7 +3,9 @@
 //! `gpu::shaders::SHADERS` lists exactly the files of the directory. The benchmarks' own shaders
 //! (`benches/*.wgsl`, outside the trainer) validate too.
 
-use asac_gpu::gpu::dense::{Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_TILE, Tiling};
+use asac_gpu::gpu::dense::{
+    Activation, DenseKernel, DensePlan, Gemm, Layouts, SPLIT_THIN_TILE, SplitPlan, THIN_TILE, Tiling,
+};
 use asac_gpu::gpu::shaders::{self, SpecValue};
 use wgpu::naga;
 
@@ -58,6 +60,7 @@ fn specialisations_validate() {
         Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4 },
         Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4 },
         Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4 },
+        THIN_TILE,
     ];
     let gemms = [
         (Gemm::forward(70, 33, 65).bias(0), Activation::Relu),
@@ -75,7 +78,7 @@ fn specialisations_validate() {
         }
     }
     // k-split products (`SplitPlan`): both passes' specialisations, single and paired.
-    for (t, ranges) in [(tilings[0], 3), (THIN_TILE, 2)] {
+    for (t, ranges) in [(tilings[0], 3), (SPLIT_THIN_TILE, 2)] {
         let g = Gemm::weight_grad(300, 33, 65).ones_column(0);
         let sp = SplitPlan::new(&limits, t, ranges, Layouts::DEFAULT, Activation::Identity, &g).unwrap();
         for pair in [0, 1] {

@@ -148,9 +148,14 @@ pub fn auto_tiling(workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
 
 /// The tiling of thin products (an output dimension below 16, k ≥ [`THIN_MIN_K`]: weight
 /// gradients of the input layers and of the heads, the action gradient): one output per
-/// invocation, but k staged 64 deep through workgroup memory by the whole workgroup instead of
-/// one dependent global load chain per output (the naive kernel).
-pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 };
+/// invocation, but k staged 32 deep through workgroup memory by the whole workgroup instead of
+/// one dependent global load chain per output (the naive kernel). 32 deep since session 21: on an
+/// H200 it was +1.0 % per step at batch 256 over 64 deep (the heads' data gradients, k = 1, share
+/// their dispatch and pad k to the staged depth), 128 and 256 deep were 5 % and 20–35 % slower.
+pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 32, tm: 1, tn: 1 };
+/// The thin tiling of a k-split product's ranges ([`auto_split`]): 64 deep (as timed in session 21;
+/// its ranges are ≥ 256 deep and share their dispatch with no padded job).
+pub const SPLIT_THIN_TILE: Tiling = Tiling { bk: 64, ..THIN_TILE };
 /// The shortest k a thin product is tiled at (below it the naive kernel).
 pub const THIN_MIN_K: u32 = 32;
 
@@ -164,7 +169,7 @@ pub const SPLIT_MIN_RANGE: u32 = 256;
 
 /// Whether to split a product's k into ranges ([`DenseKernel::Split`]), and how: `None` below
 /// `min_k` (the backend's `split_min_k`, e.g. [`SPLIT_MIN_K`]) or where fewer than two ranges would do;
-/// else the tiling (64 × 64, or [`THIN_TILE`] when an output dimension is below 16) and enough
+/// else the tiling (64 × 64, or [`SPLIT_THIN_TILE`] when an output dimension is below 16) and enough
 /// ranges of at least [`SPLIT_MIN_RANGE`] (`min_k / 4` if smaller) to give about twice
 /// [`AUTO_TARGET_WG`] workgroups.
 /// A function of the shapes alone, so the same product is always summed the same way.
@@ -177,7 +182,7 @@ pub fn auto_split(m: u32, n: u32, k: u32, min_k: u32) -> Option<(Tiling, u32)> {
     if k < min_k.max(2) || m == 0 || n == 0 {
         return None;
     }
-    let t = if m < 16 || n < 16 { THIN_TILE } else { AUTO_TILES[0] };
+    let t = if m < 16 || n < 16 { SPLIT_THIN_TILE } else { AUTO_TILES[0] };
     let tiles = m.div_ceil(t.bm) * n.div_ceil(t.bn);
     // (A quarter of min_k below the default, so that tests can split small products.)
     let min_range = (min_k / 4).clamp(1, SPLIT_MIN_RANGE);

@@ -350,6 +350,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// Tuning knobs read from the environment once per backend (benchmarking on a device; the
 /// defaults are the automatic choices; none but `ASAC_SPLIT_K` changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
+/// `ASAC_THIN_BK=16|32|64|128|256` (the staged k depth of the thin tile, `THIN_TILE`: the heads'
+/// and input layers' weight gradients, the action gradient; 32 by default),
 /// The layouts, each `=0` (off) or `=1` (on; unset: the default): `ASAC_DENSE_AV` (the tiles'
 /// register rows adjacent, one load each, `Tiling::adjacent_rows`; off by default, see
 /// `Layouts::DEFAULT`), `ASAC_DENSE_BV` (register columns adjacent, `Tiling::adjacent_cols`), `ASAC_DENSE_DW`
@@ -377,9 +379,10 @@ const SPLIT_SCRATCH: usize = 8;
 /// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; default 1 024, `0`: never).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 26] = [
+const TUNE_KNOBS: [&str; 27] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
+    "ASAC_THIN_BK",
     "ASAC_DENSE_AV",
     "ASAC_DENSE_BV",
     "ASAC_DENSE_DW",
@@ -427,6 +430,7 @@ fn knob_values(k: &str) -> KnobValues {
             KnobValues::OneOf(rows)
         }
         "ASAC_DENSE_BK" => KnobValues::OneOf(vec![16, 32, 64]),
+        "ASAC_THIN_BK" => KnobValues::OneOf(vec![16, 32, 64, 128, 256]),
         "ASAC_MLP_ROWS" => KnobValues::OneOf(mlp::MLP_ROWS.to_vec()),
         "ASAC_MLP_BK" => KnobValues::OneOf(mlp::MLP_BKS.to_vec()),
         "ASAC_FIRST_SUBMIT" => KnobValues::Within(1, SLOTS as u32),
@@ -467,6 +471,7 @@ fn tune_summary(var: impl Fn(&str) -> Option<String>) -> String {
 struct Tune {
     dense_tile: Option<u32>,
     dense_bk: Option<u32>,
+    thin_bk: Option<u32>,
     dense_av: Option<bool>,
     dense_bv: Option<bool>,
     dense_dw: Option<bool>,
@@ -527,6 +532,7 @@ impl Tune {
         Self {
             dense_tile: num("ASAC_DENSE_TILE"),
             dense_bk: num("ASAC_DENSE_BK"),
+            thin_bk: num("ASAC_THIN_BK"),
             dense_av: num("ASAC_DENSE_AV").map(|v| v != 0),
             dense_bv: num("ASAC_DENSE_BV").map(|v| v != 0),
             dense_dw: num("ASAC_DENSE_DW").map(|v| v != 0),
@@ -612,8 +618,9 @@ fn load_orders_as_flags(g: &mut Gemm) {
     }
 }
 
-/// Tiling `t` with the staged depth `ASAC_DENSE_BK` asks for (`bk`), where the kernel can run
-/// that on a device of `limits`; else `t` as it is, and a note saying why.
+/// Tiling `t` with the staged depth `ASAC_DENSE_BK` (or for the thin tile `ASAC_THIN_BK`) asks
+/// for (`bk`), where the kernel can run that on a device of `limits`; else `t` as it is, and a
+/// note saying why.
 fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, Option<String>) {
     let Some(bk) = bk.filter(|&bk| bk != t.bk) else { return (t, None) };
     let deep = Tiling { bk, ..t };
@@ -622,7 +629,8 @@ fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, O
     let why =
         if bytes > has { format!("{bytes} bytes of workgroup memory, the device has {has}") } else { e.to_string() };
     let (bm, bn, own) = (t.bm, t.bn, t.bk);
-    (t, Some(format!("ASAC_DENSE_BK={bk} does not fit the {bm}×{bn} tiling ({why}): it keeps its own depth, {own}")))
+    let knob = if t == THIN_TILE { "ASAC_THIN_BK" } else { "ASAC_DENSE_BK" };
+    (t, Some(format!("{knob}={bk} does not fit the {bm}×{bn} tiling ({why}): it keeps its own depth, {own}")))
 }
 
 /// A scratch buffer's length for `len` elements: the next power of two, capped at `max` (the
@@ -1127,6 +1135,16 @@ impl WgpuBackend {
         t
     }
 
+    /// [`THIN_TILE`], with the `ASAC_THIN_BK` depth if set and the device can take it (else its
+    /// own, with a note). The depth never changes a value: k is still summed in index order.
+    fn thin_tile(&self) -> Tiling {
+        let (t, note) = with_depth(THIN_TILE, self.tune.thin_bk, &self.ctx.limits);
+        if let Some(n) = note {
+            self.knob_note(n);
+        }
+        t
+    }
+
     /// The dense kernel of a product with `members` grid layers (2 for a paired dispatch).
     /// `Auto`: naive when either output dimension is below 16; else [`auto_tiling`] of the grid
     /// (the largest of [`AUTO_TILES`] that still fills a large GPU). Every tiling sums k in index
@@ -1138,7 +1156,7 @@ impl WgpuBackend {
             DenseChoice::Tiled(t) => DenseKernel::Tiled(t),
             DenseChoice::Auto => {
                 if g.m < 16 || g.n < 16 {
-                    return if g.k < THIN_MIN_K { DenseKernel::Naive } else { DenseKernel::Tiled(THIN_TILE) };
+                    return if g.k < THIN_MIN_K { DenseKernel::Naive } else { DenseKernel::Tiled(self.thin_tile()) };
                 }
                 DenseKernel::Tiled(self.auto_tile(|t| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members))
             }
@@ -1282,7 +1300,7 @@ impl WgpuBackend {
         // The summed pair (the action gradient, thin) runs on the thin tiling when it would, else
         // naive: the tiled kernel sums members only with one output per invocation.
         let kernel = match (sum, self.dense_kernel(&g, 2)) {
-            (true, DenseKernel::Tiled(t)) if t == THIN_TILE => DenseKernel::Tiled(t),
+            (true, DenseKernel::Tiled(t)) if t == self.thin_tile() => DenseKernel::Tiled(t),
             (true, _) => DenseKernel::Naive,
             (false, k) => k,
         };
@@ -1617,8 +1635,9 @@ impl WgpuBackend {
             (DenseKernel::Naive, DenseKernel::Tiled(_)) if short(g1) => (16, 16, DenseKernel::Naive),
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
             // A thin job (the head's weight gradient) sets the tiling of both.
-            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == THIN_TILE || u == THIN_TILE => {
-                (THIN_TILE.bm, THIN_TILE.bn, DenseKernel::Tiled(THIN_TILE))
+            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == self.thin_tile() || u == self.thin_tile() => {
+                let thin = self.thin_tile();
+                (thin.bm, thin.bn, DenseKernel::Tiled(thin))
             }
             (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
                 let wg = |t: &Tiling| {
@@ -3013,7 +3032,8 @@ impl Backend for WgpuBackend {
 #[cfg(test)]
 mod tests {
     use super::{
-        AUTO_TILES, Layouts, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, scratch_len, tune_summary, with_depth,
+        AUTO_TILES, Layouts, THIN_TILE, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, scratch_len, tune_summary,
+        with_depth,
     };
 
     #[test]
@@ -3049,6 +3069,13 @@ mod tests {
         let note = note.expect("a note");
         assert!(note.contains("ASAC_DENSE_BK=64 does not fit the 64×64 tiling (34816 bytes"), "{note}");
         assert!(note.ends_with("its own depth, 16"), "{note}");
+        // The thin tile (16 × 16, 256 invocations) stages up to 256 deep where it fits.
+        assert_eq!(with_depth(THIN_TILE, Some(128), &small).0.bk, 128);
+        let (kept, note) = with_depth(THIN_TILE, Some(256), &small);
+        assert_eq!(kept, THIN_TILE);
+        assert!(note.expect("a note").starts_with("ASAC_THIN_BK=256 does not fit the 16×16 tiling"));
+        let h200 = ::wgpu::Limits { max_compute_workgroup_storage_size: 49_152, ..big };
+        assert_eq!(with_depth(THIN_TILE, Some(256), &h200).0.bk, 256);
     }
 
     /// The layout knobs (`=0` off, `=1` on) set their layout (and the subgroup tail) in the
@@ -3137,7 +3164,7 @@ mod tests {
         for k in TUNE_KNOBS {
             let v = match k {
                 "ASAC_DENSE_TILE" => "64",
-                "ASAC_DENSE_BK" | "ASAC_MLP_ROWS" | "ASAC_MLP_BK" | "ASAC_FIRST_SUBMIT" => "16",
+                "ASAC_DENSE_BK" | "ASAC_THIN_BK" | "ASAC_MLP_ROWS" | "ASAC_MLP_BK" | "ASAC_FIRST_SUBMIT" => "16",
                 _ => "1",
             };
             assert_eq!(check_knobs(env(k, v)), Ok(()), "{k}={v}");
