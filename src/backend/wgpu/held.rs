@@ -19,8 +19,9 @@
 //! `ASAC_GATHER_JOIN=0` keep that join from happening (for measuring each join on a card). The
 //! head's join is off by default (`WgpuOptions::head_join`, `ASAC_HEAD_JOIN=1`): on an H200 it
 //! was ≈ 1.7 % slower at batch 256 (benches/NOTES.md, session 21). It is the one join that
-//! crosses a dependency: the joining dispatch forms what it reads from the held one's inputs with the held one's arithmetic (`dense.wgsl`
-//! `hd_a`), so each value is still computed as the held dispatch computes it.
+//! crosses a dependency: the joining dispatch forms what it reads from the held one's inputs
+//! with the held one's arithmetic (`dense.wgsl` `hd_a`), so each value is still computed as the
+//! held dispatch computes it.
 //!
 //! The minibatch joins across a step boundary: `Learner::update` records step t's Adam, then step
 //! t + 1's minibatch, so every step of an update but the first has no dispatch for its minibatch.

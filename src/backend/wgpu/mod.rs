@@ -618,10 +618,9 @@ fn load_orders_as_flags(g: &mut Gemm) {
     }
 }
 
-/// Tiling `t` with the staged depth `ASAC_DENSE_BK` (or for the thin tile `ASAC_THIN_BK`) asks
-/// for (`bk`), where the kernel can run that on a device of `limits`; else `t` as it is, and a
-/// note saying why.
-fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, Option<String>) {
+/// Tiling `t` with the staged depth knob `knob` (`ASAC_DENSE_BK`, `ASAC_THIN_BK`) asks for (`bk`),
+/// where the kernel can run that on a device of `limits`; else `t` as it is, and a note saying why.
+fn with_depth(t: Tiling, (knob, bk): (&str, Option<u32>), limits: &::wgpu::Limits) -> (Tiling, Option<String>) {
     let Some(bk) = bk.filter(|&bk| bk != t.bk) else { return (t, None) };
     let deep = Tiling { bk, ..t };
     let Err(e) = deep.check(limits) else { return (deep, None) };
@@ -629,7 +628,6 @@ fn with_depth(t: Tiling, bk: Option<u32>, limits: &::wgpu::Limits) -> (Tiling, O
     let why =
         if bytes > has { format!("{bytes} bytes of workgroup memory, the device has {has}") } else { e.to_string() };
     let (bm, bn, own) = (t.bm, t.bn, t.bk);
-    let knob = if t == THIN_TILE { "ASAC_THIN_BK" } else { "ASAC_DENSE_BK" };
     (t, Some(format!("{knob}={bk} does not fit the {bm}×{bn} tiling ({why}): it keeps its own depth, {own}")))
 }
 
@@ -1128,7 +1126,7 @@ impl WgpuBackend {
     fn auto_tile(&self, workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
         let forced = self.tune.dense_tile.and_then(|b| AUTO_TILES.iter().find(|t| t.bm == b));
         let t = forced.copied().unwrap_or_else(|| auto_tiling(workgroups));
-        let (t, note) = with_depth(t, self.tune.dense_bk, &self.ctx.limits);
+        let (t, note) = with_depth(t, ("ASAC_DENSE_BK", self.tune.dense_bk), &self.ctx.limits);
         if let Some(n) = note {
             self.knob_note(n);
         }
@@ -1138,7 +1136,7 @@ impl WgpuBackend {
     /// [`THIN_TILE`], with the `ASAC_THIN_BK` depth if set and the device can take it (else its
     /// own, with a note). The depth never changes a value: k is still summed in index order.
     fn thin_tile(&self) -> Tiling {
-        let (t, note) = with_depth(THIN_TILE, self.tune.thin_bk, &self.ctx.limits);
+        let (t, note) = with_depth(THIN_TILE, ("ASAC_THIN_BK", self.tune.thin_bk), &self.ctx.limits);
         if let Some(n) = note {
             self.knob_note(n);
         }
@@ -1630,13 +1628,13 @@ impl WgpuBackend {
         // Naive for both when one job is too small to tile and the other has a short k (the last
         // layer: its weight gradient has one row per output, its data gradient k = out).
         let short = |g: &Gemm| g.k <= 64;
+        let thin = self.thin_tile();
         Some(match (k0, k1) {
             (DenseKernel::Naive, DenseKernel::Naive) => (16, 16, DenseKernel::Naive),
             (DenseKernel::Naive, DenseKernel::Tiled(_)) if short(g1) => (16, 16, DenseKernel::Naive),
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
             // A thin job (the head's weight gradient) sets the tiling of both.
-            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == self.thin_tile() || u == self.thin_tile() => {
-                let thin = self.thin_tile();
+            (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == thin || u == thin => {
                 (thin.bm, thin.bn, DenseKernel::Tiled(thin))
             }
             (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
@@ -3057,25 +3055,31 @@ mod tests {
             ::wgpu::Limits { max_compute_workgroup_storage_size: 32_768, ..Default::default() },
         );
         let t = AUTO_TILES[0]; // 64 × 64, 16 deep: 64 deep needs 4 · 64 · (128 + 8) = 34 816 bytes
-        assert_eq!(with_depth(t, None, &small), (t, None));
-        assert_eq!(with_depth(t, Some(t.bk), &small), (t, None));
-        assert_eq!(with_depth(t, Some(32), &small).0.bk, 32);
+        assert_eq!(with_depth(t, ("ASAC_DENSE_BK", None), &small), (t, None));
+        assert_eq!(with_depth(t, ("ASAC_DENSE_BK", Some(t.bk)), &small), (t, None));
+        assert_eq!(with_depth(t, ("ASAC_DENSE_BK", Some(32)), &small).0.bk, 32);
         assert_eq!(
-            with_depth(t, Some(64), &::wgpu::Limits { max_compute_workgroup_storage_size: 49_152, ..big }).0.bk,
+            with_depth(
+                t,
+                ("ASAC_DENSE_BK", Some(64)),
+                &::wgpu::Limits { max_compute_workgroup_storage_size: 49_152, ..big }
+            )
+            .0
+            .bk,
             64
         );
-        let (kept, note) = with_depth(t, Some(64), &small);
+        let (kept, note) = with_depth(t, ("ASAC_DENSE_BK", Some(64)), &small);
         assert_eq!(kept, t);
         let note = note.expect("a note");
         assert!(note.contains("ASAC_DENSE_BK=64 does not fit the 64×64 tiling (34816 bytes"), "{note}");
         assert!(note.ends_with("its own depth, 16"), "{note}");
         // The thin tile (16 × 16, 256 invocations) stages up to 256 deep where it fits.
-        assert_eq!(with_depth(THIN_TILE, Some(128), &small).0.bk, 128);
-        let (kept, note) = with_depth(THIN_TILE, Some(256), &small);
+        assert_eq!(with_depth(THIN_TILE, ("ASAC_THIN_BK", Some(128)), &small).0.bk, 128);
+        let (kept, note) = with_depth(THIN_TILE, ("ASAC_THIN_BK", Some(256)), &small);
         assert_eq!(kept, THIN_TILE);
         assert!(note.expect("a note").starts_with("ASAC_THIN_BK=256 does not fit the 16×16 tiling"));
         let h200 = ::wgpu::Limits { max_compute_workgroup_storage_size: 49_152, ..big };
-        assert_eq!(with_depth(THIN_TILE, Some(256), &h200).0.bk, 256);
+        assert_eq!(with_depth(THIN_TILE, ("ASAC_THIN_BK", Some(256)), &h200).0.bk, 256);
     }
 
     /// The layout knobs (`=0` off, `=1` on) set their layout (and the subgroup tail) in the
