@@ -25,7 +25,7 @@
 // and offsets, so each member's outputs are exactly those of a single dispatch on its buffers.
 // With SUM = 1 as well (dense_naive, or dense_tiled with TM = TN = 1; grid z = 1) every output is the sum of both members'
 // products, acc₀ + acc₁ (each summed in k order), stored to c — the summed input gradient of
-// the pair; flags must be 0 and alpha 1 then.
+// the pair; flags must be 0 (bit 6, the ranged order, aside) and alpha 1 then.
 //
 // Dual variant (DUAL = 1, a hidden layer's whole backward in one dispatch): two jobs sharing A
 // (= dY) laid end to end along grid x — job 0 (the first split.x workgroups, split.y per row of
@@ -72,6 +72,14 @@
 // tiled over a padded k (its sum then ends in + 0). TWO's member-1 fields hold these: the two
 // never meet.
 //
+// Ranged k order (RANGED = 1, the backend's `WgpuOptions::kgroups`; src/gpu/dense.rs `kranges`): a
+// product of k ≥ KR_MIN_K sums k in KR ranges [r·kr, min(k, (r + 1)·kr)), kr = ⌈k / KR⌉, each in
+// k order from 0, and adds the range sums in range order (t = s₀, then t + s₁, …) before the
+// epilogue. Both kernels sum so (naive_dot; dense_tiled one range after another, or with KG = KR
+// groups of invocations — grid z of the workgroup — each summing one range of the same output
+// tile at once, the partial sums then added in range order by group 0). A fixed order, other
+// than k order: the same bits from every kernel and tiling, not the bits of RANGED = 0.
+//
 // Specialisation: the `// @spec` constants below are rewritten when the pipeline is built
 // (src/gpu/shaders.rs); the defaults make this file valid WGSL on its own.
 
@@ -97,10 +105,14 @@ const TPAD: u32 = 0u;  // @spec padding of the staged tiles' k rows (0 or 4 floa
 const KSPLIT: u32 = 0u; // @spec 1 (dense_tiled, no PAIR sum / DUAL): the first pass of a k-split product
 const TGB: u32 = 0u;   // @spec 1 (with DUAL, BESIDE, SUM): the tanh-Gaussian backward of job 2's sum (bindings 19–23)
 const HEAD: u32 = 0u;  // @spec 1 (with PAIR, DUAL, BESIDE): the rank-one head above in this dispatch (bindings 24–31)
+const RANGED: u32 = 0u; // @spec 1: k in KR ranges, each summed in order, the sums added in order (see the top)
+const KG: u32 = 1u;    // @spec dense_tiled's k groups: 1, or KR (RANGED; one range per group)
+const KR: u32 = 8u;    // the ranges of the ranged order
+const KR_MIN_K: u32 = 64u; // the shortest k summed in ranges
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
-const NT: u32 = TX * TY; // invocations per workgroup
+const NT: u32 = TX * TY; // invocations per k group (the workgroup is KG groups)
 // Row strides of the staged tiles (one row per k). Padded, a k-contiguous staging store — lanes
 // along k, the same m — spreads over 8 banks instead of one (16 lanes of a warp at BK = 16 met in
 // a single bank when the stride was BM = 32 or BN = 64).
@@ -152,6 +164,9 @@ var<private> job: u32;
 var<private> k_range: u32; // KSPLIT: the workgroup's k range
 var<private> hbatch: u32;   // HEAD: the batch whose head gradient jobs 0–2 form (1 for job 2)
 var<private> hstore: bool;  // HEAD: whether this invocation stores the head gradient it forms
+var<private> k_end: u32;    // dense_tiled: the end of the k range being summed (staging reads 0 past it)
+var<private> ga: u32;       // dense_tiled: the k group's A and B tiles in workgroup memory
+var<private> gb: u32;
 
 // #if PAIR
 @group(0) @binding(6) var<storage, read> a1: array<f32>;
@@ -511,13 +526,31 @@ fn hd_a(i: u32) -> f32 { return 0.0; }
 fn hd_src(i: u32) -> f32 { if (i == NONE) { return 0.0; } return hd_a(i); }
 fn hx_src(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return hd_x(i); }
 
+// The number of k ranges a product of k is summed in (see the top).
+fn k_ranges(k: u32) -> u32 {
+    if (RANGED == 1u && k >= KR_MIN_K) {
+        return KR;
+    }
+    return 1u;
+}
+
 fn naive_dot(mm: u32, nn: u32) -> f32 {
+    let nr = k_ranges(p.k);
+    let kr = (p.k + nr - 1u) / nr;
+    var t = naive_range(mm, nn, 0u, min(p.k, kr));
+    for (var r = 1u; r < nr; r = r + 1u) {
+        t = t + naive_range(mm, nn, r * kr, min(p.k, (r + 1u) * kr));
+    }
+    return t;
+}
+
+fn naive_range(mm: u32, nn: u32, k0: u32, k1: u32) -> f32 {
     // Eight loads issued before the eight dependent adds (one accumulator, k in index order): the
     // loads' latency overlaps instead of serialising the chain (a k loop that a driver does not
     // unroll otherwise waits one memory latency per k).
     var acc = 0.0;
-    var kk = 0u;
-    for (; kk + 8u <= p.k; kk = kk + 8u) {
+    var kk = k0;
+    for (; kk + 8u <= k1; kk = kk + 8u) {
         let ai = p.a_off + mm * p.a_sm + kk * p.a_sk;
         let a0 = ld_a_j(ai);
         let a1 = ld_a_j(ai + p.a_sk);
@@ -544,7 +577,7 @@ fn naive_dot(mm: u32, nn: u32) -> f32 {
         acc = acc + a6 * b6;
         acc = acc + a7 * b7;
     }
-    for (; kk < p.k; kk = kk + 1u) {
+    for (; kk < k1; kk = kk + 1u) {
         acc = acc + ld_a_j(p.a_off + mm * p.a_sm + kk * p.a_sk) * load_b(nn, kk);
     }
     return acc;
@@ -587,21 +620,34 @@ fn dense_naive(@builtin(global_invocation_id) gid: vec3<u32>,
 // broadcast, which costs one shared-memory cycle however wide; without AV the rows are ty + i·TY,
 // one scalar load each.
 // #if AV
-var<workgroup> a_tile4: array<vec4<f32>, BK * SA / 4u>;
-fn a_st(i: u32, v: f32) { a_tile4[i / 4u][i % 4u] = v; }
+var<workgroup> a_tile4: array<vec4<f32>, KG * BK * SA / 4u>;
+fn a_st(i: u32, v: f32) { a_tile4[(ga + i) / 4u][(ga + i) % 4u] = v; }
 // #else
-var<workgroup> a_tile: array<f32, BK * SA>;
-fn a_st(i: u32, v: f32) { a_tile[i] = v; }
+var<workgroup> a_tile: array<f32, KG * BK * SA>;
+fn a_st(i: u32, v: f32) { a_tile[ga + i] = v; }
 // #endif
 // B's tile [kk][nn]; with BV an array of vec4s, an invocation's TN = 4 columns TN·tx + j one
 // load per k (without BV columns tx + j·TX, one scalar load each).
 // #if BV
-var<workgroup> b_tile4: array<vec4<f32>, BK * SB / 4u>;
-fn b_st(i: u32, v: f32) { b_tile4[i / 4u][i % 4u] = v; }
+var<workgroup> b_tile4: array<vec4<f32>, KG * BK * SB / 4u>;
+fn b_put(i: u32, v: f32) { b_tile4[i / 4u][i % 4u] = v; }
+fn part_ld(s: u32) -> vec4<f32> { return b_tile4[s]; }
 // #else
-var<workgroup> b_tile: array<f32, BK * SB>;
-fn b_st(i: u32, v: f32) { b_tile[i] = v; }
+var<workgroup> b_tile: array<f32, KG * BK * SB>;
+fn b_put(i: u32, v: f32) { b_tile[i] = v; }
+fn part_ld(s: u32) -> vec4<f32> { return vec4<f32>(b_tile[4u * s], b_tile[4u * s + 1u], b_tile[4u * s + 2u], b_tile[4u * s + 3u]); }
 // #endif
+fn b_st(i: u32, v: f32) { b_put(gb + i, v); }
+// KG > 1: the partial sums of groups 1.. pass through the B tiles' memory once every tile is
+// read, PARTS groups at a time (row i of invocation l of the group in slot j at vec4
+// (j·NT + l)·TM + i; Tiling::check makes room for one).
+const PARTS: u32 = max(1u, (KG * BK * BN) / (4u * NT * TM));
+fn part_st(s: u32, v: vec4<f32>) {
+    b_put(4u * s, v.x);
+    b_put(4u * s + 1u, v.y);
+    b_put(4u * s + 2u, v.z);
+    b_put(4u * s + 3u, v.w);
+}
 
 // The register tile lives in named vec4 accumulators, row i of the invocation in acc_i (lane j =
 // column j), never in an indexed array: with a dynamically indexed array a driver that does not
@@ -611,9 +657,9 @@ fn b_st(i: u32, v: f32) { b_tile[i] = v; }
 // B(kk, tile_col(tx, j)) for the invocation's TN columns (lanes ≥ TN are 0 and never stored).
 fn b_vec(kk: u32, tx: u32) -> vec4<f32> {
     // #if BV
-    return b_tile4[(kk * SB + TN * tx) / 4u];
+    return b_tile4[(gb + kk * SB + TN * tx) / 4u];
     // #else
-    let base = kk * SB + tx;
+    let base = gb + kk * SB + tx;
     var v = vec4<f32>(b_tile[base], 0.0, 0.0, 0.0);
     if (TN > 1u) { v.y = b_tile[base + TX]; }
     if (TN > 2u) { v.z = b_tile[base + 2u * TX]; }
@@ -688,7 +734,7 @@ fn a_idx(m0: u32, k0: u32, lid: u32, i: u32) -> u32 {
     let q = a_pos(e);
     let gm = m0 + q.x;
     let gk = k0 + q.y;
-    if (i < NA && e < BM * BK && gm < p.m && gk < p.k) {
+    if (i < NA && e < BM * BK && gm < p.m && gk < k_end) {
         return p.a_off + gm * p.a_sm + gk * p.a_sk;
     }
     return NONE;
@@ -699,7 +745,7 @@ fn b_idx(n0: u32, k0: u32, lid: u32, i: u32) -> u32 {
     let q = b_pos(e);
     let gn = n0 + q.x;
     let gk = k0 + q.y;
-    if (i < NB && e < BN * BK && gn < p.n && gk < p.k) {
+    if (i < NB && e < BN * BK && gn < p.n && gk < k_end) {
         if (is_ones(gn)) {
             return ONES;
         }
@@ -772,9 +818,17 @@ fn put_tiles(lid: u32, s: Stage) {
     if (NB > 12u) { put_b(lid, 3u, s.b3); }
 }
 
-@compute @workgroup_size(TX, TY)
+// Row i of the invocation's register tile, as named accumulators (the KG = 1 range total).
+struct Tile {
+    a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>,
+    a4: vec4<f32>, a5: vec4<f32>, a6: vec4<f32>, a7: vec4<f32>,
+}
+
+@compute @workgroup_size(TX, TY, KG)
 fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
-               @builtin(local_invocation_index) lid: u32) {
+               @builtin(local_invocation_index) lid_wg: u32) {
+    let grp = lid_wg / NT; // the k group (KG > 1: grid z of the workgroup)
+    let lid = lid_wg % NT;
     var m0 = wid.y * BM;
     var n0 = wid.x * BN;
     member = wid.z;
@@ -806,7 +860,15 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         k_lo = r * p.split_k;
         k_hi = min(k_hi, k_lo + p.split_k);
     }
-    let num_k_tiles = (k_hi - k_lo + BK - 1u) / BK;
+    // The k ranges (one unless RANGED): summed one after another (KG = 1, the running total in
+    // `tot`), or one per k group at once (KG = KR; the partial sums added by group 0 below).
+    let nr = k_ranges(k_hi);
+    let kr = (k_hi - k_lo + nr - 1u) / nr;
+    let num_k_tiles = (kr + BK - 1u) / BK; // per range
+    let steps = select(nr, 1u, KG > 1u);
+    ga = grp * BK * SA;
+    gb = grp * BK * SB;
+    var tot: Tile;
     // SUM (with PAIR; TM = TN = 1, Tiling checked by the host): two passes, member 0 then
     // member 1, each its own accumulator; the output is acc₀ + acc₁ as in dense_naive.
     var sum0 = vec4<f32>(0.0);
@@ -819,7 +881,15 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             workgroupBarrier(); // member 0's last tile is read by everyone
         }
     }
-    var st = fetch(m0, n0, k_lo, lid);
+    for (var r = 0u; r < steps; r = r + 1u) {
+    let rs = k_lo + (r + grp) * kr; // this range's first k
+    k_end = min(k_hi, rs + kr);
+    if (r > 0u) {
+        acc0 = vec4<f32>(0.0); acc1 = vec4<f32>(0.0); acc2 = vec4<f32>(0.0); acc3 = vec4<f32>(0.0);
+        acc4 = vec4<f32>(0.0); acc5 = vec4<f32>(0.0); acc6 = vec4<f32>(0.0); acc7 = vec4<f32>(0.0);
+        workgroupBarrier(); // every read of the previous range's last tile is done
+    }
+    var st = fetch(m0, n0, rs, lid);
     for (var t = 0u; t < num_k_tiles; t = t + 1u) {
         if (t > 0u) {
             workgroupBarrier(); // every read of the previous tile is done
@@ -828,13 +898,13 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         workgroupBarrier();
         if (t + 1u < num_k_tiles) {
             // The next tile's loads are in flight during this tile's multiply-adds.
-            st = fetch(m0, n0, k_lo + (t + 1u) * BK, lid);
+            st = fetch(m0, n0, rs + (t + 1u) * BK, lid);
         }
         for (var kk = 0u; kk < BK; kk = kk + 1u) {
             // acc_i[j] += A(row i) · B(column j): per output one accumulator, k in order.
             let bv = b_vec(kk, tx);
             // #if AV
-            let q = a_tile4[(kk * SA + TM * ty) / 4u];
+            let q = a_tile4[(ga + kk * SA + TM * ty) / 4u];
             if (TM == 2u) {
                 let h = select(q.zw, q.xy, ty % 2u == 0u);
                 acc0 = acc0 + h.x * bv;
@@ -845,7 +915,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                 acc2 = acc2 + q.z * bv;
                 acc3 = acc3 + q.w * bv;
                 if (TM > 4u) {
-                    let q2 = a_tile4[(kk * SA + TM * ty) / 4u + 1u];
+                    let q2 = a_tile4[(ga + kk * SA + TM * ty) / 4u + 1u];
                     acc4 = acc4 + q2.x * bv;
                     acc5 = acc5 + q2.y * bv;
                     acc6 = acc6 + q2.z * bv;
@@ -853,7 +923,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                 }
             }
             // #else
-            let ab = kk * SA + ty;
+            let ab = ga + kk * SA + ty;
             acc0 = acc0 + a_tile[ab] * bv;
             if (TM > 1u) { acc1 = acc1 + a_tile[ab + TY] * bv; }
             if (TM > 2u) { acc2 = acc2 + a_tile[ab + 2u * TY] * bv; }
@@ -865,6 +935,58 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
             // #endif
         }
     }
+    if (KG == 1u && nr > 1u) {
+        if (r == 0u) {
+            tot.a0 = acc0; tot.a1 = acc1; tot.a2 = acc2; tot.a3 = acc3;
+            tot.a4 = acc4; tot.a5 = acc5; tot.a6 = acc6; tot.a7 = acc7;
+        } else {
+            tot.a0 = tot.a0 + acc0;
+            if (TM > 1u) { tot.a1 = tot.a1 + acc1; }
+            if (TM > 2u) { tot.a2 = tot.a2 + acc2; }
+            if (TM > 3u) { tot.a3 = tot.a3 + acc3; }
+            if (TM > 4u) { tot.a4 = tot.a4 + acc4; }
+            if (TM > 5u) { tot.a5 = tot.a5 + acc5; }
+            if (TM > 6u) { tot.a6 = tot.a6 + acc6; }
+            if (TM > 7u) { tot.a7 = tot.a7 + acc7; }
+        }
+    }
+    }
+    if (KG == 1u && nr > 1u) {
+        acc0 = tot.a0; acc1 = tot.a1; acc2 = tot.a2; acc3 = tot.a3;
+        acc4 = tot.a4; acc5 = tot.a5; acc6 = tot.a6; acc7 = tot.a7;
+    }
+    if (KG > 1u) {
+        // Group g ≥ 1's range sums to the B tiles' memory, PARTS groups at a time, and group 0
+        // adds them in range order.
+        for (var h0 = 1u; h0 < nr; h0 = h0 + PARTS) {
+        workgroupBarrier(); // every group's last tile (and the previous parts) is read
+        if (grp >= h0 && grp < min(nr, h0 + PARTS)) {
+            let s = ((grp - h0) * NT + lid) * TM;
+            part_st(s, acc0);
+            if (TM > 1u) { part_st(s + 1u, acc1); }
+            if (TM > 2u) { part_st(s + 2u, acc2); }
+            if (TM > 3u) { part_st(s + 3u, acc3); }
+            if (TM > 4u) { part_st(s + 4u, acc4); }
+            if (TM > 5u) { part_st(s + 5u, acc5); }
+            if (TM > 6u) { part_st(s + 6u, acc6); }
+            if (TM > 7u) { part_st(s + 7u, acc7); }
+        }
+        workgroupBarrier();
+        if (grp == 0u) {
+            for (var h = h0; h < min(nr, h0 + PARTS); h = h + 1u) {
+                let s = ((h - h0) * NT + lid) * TM;
+                acc0 = acc0 + part_ld(s);
+                if (TM > 1u) { acc1 = acc1 + part_ld(s + 1u); }
+                if (TM > 2u) { acc2 = acc2 + part_ld(s + 2u); }
+                if (TM > 3u) { acc3 = acc3 + part_ld(s + 3u); }
+                if (TM > 4u) { acc4 = acc4 + part_ld(s + 4u); }
+                if (TM > 5u) { acc5 = acc5 + part_ld(s + 5u); }
+                if (TM > 6u) { acc6 = acc6 + part_ld(s + 6u); }
+                if (TM > 7u) { acc7 = acc7 + part_ld(s + 7u); }
+            }
+        }
+        }
+    }
     if (summed && mb == 0u) {
         sum0 = acc0;
     }
@@ -872,6 +994,9 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     if (summed) {
         member = 0u;
         acc0 = sum0 + acc0;
+    }
+    if (grp != 0u) {
+        return; // (KG > 1) group 0 holds the sums
     }
     finish_row(m0, n0, ty, tx, 0u, acc0);
     if (TM > 1u) { finish_row(m0, n0, ty, tx, 1u, acc1); }

@@ -35,6 +35,18 @@ mod split_products {
     );
 }
 
+/// With the backward products in the ranged order and the k-group tiling
+/// (`WgpuOptions::kgroups`; the suite's products of k ≥ 64 sum in ranges): the same suite.
+mod kgroups {
+    use super::*;
+    asac_gpu::backend_testsuite!(
+        match WgpuBackend::for_tests(WgpuOptions { kgroups: true, ..WgpuOptions::default() }) {
+            Some(b) => b,
+            None => return,
+        }
+    );
+}
+
 /// Every tiling of the fused MLP kernel (row tile × staged k depth) against the chain of layer
 /// forwards, and in the K-set targets, bitwise: they all sum k in the same order. A tiling that
 /// does not fit this device's workgroup memory is reported and skipped.

@@ -6,7 +6,10 @@
 //! Skips with "SKIP: no wgpu adapter" when there is none.
 
 use asac_gpu::gpu::context::test_context;
-use asac_gpu::gpu::dense::{Activation, DenseKernel, Gemm, Layouts, SPLIT_THIN_TILE, THIN_TILE, Tiling, dense_host};
+use asac_gpu::gpu::dense::{
+    Activation, DenseKernel, Gemm, KGROUP_TILE, KR, Layouts, SPLIT_THIN_TILE, THIN_KGROUP_TILE, THIN_TILE, Tiling,
+    dense_host, k_ranges,
+};
 use asac_gpu::rng::Philox;
 
 fn rand_vec(p: &mut Philox, n: usize) -> Vec<f32> {
@@ -62,40 +65,40 @@ fn check(label: &str, g: Gemm, act: Activation, kernels: &[(DenseKernel, Layouts
 }
 
 const TILINGS: &[Tiling] = &[
-    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4 },
-    Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
-    Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1 },
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4, kg: 1 },
+    Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4, kg: 1 },
+    Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1, kg: 1 },
+    Tiling { bm: 16, bn: 16, bk: 64, tm: 1, tn: 1, kg: 1 },
     THIN_TILE,
-    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
-    Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2 },
-    Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4, kg: 1 },
+    Tiling { bm: 32, bn: 32, bk: 16, tm: 2, tn: 2, kg: 1 },
+    Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4, kg: 1 },
     // Deep k tiles: eight and sixteen staged elements per invocation (two and four vec4).
-    Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
-    Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4 },
+    Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4, kg: 1 },
+    Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4, kg: 1 },
     // Register rows / columns strided, one load each (not `adjacent_rows` / `adjacent_cols`, which
     // the others at tm ≥ 2 / tn = 4 are).
-    Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4 },
-    Tiling { bm: 48, bn: 32, bk: 16, tm: 3, tn: 2 },
+    Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4, kg: 1 },
+    Tiling { bm: 48, bn: 32, bk: 16, tm: 3, tn: 2, kg: 1 },
     // Warps TX-major (not `warp_tiles`: 4 invocations wide; 2 high).
-    Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 16, bn: 64, bk: 8, tm: 8, tn: 4 },
+    Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4, kg: 1 },
+    Tiling { bm: 16, bn: 64, bk: 8, tm: 8, tn: 4, kg: 1 },
 ];
 
 /// Tilings where every layout of `Layouts::ALL` applies (`adjacent_rows`, `adjacent_cols`,
 /// `warp_tiles`), run a second time with none of them: the kernel of before session 8.
 const TILINGS_ALL_OFF: &[Tiling] = &[
-    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
-    Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4, kg: 1 },
+    Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4, kg: 1 },
+    Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4, kg: 1 },
 ];
 
 /// k-split products (two passes, a different summation order: checked against the f64 loop
 /// like the others): the backend's two tilings for them, and a third with ragged ranges.
 const SPLITS: &[(Tiling, u32)] = &[
-    (Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }, 3),
+    (Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4, kg: 1 }, 3),
     (SPLIT_THIN_TILE, 2),
-    (Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 }, 5),
+    (Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4, kg: 1 }, 5),
 ];
 
 fn kernels() -> Vec<(DenseKernel, Layouts)> {
@@ -233,7 +236,7 @@ fn bad_shapes_are_clear_errors() {
     };
     let err = run(DenseKernel::Naive, &[0.0; 15]);
     assert!(err.unwrap_err().to_string().contains("needs 16 f32 elements"));
-    let t = Tiling { bm: 64, bn: 64, bk: 16, tm: 3, tn: 4 };
+    let t = Tiling { bm: 64, bn: 64, bk: 16, tm: 3, tn: 4, kg: 1 };
     assert!(run(DenseKernel::Tiled(t), &[0.0; 16]).is_err());
 }
 
@@ -270,4 +273,73 @@ fn layouts_never_change_a_value() {
             }
         }
     }
+}
+
+/// The ranged order (`Gemm::ranged`, the backward products with `WgpuOptions::kgroups`): every
+/// kernel — naive, each tiling one range after another, and the k-group tilings (one group of
+/// invocations per range, all at once) — gives the same bits, within the f64 loop's tolerance;
+/// the fused bias gradient is bitwise the ranged column sum done here (so the ranges are really
+/// applied: at k ≥ 64 it differs from the row-order sum); and below `KR_MIN_K` the ranged product
+/// is bitwise the plain one.
+#[test]
+fn ranged_products_agree_bitwise() {
+    let Some(ctx) = test_context() else { return };
+    // (The k-group form of a smaller output tile, 8 × 16 with 2 × 4 per invocation, too.)
+    let small_groups = Tiling { bm: 8, bn: 16, bk: 8, tm: 2, tn: 4, kg: KR };
+    let forms = [KGROUP_TILE, THIN_KGROUP_TILE, small_groups];
+    if forms.iter().any(|t| t.check(&ctx.limits).is_err()) {
+        eprintln!("SKIP: the k-group tilings do not fit this device's workgroup limits");
+        return;
+    }
+    let mut kernels = vec![(DenseKernel::Naive, Layouts::ALL)];
+    kernels.extend(TILINGS.iter().map(|&t| (DenseKernel::Tiled(t), Layouts::ALL)));
+    kernels.push((DenseKernel::Tiled(TILINGS_ALL_OFF[0]), Layouts::NONE));
+    for t in forms {
+        kernels.extend([Layouts::ALL, Layouts::DEFAULT, Layouts::NONE].map(|l| (DenseKernel::Tiled(t), l)));
+    }
+    let mut p = Philox::new(16, 0);
+    let mut differs = false;
+    for &(batch, inp, out) in &[(256u32, 24u32, 70u32), (130, 33, 64), (65, 17, 63), (100, 64, 96), (63, 9, 200)] {
+        let (offset, bias_off) = (3u32, 3 + inp * out);
+        let gemms = [
+            Gemm::data_grad(batch, inp, out).relu_mask(0).ranged(),
+            Gemm::weight_grad(batch, inp, out).alpha(0.5).accumulate(1.0).ranged(),
+            Gemm::weight_grad(batch, inp, out).offsets(0, 0, offset).ones_column(bias_off).ranged(),
+        ];
+        for g in gemms {
+            let label = format!("ranged {batch}x{inp}->{out} k={}", g.k);
+            check(&label, g, Activation::Identity, &kernels, &mut p);
+            let (ea, eb, ec, _) = g.extents();
+            let a = rand_vec(&mut p, ea as usize);
+            let b = rand_vec(&mut p, eb as usize);
+            let mask = if g.has_mask() { rand_vec(&mut p, ec as usize) } else { vec![] };
+            let c0 = if g.has_ones() { vec![0.0; (bias_off + out) as usize] } else { rand_vec(&mut p, ec as usize) };
+            let run = |(kernel, l): (DenseKernel, Layouts), g: Gemm| {
+                dense_host(ctx, kernel, l, Activation::Identity, g, &a, &b, &[], &mask, &c0).unwrap()
+            };
+            let want = run(kernels[0], g);
+            for &k in &kernels[1..] {
+                assert!(run(k, g) == want, "{label}: {k:?} differs from the naive kernel");
+            }
+            let mut plain = g;
+            plain.flags &= !64;
+            if g.k < 64 {
+                assert!(run(kernels[0], plain) == want, "{label}: below KR_MIN_K the order is k order");
+            }
+            if g.has_ones() {
+                for o in 0..out as usize {
+                    let col = |r: u32| a[r as usize * out as usize + o];
+                    let mut total = 0.0f32;
+                    for (i, range) in k_ranges(batch, true).into_iter().enumerate() {
+                        let s = range.fold(0.0f32, |s, r| s + col(r));
+                        total = if i == 0 { s } else { total + s };
+                    }
+                    let rows = (0..batch).fold(0.0f32, |s, r| s + col(r));
+                    differs |= total != rows;
+                    assert_eq!(want[(bias_off as usize) + o], total, "{label}: db[{o}] is not the ranged sum");
+                }
+            }
+        }
+    }
+    assert!(differs, "the ranged column sums never differed from the row-order ones: are the ranges applied?");
 }

@@ -4,7 +4,8 @@
 //! (`benches/*.wgsl`, outside the trainer) validate too.
 
 use asac_gpu::gpu::dense::{
-    Activation, DenseKernel, DensePlan, Gemm, Layouts, SPLIT_THIN_TILE, SplitPlan, THIN_TILE, Tiling,
+    Activation, DenseKernel, DensePlan, Gemm, KGROUP_TILE, KGROUP_WIDE_TILES, Layouts, SPLIT_THIN_TILE, SplitPlan,
+    THIN_KGROUP_TILE, THIN_TILE, Tiling,
 };
 use asac_gpu::gpu::shaders::{self, SpecValue};
 use wgpu::naga;
@@ -52,14 +53,14 @@ fn specialisations_validate() {
     // `DenseOp` use — at each kind of tiling, with every layout and with none, for k-contiguous
     // and m/n-contiguous operands.
     let tilings = [
-        Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-        Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4 },
-        Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4 },
-        Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
-        Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1 },
-        Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4 },
-        Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4 },
-        Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4 },
+        Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4, kg: 1 },
+        Tiling { bm: 32, bn: 32, bk: 8, tm: 2, tn: 4, kg: 1 },
+        Tiling { bm: 32, bn: 64, bk: 32, tm: 2, tn: 4, kg: 1 },
+        Tiling { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4, kg: 1 },
+        Tiling { bm: 16, bn: 16, bk: 16, tm: 1, tn: 1, kg: 1 },
+        Tiling { bm: 16, bn: 64, bk: 64, tm: 1, tn: 4, kg: 1 },
+        Tiling { bm: 48, bn: 32, bk: 16, tm: 6, tn: 4, kg: 1 },
+        Tiling { bm: 16, bn: 16, bk: 16, tm: 4, tn: 4, kg: 1 },
         THIN_TILE,
     ];
     let gemms = [
@@ -67,8 +68,13 @@ fn specialisations_validate() {
         (Gemm::data_grad(70, 33, 65).relu_mask(0), Activation::Identity),
         (Gemm::plain(33, 21, 40, (1, 33), (1, 21), (21, 1)), Activation::Identity),
     ];
-    // wgpu's defaults, with the 48 KiB of workgroup memory the H100 and lavapipe have.
-    let limits = wgpu::Limits { max_compute_workgroup_storage_size: 48 << 10, ..wgpu::Limits::default() };
+    // wgpu's defaults, with the 48 KiB of workgroup memory and the 1 024 invocations per
+    // workgroup the H100 and lavapipe have.
+    let limits = wgpu::Limits {
+        max_compute_workgroup_storage_size: 48 << 10,
+        max_compute_invocations_per_workgroup: 1024,
+        ..wgpu::Limits::default()
+    };
     for kernel in std::iter::once(DenseKernel::Naive).chain(tilings.map(DenseKernel::Tiled)) {
         for layouts in [Layouts::ALL, Layouts::NONE] {
             for (g, act) in gemms {
@@ -118,6 +124,19 @@ fn specialisations_validate() {
             ],
         ));
     }
+    // The ranged order (`Gemm::ranged`): naive, a tiling summing its ranges one after another,
+    // and the k-group forms, alone and in the paired / dual / summed dispatches they run in; the
+    // ranged column sum.
+    let ranged = Gemm::data_grad(70, 33, 65).relu_mask(0).ranged();
+    let forms = [THIN_KGROUP_TILE, KGROUP_TILE, KGROUP_WIDE_TILES[0], KGROUP_WIDE_TILES[1]];
+    for kernel in [DenseKernel::Naive, DenseKernel::Tiled(tilings[0])].into_iter().chain(forms.map(DenseKernel::Tiled))
+    {
+        let plan = DensePlan::with_layouts(&limits, kernel, Layouts::DEFAULT, Activation::Identity, &ranged).unwrap();
+        for extra in [&[][..], &[("PAIR", u(1)), ("SUM", u(1))], &[("PAIR", u(1)), ("DUAL", u(1)), ("BESIDE", u(1))]] {
+            cases.push(("dense.wgsl", plan.spec.iter().cloned().chain(extra.iter().cloned()).collect()));
+        }
+    }
+    cases.push(("reduce.wgsl", vec![("RANGED", u(1))]));
     // The critics' hidden layers' backward with their rank-one heads above (tiled and naive).
     for tiled in [true, false] {
         let mut spec = vec![("HEAD", u(1)), ("PAIR", u(1)), ("DUAL", u(1)), ("BESIDE", u(1))];

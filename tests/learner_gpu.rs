@@ -119,6 +119,45 @@ fn fused_kernels_match_unfused() {
     }
 }
 
+/// The backward products in the ranged order with their k-group tiling (`WgpuOptions::kgroups`,
+/// at a batch and widths of at least 64, so that the weight and data gradients sum in ranges):
+/// fused and unfused recordings still give the same bits (the unfused bias gradient's column sum
+/// sums in the same ranges), the head join too; against the default order the state differs, but
+/// only by float rounding.
+#[test]
+fn kgroups_fused_match_unfused() {
+    if gpu(true).is_none() {
+        return;
+    }
+    let opts = |fuse, head_join| WgpuOptions { fuse, head_join, kgroups: true, ..WgpuOptions::default() };
+    for variant in [Variant::V1, Variant::V2] {
+        let cfg = LearnerConfig {
+            variant,
+            k: 3,
+            alpha_mode: AlphaMode::Auto,
+            snapshot_interval: 5,
+            hidden: vec![64, 72],
+            batch_size: 70,
+            replay_capacity: 200,
+            ..LearnerConfig::default()
+        };
+        let run = |o| train(WgpuBackend::for_tests(o).unwrap(), &cfg, 200, 20);
+        let (a, b, c) = (run(opts(true, false)), run(opts(false, false)), run(opts(true, true)));
+        assert_same_bits(&a, &b, &format!("{variant:?}: k groups, fused against unfused kernels"));
+        assert_same_bits(&c, &b, &format!("{variant:?}: k groups and the head join against unfused kernels"));
+        let plain = train(gpu(true).unwrap(), &cfg, 200, 20);
+        let mut worst = 0.0f32;
+        for (x, y) in a.0.iter().zip(&plain.0) {
+            for (u, v) in x.1.iter().zip(&y.1) {
+                worst = worst.max((u - v).abs() / u.abs().max(v.abs()).max(1e-2));
+            }
+        }
+        println!("{variant:?}: k groups against k order after 20 steps: max rel diff {worst:e}");
+        assert!(worst > 0.0, "{variant:?}: the ranged order changed nothing: is it applied?");
+        assert!(worst < 1e-3, "{variant:?}: the ranged order moved the state by {worst:e}");
+    }
+}
+
 /// Shaders compiled without runtime checks (`ShaderChecks::Off`, what the CLI uses) give the same
 /// learner state, bitwise, as the fully checked ones the rest of the suite runs: no kernel reads
 /// or writes out of bounds (a checked access would be clamped and change the result).

@@ -30,8 +30,9 @@ impl Activation {
 pub const TILE_PAD: u32 = 4;
 
 /// Tile shape of the tiled kernel: a `bm × bn` output tile per workgroup, `bk`-deep staged tiles,
-/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per workgroup;
-/// `tm ≤ 8`, `tn ≤ 4`).
+/// a `tm × tn` register tile per invocation (so `(bn/tn) × (bm/tm)` invocations per k group;
+/// `tm ≤ 8`, `tn ≤ 4`), `kg` k groups per workgroup (1, or [`KR`]: a ranged product's k ranges
+/// summed at once, one per group; see [`Gemm::ranged`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Tiling {
     pub bm: u32,
@@ -39,15 +40,17 @@ pub struct Tiling {
     pub bk: u32,
     pub tm: u32,
     pub tn: u32,
+    pub kg: u32,
 }
 
 impl Default for Tiling {
     fn default() -> Self {
-        Self { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }
+        Self { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4, kg: 1 }
     }
 }
 
 impl Tiling {
+    /// Invocations per k group (the workgroup has `kg` of them).
     pub fn threads(&self) -> u32 {
         (self.bm / self.tm) * (self.bn / self.tn)
     }
@@ -70,9 +73,10 @@ impl Tiling {
         (self.bn / self.tn).is_multiple_of(8) && (self.bm / self.tm).is_multiple_of(4)
     }
 
-    /// Workgroup memory of the staged tiles: A and B, `bk` deep, rows padded by `TILE_PAD`.
+    /// Workgroup memory of the staged tiles: A and B, `bk` deep, rows padded by `TILE_PAD`, one
+    /// pair per k group.
     pub fn workgroup_bytes(&self) -> u32 {
-        4 * self.bk * (self.bm + self.bn + 2 * TILE_PAD)
+        4 * self.kg * self.bk * (self.bm + self.bn + 2 * TILE_PAD)
     }
 
     /// That the kernel can run this tiling on a device of `limits`.
@@ -88,9 +92,13 @@ impl Tiling {
             && t.bn.is_multiple_of(t.tn)
             && t.bm >= t.tm
             && t.bn >= t.tn
-            && t.threads() <= limits.max_compute_invocations_per_workgroup
+            && (t.kg == 1 || t.kg == KR)
+            && t.threads() * t.kg <= limits.max_compute_invocations_per_workgroup
             && t.bn / t.tn <= limits.max_compute_workgroup_size_x
             && t.bm / t.tm <= limits.max_compute_workgroup_size_y
+            && t.kg <= limits.max_compute_workgroup_size_z
+            // The partial sums of one group at least fit the B tiles' memory (unpadded).
+            && (t.kg == 1 || t.threads() * t.tm * 4 <= t.kg * t.bk * t.bn)
             && t.workgroup_bytes() <= limits.max_compute_workgroup_storage_size
             // Each invocation stages at most sixteen elements of each tile (four vec4 in flight).
             && t.bm * t.bk <= 16 * t.threads()
@@ -131,11 +139,41 @@ impl Layouts {
 /// The tilings the backend's automatic choice picks from, largest first (256, 256, 256 and 128
 /// invocations; every invocation a full vec4 of columns).
 pub const AUTO_TILES: [Tiling; 4] = [
-    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 },
-    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4 },
-    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4 },
-    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4 },
+    Tiling { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4, kg: 1 },
+    Tiling { bm: 32, bn: 64, bk: 16, tm: 2, tn: 4, kg: 1 },
+    Tiling { bm: 16, bn: 64, bk: 16, tm: 1, tn: 4, kg: 1 },
+    Tiling { bm: 16, bn: 32, bk: 16, tm: 1, tn: 4, kg: 1 },
 ];
+/// The k ranges of a ranged product ([`Gemm::ranged`]; `dense.wgsl`'s `KR`).
+pub const KR: u32 = 8;
+/// The shortest k a ranged product sums in ranges (`KR_MIN_K`).
+pub const KR_MIN_K: u32 = 64;
+/// The k-group form of the smallest automatic tiling, for ranged products (`WgpuOptions::kgroups`):
+/// the same 16 × 32 output tile, each of [`KR`] groups of 32 invocations summing one k range into
+/// 4 × 4 outputs apiece — at batch 256 a 32-deep chain of 16 accumulators per invocation instead of
+/// a 256-deep chain of 4 (benches/NOTES.md session 22; the probe's 16 × 32, G = 8 form).
+pub const KGROUP_TILE: Tiling = Tiling { bm: 16, bn: 32, bk: 16, tm: 4, tn: 4, kg: KR };
+/// The k-group forms of the two middle automatic tilings (`WgpuOptions::kgroup_wide`): 16 × 64
+/// and 32 × 64 output tiles, 4 × 4 outputs per invocation, 8 deep (the staged tiles of eight
+/// groups fit 27 KiB); the partial sums reach group 0 a few groups at a time.
+pub const KGROUP_WIDE_TILES: [Tiling; 2] =
+    [Tiling { bm: 16, bn: 64, bk: 8, tm: 4, tn: 4, kg: KR }, Tiling { bm: 32, bn: 64, bk: 8, tm: 4, tn: 4, kg: KR }];
+/// The k-group form of [`THIN_TILE`], for ranged products: an 8 × 16 output tile, one output per
+/// invocation (as the summed pair needs), each of [`KR`] groups of 128 invocations summing one
+/// k range — the input layers' weight gradients (k = the batch) and the critics' summed action
+/// gradient, whose grids at batch 256 are 16–32 workgroups, each a 256-deep chain per output.
+pub const THIN_KGROUP_TILE: Tiling = Tiling { bm: 8, bn: 16, bk: 32, tm: 1, tn: 1, kg: KR };
+
+/// The k ranges a product of `k` is summed in, in order: `[0, k)` alone unless `ranged` and
+/// k ≥ [`KR_MIN_K`], else [`KR`] ranges of ⌈k / KR⌉ (the last shorter). Each range is summed in
+/// k order from 0 and the range sums are added in range order (`dense.wgsl`, "Ranged k order").
+pub fn k_ranges(k: u32, ranged: bool) -> Vec<std::ops::Range<u32>> {
+    if !ranged || k < KR_MIN_K {
+        return std::iter::once(0..k).collect();
+    }
+    let kr = k.div_ceil(KR);
+    (0..KR).map(|r| (r * kr).min(k)..((r + 1) * kr).min(k)).collect()
+}
 /// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
 pub const AUTO_TARGET_WG: u32 = 128;
 
@@ -152,7 +190,7 @@ pub fn auto_tiling(workgroups: impl Fn(&Tiling) -> u32) -> Tiling {
 /// one dependent global load chain per output (the naive kernel). 32 deep since session 21: on an
 /// H200 it was +1.0 % per step at batch 256 over 64 deep (the heads' data gradients, k = 1, share
 /// their dispatch and pad k to the staged depth), 128 and 256 deep were 5 % and 20–35 % slower.
-pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 32, tm: 1, tn: 1 };
+pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 32, tm: 1, tn: 1, kg: 1 };
 /// The thin tiling of a k-split product's ranges ([`auto_split`]): 64 deep (as timed in session 21;
 /// its ranges are ≥ 256 deep and share their dispatch with no padded job).
 pub const SPLIT_THIN_TILE: Tiling = Tiling { bk: 64, ..THIN_TILE };
@@ -330,6 +368,18 @@ impl Gemm {
         self
     }
 
+    /// Flag bit 6: sum k in [`k_ranges`] (the range sums added in order) instead of one
+    /// accumulator in k order. The backend sets it on the backward products with
+    /// `WgpuOptions::kgroups`; a k-split's first pass drops it (its ranges are its own).
+    pub fn ranged(mut self) -> Self {
+        self.flags |= 64;
+        self
+    }
+
+    pub fn is_ranged(&self) -> bool {
+        self.flags & 64 != 0
+    }
+
     pub fn has_ones(&self) -> bool {
         self.flags & 8 != 0
     }
@@ -428,7 +478,12 @@ impl DensePlan {
         let (entry, spec, groups) = match kernel {
             DenseKernel::Naive => (
                 "dense_naive",
-                vec![("ACT", act.code().into()), ("NX", NAIVE_WG.0.into()), ("NY", NAIVE_WG.1.into())],
+                vec![
+                    ("ACT", act.code().into()),
+                    ("NX", NAIVE_WG.0.into()),
+                    ("NY", NAIVE_WG.1.into()),
+                    ("RANGED", u32::from(gemm.is_ranged()).into()),
+                ],
                 (gemm.n.div_ceil(NAIVE_WG.0), gemm.m.div_ceil(NAIVE_WG.1), 1),
             ),
             DenseKernel::Split(..) => {
@@ -449,6 +504,8 @@ impl DensePlan {
                     ("BV", u32::from(l.adjacent_cols && t.adjacent_cols()).into()),
                     ("DW", u32::from(l.warp_tiles && t.warp_tiles()).into()),
                     ("TPAD", if l.pad { TILE_PAD } else { 0 }.into()),
+                    ("RANGED", u32::from(gemm.is_ranged()).into()),
+                    ("KG", t.kg.into()),
                 ];
                 ("dense_tiled", spec, (gemm.n.div_ceil(t.bn), gemm.m.div_ceil(t.bm), 1))
             }

@@ -57,8 +57,8 @@ use std::time::Instant;
 use super::{Act, AdamSet, AdamStep, Backend, Capacity, GatherInto, Layer, MlpLayout, NoiseAt};
 use crate::gpu::context::{GpuContext, test_context};
 use crate::gpu::dense::{
-    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, Layouts, SplitPlan, THIN_MIN_K, THIN_TILE, Tiling,
-    auto_split, auto_tiling,
+    AUTO_TILES, Activation, DenseKernel, DensePlan, Gemm, KGROUP_TILE, KGROUP_WIDE_TILES, KR, Layouts, SplitPlan,
+    THIN_KGROUP_TILE, THIN_MIN_K, THIN_TILE, Tiling, auto_split, auto_tiling,
 };
 use crate::gpu::pipelines::Access;
 use crate::gpu::shaders::SpecValue;
@@ -150,6 +150,17 @@ pub struct WgpuOptions {
     /// join was ≈ 1.7 % slower at batch 256, where the card, not the dispatch count, is the bound.
     /// The same values either way. `ASAC_HEAD_JOIN=1` turns it on.
     pub head_join: bool,
+    /// The backward products (data and weight gradients) sum k in [`KR`] ranges, the range sums
+    /// added in order ([`Gemm::ranged`], `dense.wgsl`'s ranged order), so that the smallest
+    /// automatic tiling can run as [`KGROUP_TILE`]: one k group of invocations per range, all at
+    /// once. Changes values (a different fixed order, the same from every kernel); the forwards
+    /// keep k order, so the fused MLP stays bitwise the chain of layer forwards. Off by default
+    /// until timed on a card; `ASAC_KGROUPS=1` turns it on.
+    pub kgroups: bool,
+    /// With `kgroups`, the 16 × 64 and 32 × 64 tilings too run in their k-group forms
+    /// ([`KGROUP_WIDE_TILES`]; the hidden layers' backward at batch 256), not only the 16 × 32 and
+    /// the thin one. The same values either way. `ASAC_KGROUP_WIDE=0` turns it off.
+    pub kgroup_wide: bool,
 }
 
 impl Default for WgpuOptions {
@@ -168,6 +179,8 @@ impl Default for WgpuOptions {
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
             head_join: false,
+            kgroups: false,
+            kgroup_wide: true,
         }
     }
 }
@@ -189,6 +202,8 @@ impl WgpuOptions {
             subgroups: false,
             split_min_k: u32::MAX,
             head_join: false,
+            kgroups: false,
+            kgroup_wide: false,
         }
     }
 }
@@ -376,10 +391,12 @@ const SPLIT_SCRATCH: usize = 8;
 /// `ASAC_FIRST_SUBMIT=N` (1 to 256: the first automatic submit after a download, see [`FIRST_SUBMIT`]).
 /// Reductions: `ASAC_SUBGROUPS=0|1` (`0`: every tree level in workgroup memory,
 /// [`WgpuOptions::subgroups`]).
-/// The one knob that changes values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
-/// weight gradient is split at ([`WgpuOptions::split_min_k`]; default 1 024, `0`: never).
+/// The knobs that change values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
+/// weight gradient is split at ([`WgpuOptions::split_min_k`]; default 1 024, `0`: never), and
+/// `ASAC_KGROUPS=0|1`, the backward products' ranged order and k-group tiling
+/// ([`WgpuOptions::kgroups`]; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, changes no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 27] = [
+const TUNE_KNOBS: [&str; 29] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -407,6 +424,8 @@ const TUNE_KNOBS: [&str; 27] = [
     "ASAC_FIRST_SUBMIT",
     "ASAC_SUBGROUPS",
     "ASAC_SPLIT_K",
+    "ASAC_KGROUPS",
+    "ASAC_KGROUP_WIDE",
 ];
 
 /// The values a knob takes.
@@ -496,6 +515,8 @@ struct Tune {
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
+    kgroups: Option<bool>,
+    kgroup_wide: Option<bool>,
 }
 
 impl Tune {
@@ -515,6 +536,8 @@ impl Tune {
             },
             subgroups: self.subgroups.unwrap_or(opts.subgroups),
             head_join: self.head_join.unwrap_or(opts.head_join),
+            kgroups: self.kgroups.unwrap_or(opts.kgroups),
+            kgroup_wide: self.kgroup_wide.unwrap_or(opts.kgroup_wide),
             split_min_k: self.split_min_k.map_or(opts.split_min_k, |k| if k == 0 { u32::MAX } else { k }),
             ..opts
         }
@@ -557,6 +580,8 @@ impl Tune {
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
+            kgroups: num("ASAC_KGROUPS").map(|v| v != 0),
+            kgroup_wide: num("ASAC_KGROUP_WIDE").map(|v| v != 0),
         }
     }
 }
@@ -1148,7 +1173,17 @@ impl WgpuBackend {
     /// (the largest of [`AUTO_TILES`] that still fills a large GPU). Every tiling sums k in index
     /// order, so the choice never changes a result. `ASAC_DENSE_TILE=64|32|16` forces one (for
     /// tuning on a device).
+    /// A ranged product ([`WgpuOptions::kgroups`]) runs in the k-group form of its tiling where
+    /// there is one ([`WgpuBackend::grouped`]).
     fn dense_kernel(&self, g: &Gemm, members: u32) -> DenseKernel {
+        match self.plain_kernel(g, members) {
+            DenseKernel::Tiled(t) => DenseKernel::Tiled(self.grouped(t, &[g])),
+            k => k,
+        }
+    }
+
+    /// [`WgpuBackend::dense_kernel`] before the k-group form.
+    fn plain_kernel(&self, g: &Gemm, members: u32) -> DenseKernel {
         match self.opts.dense {
             DenseChoice::Naive => DenseKernel::Naive,
             DenseChoice::Tiled(t) => DenseKernel::Tiled(t),
@@ -1159,6 +1194,29 @@ impl WgpuBackend {
                 DenseKernel::Tiled(self.auto_tile(|t| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members))
             }
         }
+    }
+
+    /// A backward product `g` in the order the options give it: ranged with
+    /// [`WgpuOptions::kgroups`] ([`Gemm::ranged`]), else k order.
+    fn order(&self, g: Gemm) -> Gemm {
+        if self.opts.kgroups { g.ranged() } else { g }
+    }
+
+    /// Tiling `t` of the ranged products `gs` (the jobs of one dispatch) in its k-group form,
+    /// one group of invocations per range, where every one of them sums [`KR`] ranges (a job of
+    /// one range would leave all groups but one idle), `t` has a k-group form — the smallest
+    /// automatic tiling ([`KGROUP_TILE`]), the thin one ([`THIN_KGROUP_TILE`]), with
+    /// [`WgpuOptions::kgroup_wide`] the two middle ones ([`KGROUP_WIDE_TILES`]) — and the device
+    /// can run it; else `t`. (64 × 64 has none: eight groups' staged tiles would not fit.)
+    fn grouped(&self, t: Tiling, gs: &[&Gemm]) -> Tiling {
+        let ranged = |g: &&Gemm| crate::gpu::dense::k_ranges(g.k, g.is_ranged()).len() as u32 == KR;
+        let form = match AUTO_TILES.iter().position(|&a| a == t) {
+            Some(3) => KGROUP_TILE,
+            Some(i @ (1 | 2)) if self.opts.kgroup_wide => KGROUP_WIDE_TILES[2 - i],
+            _ if t == THIN_TILE => THIN_KGROUP_TILE,
+            _ => return t,
+        };
+        if gs.iter().all(ranged) && form.check(&self.ctx.limits).is_ok() { form } else { t }
     }
 
     /// Record a dense product: `a`, `b` read; `bias`/`mask` read when the flags use them; `c`
@@ -1290,7 +1348,7 @@ impl WgpuBackend {
             .unwrap_or_else(|e| panic!("wgpu backend (pair member {m}): {e}"));
         }
         if sum {
-            assert!(g.flags == 0 && g.alpha == 1.0, "summed pair products take no epilogue");
+            assert!(g.flags & !64 == 0 && g.alpha == 1.0, "summed pair products take no epilogue");
         }
         if g.m == 0 || g.n == 0 {
             return;
@@ -1298,7 +1356,7 @@ impl WgpuBackend {
         // The summed pair (the action gradient, thin) runs on the thin tiling when it would, else
         // naive: the tiled kernel sums members only with one output per invocation.
         let kernel = match (sum, self.dense_kernel(&g, 2)) {
-            (true, DenseKernel::Tiled(t)) if t == self.thin_tile() => DenseKernel::Tiled(t),
+            (true, DenseKernel::Tiled(t)) if t.tm == 1 && t.tn == 1 => DenseKernel::Tiled(t),
             (true, _) => DenseKernel::Naive,
             (false, k) => k,
         };
@@ -1368,7 +1426,7 @@ impl WgpuBackend {
                 let g0 = Gemm::weight_grad(r, ni, no)
                     .offsets(0, 0, off)
                     .ones_column(u32_of(layer.bias_offset(), "bias offset"));
-                (g0, Gemm::data_grad(r, ni, no).offsets(0, off, 0).relu_mask(0))
+                (self.order(g0), self.order(Gemm::data_grad(r, ni, no).offsets(0, off, 0).relu_mask(0)))
             })
             .collect();
         for (m, (g0, g1)) in jobs.iter().enumerate() {
@@ -1521,12 +1579,17 @@ impl WgpuBackend {
             return false;
         }
         let (r, ni, no) = (u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
-        let mut g0 = Gemm::weight_grad(r, ni, no)
-            .offsets(0, 0, u32_of(layer.offset, "offset"))
-            .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        let mut g0 = self.order(
+            Gemm::weight_grad(r, ni, no)
+                .offsets(0, 0, u32_of(layer.offset, "offset"))
+                .ones_column(u32_of(layer.bias_offset(), "bias offset")),
+        );
         let c = u32_of(cols, "cols");
-        let mut g2 =
-            Gemm::plain(r, c, no, (no, 1), (1, ni), (c, 1)).offsets(0, u32_of(layer.offset + col_off, "offset"), 0);
+        let mut g2 = self.order(Gemm::plain(r, c, no, (no, 1), (1, ni), (c, 1)).offsets(
+            0,
+            u32_of(layer.offset + col_off, "offset"),
+            0,
+        ));
         for m in 0..2 {
             crate::gpu::dense::check_extents(&g0, dy[m].len as u64, x[m].len as u64, grads[m].len as u64, 0, 0)
                 .and_then(|_| {
@@ -1624,7 +1687,7 @@ impl WgpuBackend {
     /// and `jobs1` data-gradient jobs like `g1`, for `members` networks; `None` where the two
     /// kinds of job want different kernels.
     fn dual_kernel(&self, g0: &Gemm, g1: &Gemm, members: u32, jobs1: u32) -> Option<(u32, u32, DenseKernel)> {
-        let (k0, k1) = (self.dense_kernel(g0, 0), self.dense_kernel(g1, 0));
+        let (k0, k1) = (self.plain_kernel(g0, 0), self.plain_kernel(g1, 0));
         // Naive for both when one job is too small to tile and the other has a short k (the last
         // layer: its weight gradient has one row per output, its data gradient k = out).
         let short = |g: &Gemm| g.k <= 64;
@@ -1635,14 +1698,15 @@ impl WgpuBackend {
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
             // A thin job (the head's weight gradient) sets the tiling of both.
             (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == thin || u == thin => {
-                (thin.bm, thin.bn, DenseKernel::Tiled(thin))
+                let t = self.grouped(thin, &[g0, g1]);
+                (t.bm, t.bn, DenseKernel::Tiled(t))
             }
             (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
                 let wg = |t: &Tiling| {
                     (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + jobs1 * g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
                         * members
                 };
-                let t = self.auto_tile(wg);
+                let t = self.grouped(self.auto_tile(wg), &[g0, g1]);
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
             _ => return None,
@@ -2041,8 +2105,11 @@ impl Backend for WgpuBackend {
         relu_input: Option<&GpuBuf>,
         dx: &mut GpuBuf,
     ) {
-        let mut g = Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
-            .offsets(0, u32_of(layer.offset, "offset"), 0);
+        let mut g =
+            self.order(
+                Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                    .offsets(0, u32_of(layer.offset, "offset"), 0),
+            );
         if relu_input.is_some() {
             g = g.relu_mask(0);
         }
@@ -2050,8 +2117,11 @@ impl Backend for WgpuBackend {
     }
 
     fn linear_backward_params(&self, layer: Layer, x: &GpuBuf, dy: &GpuBuf, rows: usize, grads: &mut GpuBuf) {
-        let mut g = Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
-            .offsets(0, 0, u32_of(layer.offset, "offset"));
+        let mut g =
+            self.order(
+                Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                    .offsets(0, 0, u32_of(layer.offset, "offset")),
+            );
         assert!(rows * layer.out_dim <= dy.raw.len, "linear_backward_params: dy out of bounds");
         if self.opts.fuse {
             // db as a virtual ones column of the same product (one dispatch, same sums).
@@ -2078,7 +2148,7 @@ impl Backend for WgpuBackend {
         self.dispatch(
             "reduce.wgsl",
             "col_sum",
-            &[("WG", 64u32.into())],
+            &[("WG", 64u32.into()), ("RANGED", u32::from(g.is_ranged()).into())],
             words(&w),
             &[(1, Access::Read, &dy.raw), (5, Access::ReadWrite, &grads.raw)],
             self.grid(layer.out_dim, 64),
@@ -2484,8 +2554,11 @@ impl Backend for WgpuBackend {
             self.linear_backward_data(layer, params[1], dy[1], rows, relu_input.map(|r| r[1]), dx1);
             return;
         }
-        let mut g = Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
-            .offsets(0, u32_of(layer.offset, "offset"), 0);
+        let mut g =
+            self.order(
+                Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                    .offsets(0, u32_of(layer.offset, "offset"), 0),
+            );
         if relu_input.is_some() {
             g = g.relu_mask(0);
         }
@@ -2515,9 +2588,11 @@ impl Backend for WgpuBackend {
             self.linear_backward_params(layer, x[1], dy[1], rows, g1);
             return;
         }
-        let g = Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
-            .offsets(0, 0, u32_of(layer.offset, "offset"))
-            .ones_column(u32_of(layer.bias_offset(), "bias offset"));
+        let g = self.order(
+            Gemm::weight_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                .offsets(0, 0, u32_of(layer.offset, "offset"))
+                .ones_column(u32_of(layer.bias_offset(), "bias offset")),
+        );
         if let Some(sp) = self.split_of(&g) {
             let ops = [0, 1].map(|m| [&dy[m].raw, &x[m].raw, &dy[m].raw, &dy[m].raw, &grads[m].raw]);
             self.gemm_split(sp, &g, &ops);
@@ -2551,8 +2626,10 @@ impl Backend for WgpuBackend {
             let n = rows * layer.in_dim;
             let (dx0, dx1) = (self.scratch(6, n), self.scratch(7, n));
             for (m, dx) in [(0, &dx0), (1, &dx1)] {
-                let g = Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
-                    .offsets(0, u32_of(layer.offset, "offset"), 0);
+                let g = self.order(
+                    Gemm::data_grad(u32_of(rows, "rows"), u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"))
+                        .offsets(0, u32_of(layer.offset, "offset"), 0),
+                );
                 self.gemm(g, Activation::Identity, &dy[m].raw, &params[m].raw, None, None, dx);
             }
             self.ew("add_assign", n, 0, &[], &[(1, Access::Read, &dx1), (6, Access::ReadWrite, &dx0)]);
@@ -2569,9 +2646,10 @@ impl Backend for WgpuBackend {
             return;
         }
         let (ni, no) = (u32_of(layer.in_dim, "in"), u32_of(layer.out_dim, "out"));
-        let g =
+        let g = self.order(
             Gemm::plain(u32_of(rows, "rows"), u32_of(cols, "cols"), no, (no, 1), (1, ni), (u32_of(cols, "cols"), 1))
-                .offsets(0, u32_of(layer.offset + col_off, "offset"), 0);
+                .offsets(0, u32_of(layer.offset + col_off, "offset"), 0),
+        );
         self.gemm_pair(
             g,
             Activation::Identity,
