@@ -145,7 +145,7 @@ fn kgroups_fused_match_unfused() {
         let (a, b, c) = (run(opts(true, false)), run(opts(false, false)), run(opts(true, true)));
         assert_same_bits(&a, &b, &format!("{variant:?}: k groups, fused against unfused kernels"));
         assert_same_bits(&c, &b, &format!("{variant:?}: k groups and the head join against unfused kernels"));
-        let plain = train(gpu(true).unwrap(), &cfg, 200, 20);
+        let plain = run(WgpuOptions { kgroups: false, ..WgpuOptions::default() });
         let mut worst = 0.0f32;
         for (x, y) in a.0.iter().zip(&plain.0) {
             for (u, v) in x.1.iter().zip(&y.1) {
