@@ -827,8 +827,10 @@ struct Tile {
 @compute @workgroup_size(TX, TY, KG)
 fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
                @builtin(local_invocation_index) lid_wg: u32) {
-    let grp = lid_wg / NT; // the k group (KG > 1: grid z of the workgroup)
-    let lid = lid_wg % NT;
+    // The k group (KG > 1: grid z of the workgroup) and the invocation within it; with KG = 1
+    // constants the compiler folds away (the kernel of before the k groups).
+    let grp = select(lid_wg / NT, 0u, KG == 1u);
+    let lid = select(lid_wg % NT, lid_wg, KG == 1u);
     var m0 = wid.y * BM;
     var n0 = wid.x * BN;
     member = wid.z;
