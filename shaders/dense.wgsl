@@ -72,7 +72,7 @@
 // tiled over a padded k (its sum then ends in + 0). TWO's member-1 fields hold these: the two
 // never meet.
 //
-// Ranged k order (RANGED = 1, the backend's `WgpuOptions::kgroups`; src/gpu/dense.rs `kranges`): a
+// Ranged k order (RANGED = 1, the backend's `WgpuOptions::kgroups`; src/gpu/dense.rs `k_ranges`): a
 // product of k ≥ KR_MIN_K sums k in KR ranges [r·kr, min(k, (r + 1)·kr)), kr = ⌈k / KR⌉, each in
 // k order from 0, and adds the range sums in range order (t = s₀, then t + s₁, …) before the
 // epilogue. Both kernels sum so (naive_dot; dense_tiled one range after another, or with KG = KR
@@ -122,6 +122,7 @@ const SB: u32 = BN + TPAD;
 struct DenseParams {
     m: u32, n: u32, k: u32,
     flags: u32,   // bit 0: add bias, bit 1: accumulate (read C, beta), bit 2: ReLU mask, bit 3: ones column
+                  // (bit 6, the ranged order, is read by the host: it sets RANGED)
     a_off: u32, a_sm: u32, a_sk: u32,
     b_off: u32, b_sn: u32, b_sk: u32,
     c_off: u32, c_sm: u32, c_sn: u32,

@@ -174,6 +174,7 @@ pub fn k_ranges(k: u32, ranged: bool) -> Vec<std::ops::Range<u32>> {
     let kr = k.div_ceil(KR);
     (0..KR).map(|r| (r * kr).min(k)..((r + 1) * kr).min(k)).collect()
 }
+
 /// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).
 pub const AUTO_TARGET_WG: u32 = 128;
 
@@ -251,7 +252,8 @@ pub struct Gemm {
     pub n: u32,
     pub k: u32,
     /// bit 0: add `bias[bias_off + n]`; bit 1: accumulate `beta · C`; bit 2: zero where the
-    /// mask input `x[mask_off + m·c_sm + n·c_sn]` is not `> 0` (NaN included).
+    /// mask input `x[mask_off + m·c_sm + n·c_sn]` is not `> 0` (NaN included); bit 6: the
+    /// ranged k order ([`Gemm::ranged`]; the plan's `RANGED`).
     pub flags: u32,
     pub a_off: u32,
     pub a_sm: u32,

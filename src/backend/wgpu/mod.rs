@@ -151,11 +151,11 @@ pub struct WgpuOptions {
     /// The same values either way. `ASAC_HEAD_JOIN=1` turns it on.
     pub head_join: bool,
     /// The backward products (data and weight gradients) sum k in [`KR`] ranges, the range sums
-    /// added in order ([`Gemm::ranged`], `dense.wgsl`'s ranged order), so that the smallest
-    /// automatic tiling can run as [`KGROUP_TILE`]: one k group of invocations per range, all at
-    /// once. Changes values (a different fixed order, the same from every kernel); the forwards
-    /// keep k order, so the fused MLP stays bitwise the chain of layer forwards. Off by default
-    /// until timed on a card; `ASAC_KGROUPS=1` turns it on.
+    /// added in order ([`Gemm::ranged`], `dense.wgsl`'s ranged order), so that their tilings can
+    /// run in k-group forms ([`WgpuBackend::grouped`]): one group of invocations per range, all
+    /// at once. Changes values (a different fixed order, the same from every kernel); the
+    /// forwards keep k order, so the fused MLP stays bitwise the chain of layer forwards. Off by
+    /// default until timed on a card (benches/NOTES.md session 22); `ASAC_KGROUPS=1` turns it on.
     pub kgroups: bool,
     /// With `kgroups`, the 16 × 64 and 32 × 64 tilings too run in their k-group forms
     /// ([`KGROUP_WIDE_TILES`]; the hidden layers' backward at batch 256), not only the 16 × 32 and
@@ -1348,13 +1348,15 @@ impl WgpuBackend {
             .unwrap_or_else(|e| panic!("wgpu backend (pair member {m}): {e}"));
         }
         if sum {
+            // (Bit 6, the ranged order, is no epilogue.)
             assert!(g.flags & !64 == 0 && g.alpha == 1.0, "summed pair products take no epilogue");
         }
         if g.m == 0 || g.n == 0 {
             return;
         }
-        // The summed pair (the action gradient, thin) runs on the thin tiling when it would, else
-        // naive: the tiled kernel sums members only with one output per invocation.
+        // The summed pair (the action gradient, thin) runs on the thin tiling (or its k-group
+        // form) when it would, else naive: the tiled kernel sums members only with one output
+        // per invocation.
         let kernel = match (sum, self.dense_kernel(&g, 2)) {
             (true, DenseKernel::Tiled(t)) if t.tm == 1 && t.tn == 1 => DenseKernel::Tiled(t),
             (true, _) => DenseKernel::Naive,
