@@ -168,11 +168,15 @@ pub const THIN_KGROUP_TILE: Tiling = Tiling { bm: 8, bn: 16, bk: 32, tm: 1, tn: 
 /// k ≥ [`KR_MIN_K`], else [`KR`] ranges of ⌈k / KR⌉ (the last shorter). Each range is summed in
 /// k order from 0 and the range sums are added in range order (`dense.wgsl`, "Ranged k order").
 pub fn k_ranges(k: u32, ranged: bool) -> Vec<std::ops::Range<u32>> {
-    if !ranged || k < KR_MIN_K {
-        return std::iter::once(0..k).collect();
-    }
-    let kr = k.div_ceil(KR);
-    (0..KR).map(|r| (r * kr).min(k)..((r + 1) * kr).min(k)).collect()
+    let n = k_range_count(k, ranged);
+    let kr = k.div_ceil(n.max(1));
+    (0..n).map(|r| (r * kr).min(k)..((r + 1) * kr).min(k)).collect()
+}
+
+/// How many of [`k_ranges`] there are (1 or [`KR`]), without building them: the backend asks
+/// for every product it records.
+pub fn k_range_count(k: u32, ranged: bool) -> u32 {
+    if ranged && k >= KR_MIN_K { KR } else { 1 }
 }
 
 /// Workgroups a dense dispatch should have at least (about one per SM of a large GPU).

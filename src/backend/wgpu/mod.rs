@@ -1209,14 +1209,17 @@ impl WgpuBackend {
     /// [`WgpuOptions::kgroup_wide`] the two middle ones ([`KGROUP_WIDE_TILES`]) — and the device
     /// can run it; else `t`. (64 × 64 has none: eight groups' staged tiles would not fit.)
     fn grouped(&self, t: Tiling, gs: &[&Gemm]) -> Tiling {
-        let ranged = |g: &&Gemm| crate::gpu::dense::k_ranges(g.k, g.is_ranged()).len() as u32 == KR;
+        let ranged = |g: &&Gemm| crate::gpu::dense::k_range_count(g.k, g.is_ranged()) == KR;
+        if !gs.iter().all(ranged) {
+            return t; // (no allocation or device check on the recording path of a plain product)
+        }
         let form = match AUTO_TILES.iter().position(|&a| a == t) {
             Some(3) => KGROUP_TILE,
             Some(i @ (1 | 2)) if self.opts.kgroup_wide => KGROUP_WIDE_TILES[2 - i],
             _ if t == THIN_TILE => THIN_KGROUP_TILE,
             _ => return t,
         };
-        if gs.iter().all(ranged) && form.check(&self.ctx.limits).is_ok() { form } else { t }
+        if form.check(&self.ctx.limits).is_ok() { form } else { t }
     }
 
     /// Record a dense product: `a`, `b` read; `bias`/`mask` read when the flags use them; `c`
