@@ -88,11 +88,12 @@ if [ "${1:-}" = profile ]; then
 fi
 if [ "${1:-}" = kgroups ]; then
   # ≈ 3 min (session 22): the backward products' ranged order and k-group tiling
-  # (ASAC_KGROUPS=1; ASAC_KGROUP_WIDE=0: only the 16 × 32 and thin tilings grouped) against the
+  # (ASAC_KGROUPS=1; ASAC_KGROUP_SPREAD=0: the heads' dispatches ungrouped, session 23;
+  # ASAC_KGROUP_WIDE=0: only the 16 × 32 and thin tilings grouped) against the
   # default (k order) and the previous build (device_prep.sh --prev), alternating, at batch 256 (K = 10, K = 1,
   # SAC-v2) and 1 024, with the anchor's bench(10, 256) beside; a profile of each at 256; the
   # GPU learner's k-group test on the card.
-  { for r in 1 2; do for e in X=1 ASAC_KGROUPS=1 "ASAC_KGROUPS=1 ASAC_KGROUP_WIDE=0"; do echo "-- round $r: $e"; bu "$e" $N bench-update $W --k 10; done
+  { for r in 1 2; do for e in X=1 ASAC_KGROUPS=1 "ASAC_KGROUPS=1 ASAC_KGROUP_SPREAD=0" "ASAC_KGROUPS=1 ASAC_KGROUP_WIDE=0"; do echo "-- round $r: $e"; bu "$e" $N bench-update $W --k 10; done
       if [ -x $P ]; then echo "-- round $r: the previous build ($(cat $P.rev 2>/dev/null))"; bu X=1 $P bench-update $W --k 10; fi; done
     for e in X=1 ASAC_KGROUPS=1; do echo "-- $e"; bu "$e" $N bench-update $W --k 1; bu "$e" $N bench-update $W --k 10 --algo sac-v2
       bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10; done

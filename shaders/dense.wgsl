@@ -869,6 +869,13 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
     let kr = (k_hi - k_lo + nr - 1u) / nr;
     let num_k_tiles = (kr + BK - 1u) / BK; // per range
     let steps = select(nr, 1u, KG > 1u);
+    // KG > 1, a DUAL job of one range (a head's data gradient, k = its outputs): the groups sum
+    // KG row tiles of it instead, each its own (the job's tile is KG·BM rows: Tiling::job_rows).
+    let spread = KG > 1u && DUAL == 1u && nr == 1u;
+    if (spread) {
+        m0 = m0 * KG + grp * BM;
+    }
+    let gr = select(grp, 0u, spread); // the range this group sums
     ga = grp * BK * SA;
     gb = grp * BK * SB;
     var tot: Tile;
@@ -885,7 +892,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         }
     }
     for (var r = 0u; r < steps; r = r + 1u) {
-    let rs = k_lo + (r + grp) * kr; // this range's first k
+    let rs = k_lo + (r + gr) * kr; // this range's first k
     k_end = min(k_hi, rs + kr);
     if (r > 0u) {
         acc0 = vec4<f32>(0.0); acc1 = vec4<f32>(0.0); acc2 = vec4<f32>(0.0); acc3 = vec4<f32>(0.0);
@@ -998,7 +1005,7 @@ fn dense_tiled(@builtin(workgroup_id) wid: vec3<u32>,
         member = 0u;
         acc0 = sum0 + acc0;
     }
-    if (grp != 0u) {
+    if (grp != 0u && !spread) {
         return; // (KG > 1) group 0 holds the sums
     }
     finish_row(m0, n0, ty, tx, 0u, acc0);

@@ -1228,7 +1228,11 @@ pub fn tanh_backward_after_action_gradient<B: Backend>(b: &B) {
 /// value head, a batch that is not a multiple of any tile).
 pub fn layer_backward_fused<B: Backend>(b: &B) {
     let mut rng = TestRng::new(28);
-    for &(rows, ni, no) in &[(5usize, 16usize, 16usize), (70, 64, 40), (37, 48, 1), (256, 32, 64), (19, 3, 17)] {
+    // (96, 40, 1): a critic's head at a batch whose weight gradient sums 8 ranges beside the
+    // one-range data gradients (the k-group spread of `WgpuOptions::kgroup_spread`).
+    for &(rows, ni, no) in
+        &[(5usize, 16usize, 16usize), (70, 64, 40), (37, 48, 1), (256, 32, 64), (19, 3, 17), (96, 40, 1)]
+    {
         let layer = Layer { in_dim: ni, out_dim: no, offset: 7 };
         let np = 7 + layer.n_params() + 2;
         let p: Vec<B::Buf> = (0..2).map(|_| buffer_from(b, &rng.vec(np, -0.5, 0.5))).collect();
@@ -1322,7 +1326,9 @@ pub fn layer_backward_fused<B: Backend>(b: &B) {
     }
     // linear_backward_two: two different layers on one input width (π's and V's heads; a hidden
     // pair of different widths; one pair whose members want different tilings).
-    for &(rows, ni, no) in &[(37usize, 48usize, [12usize, 1usize]), (70, 64, [40, 24]), (40, 32, [1, 20])] {
+    for &(rows, ni, no) in
+        &[(37usize, 48usize, [12usize, 1usize]), (70, 64, [40, 24]), (40, 32, [1, 20]), (96, 40, [6, 1])]
+    {
         let layers = [Layer { in_dim: ni, out_dim: no[0], offset: 3 }, Layer { in_dim: ni, out_dim: no[1], offset: 0 }];
         let np = |m: usize| layers[m].offset + layers[m].n_params() + 1;
         let p: Vec<B::Buf> = (0..2).map(|m| buffer_from(b, &rng.vec(np(m), -0.5, 0.5))).collect();

@@ -73,6 +73,14 @@ impl Tiling {
         (self.bn / self.tn).is_multiple_of(8) && (self.bm / self.tm).is_multiple_of(4)
     }
 
+    /// The rows of job `g`'s output tile in a `DUAL` dispatch on this tiling: `bm`, or with k
+    /// groups `kg · bm` for a job of one k range, whose groups then sum `kg` row tiles of it, one
+    /// each (`dense.wgsl` `spread`: a head's data gradient, k = its outputs, beside its weight
+    /// gradient's 8 ranges). The grid's tiles per job follow from it.
+    pub fn job_rows(&self, g: &Gemm) -> u32 {
+        if self.kg > 1 && k_range_count(g.k, g.is_ranged()) == 1 { self.kg * self.bm } else { self.bm }
+    }
+
     /// Workgroup memory of the staged tiles: A and B, `bk` deep, rows padded by `TILE_PAD`, one
     /// pair per k group.
     pub fn workgroup_bytes(&self) -> u32 {

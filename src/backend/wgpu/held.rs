@@ -114,6 +114,7 @@ pub(super) struct HiddenBackward<'a> {
     pub layer: Layer,
     pub rows: usize,
     pub tile: (u32, u32),
+    pub kernel: DenseKernel,
     pub entry: &'static str,
     pub spec: &'a [(&'static str, SpecValue)],
     pub uni: &'a [u8],
@@ -492,7 +493,7 @@ impl WgpuBackend {
         let (bm, bn) = hb.tile;
         let (g0, g1) = hd.jobs;
         let gx3 = g0.n.div_ceil(bn);
-        let t3 = gx3 * g0.m.div_ceil(bm);
+        let t3 = gx3 * g0.m.div_ceil(super::job_rows(hb.kernel, bm, &g0));
         let width = hb.width + t3;
         if width > self.ctx.limits.max_compute_workgroups_per_dimension {
             self.record_held(&HeldDispatch { join: Join::Head(hd), ..h });

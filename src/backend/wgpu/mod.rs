@@ -161,6 +161,12 @@ pub struct WgpuOptions {
     /// ([`KGROUP_WIDE_TILES`]; the hidden layers' backward at batch 256), not only the 16 × 32 and
     /// the thin one. The same values either way. `ASAC_KGROUP_WIDE=0` turns it off.
     pub kgroup_wide: bool,
+    /// With `kgroups`, a `DUAL` dispatch whose jobs sum [`KR`] ranges or one runs in the k-group
+    /// form too (the heads' backward: the weight gradient's 256-deep chain in 8 ranges beside
+    /// data gradients of k = the head's outputs), the groups of a one-range job each summing a row
+    /// tile of their own ([`Tiling::job_rows`]). The same
+    /// values either way. `ASAC_KGROUP_SPREAD=0` turns it off.
+    pub kgroup_spread: bool,
 }
 
 impl Default for WgpuOptions {
@@ -181,6 +187,7 @@ impl Default for WgpuOptions {
             head_join: false,
             kgroups: false,
             kgroup_wide: true,
+            kgroup_spread: true,
         }
     }
 }
@@ -204,6 +211,7 @@ impl WgpuOptions {
             head_join: false,
             kgroups: false,
             kgroup_wide: false,
+            kgroup_spread: false,
         }
     }
 }
@@ -394,9 +402,10 @@ const SPLIT_SCRATCH: usize = 8;
 /// The knobs that change values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; default 1 024, `0`: never), and
 /// `ASAC_KGROUPS=0|1`, the backward products' ranged order and k-group tiling
-/// ([`WgpuOptions::kgroups`]; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, changes no value).
+/// ([`WgpuOptions::kgroups`]; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
+/// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 29] = [
+const TUNE_KNOBS: [&str; 30] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -426,6 +435,7 @@ const TUNE_KNOBS: [&str; 29] = [
     "ASAC_SPLIT_K",
     "ASAC_KGROUPS",
     "ASAC_KGROUP_WIDE",
+    "ASAC_KGROUP_SPREAD",
 ];
 
 /// The values a knob takes.
@@ -517,6 +527,7 @@ struct Tune {
     split_min_k: Option<u32>,
     kgroups: Option<bool>,
     kgroup_wide: Option<bool>,
+    kgroup_spread: Option<bool>,
 }
 
 impl Tune {
@@ -538,6 +549,7 @@ impl Tune {
             head_join: self.head_join.unwrap_or(opts.head_join),
             kgroups: self.kgroups.unwrap_or(opts.kgroups),
             kgroup_wide: self.kgroup_wide.unwrap_or(opts.kgroup_wide),
+            kgroup_spread: self.kgroup_spread.unwrap_or(opts.kgroup_spread),
             split_min_k: self.split_min_k.map_or(opts.split_min_k, |k| if k == 0 { u32::MAX } else { k }),
             ..opts
         }
@@ -582,6 +594,7 @@ impl Tune {
             split_min_k: num("ASAC_SPLIT_K"),
             kgroups: num("ASAC_KGROUPS").map(|v| v != 0),
             kgroup_wide: num("ASAC_KGROUP_WIDE").map(|v| v != 0),
+            kgroup_spread: num("ASAC_KGROUP_SPREAD").map(|v| v != 0),
         }
     }
 }
@@ -631,6 +644,15 @@ fn dual_bindings<'a>(
         v.extend([(b2, Access::Read, a2), (b2 + 1, Access::Read, mask2), (b2 + 2, Access::ReadWrite, c3)]);
     }
     v
+}
+
+/// The rows of job `g`'s output tile in a `DUAL` dispatch on `kernel` of `bm`-row tiles
+/// ([`Tiling::job_rows`]: more with k groups for a job of one range).
+fn job_rows(kernel: DenseKernel, bm: u32, g: &Gemm) -> u32 {
+    match kernel {
+        DenseKernel::Tiled(t) => t.job_rows(g),
+        _ => bm,
+    }
 }
 
 /// The A/B load orders of a `DUAL` job as its runtime flags (bits 4 and 5, `A_KC = B_KC = 2`).
@@ -1177,7 +1199,7 @@ impl WgpuBackend {
     /// there is one ([`WgpuBackend::grouped`]).
     fn dense_kernel(&self, g: &Gemm, members: u32) -> DenseKernel {
         match self.plain_kernel(g, members) {
-            DenseKernel::Tiled(t) => DenseKernel::Tiled(self.grouped(t, &[g])),
+            DenseKernel::Tiled(t) => DenseKernel::Tiled(self.grouped(t, &[g], false)),
             k => k,
         }
     }
@@ -1203,14 +1225,17 @@ impl WgpuBackend {
     }
 
     /// Tiling `t` of the ranged products `gs` (the jobs of one dispatch) in its k-group form,
-    /// one group of invocations per range, where every one of them sums [`KR`] ranges (a job of
-    /// one range would leave all groups but one idle), `t` has a k-group form — the smallest
+    /// one group of invocations per range, where every one of them sums [`KR`] ranges — or, in a
+    /// `DUAL` dispatch (`dual`) with [`WgpuOptions::kgroup_spread`], one at least does and the
+    /// others sum one, their groups each a row tile of their own ([`Tiling::job_rows`]; a lone
+    /// one-range job would leave all groups but one idle) —, `t` has a k-group form — the smallest
     /// automatic tiling ([`KGROUP_TILE`]), the thin one ([`THIN_KGROUP_TILE`]), with
     /// [`WgpuOptions::kgroup_wide`] the two middle ones ([`KGROUP_WIDE_TILES`]) — and the device
     /// can run it; else `t`. (64 × 64 has none: eight groups' staged tiles would not fit.)
-    fn grouped(&self, t: Tiling, gs: &[&Gemm]) -> Tiling {
+    fn grouped(&self, t: Tiling, gs: &[&Gemm], dual: bool) -> Tiling {
         let ranged = |g: &&Gemm| crate::gpu::dense::k_range_count(g.k, g.is_ranged()) == KR;
-        if !gs.iter().all(ranged) {
+        let spread = dual && self.opts.kgroup_spread;
+        if !(gs.iter().all(ranged) || spread && gs.iter().any(ranged)) {
             return t; // (no allocation or device check on the recording path of a plain product)
         }
         let form = match AUTO_TILES.iter().position(|&a| a == t) {
@@ -1481,8 +1506,8 @@ impl WgpuBackend {
         // jobs 0 and 1), and the grid width over both members.
         let split = |(g0, g1): &(Gemm, Gemm)| {
             let (gx0, gx1) = (g0.n.div_ceil(bn), g1.n.div_ceil(bn));
-            let t0 = gx0 * g0.m.div_ceil(bm);
-            [t0, gx0, gx1, t0 + gx1 * g1.m.div_ceil(bm)]
+            let t0 = gx0 * g0.m.div_ceil(job_rows(kernel, bm, g0));
+            [t0, gx0, gx1, t0 + gx1 * g1.m.div_ceil(job_rows(kernel, bm, g1))]
         };
         let splits: Vec<[u32; 4]> = jobs.iter().map(split).collect();
         let width = splits.iter().map(|s| s[0] + jobs1 * (s[3] - s[0])).max().unwrap();
@@ -1518,6 +1543,7 @@ impl WgpuBackend {
                     layer: layers[0],
                     rows,
                     tile: (bm, bn),
+                    kernel,
                     entry,
                     spec: &spec,
                     uni: &uni,
@@ -1617,8 +1643,8 @@ impl WgpuBackend {
         load_orders_as_flags(&mut g0);
         load_orders_as_flags(&mut g2);
         let (gx0, gx2) = (g0.n.div_ceil(bn), g2.n.div_ceil(bn));
-        let t0 = gx0 * g0.m.div_ceil(bm);
-        let t2 = gx2 * g2.m.div_ceil(bm);
+        let t0 = gx0 * g0.m.div_ceil(job_rows(kernel, bm, &g0));
+        let t2 = gx2 * g2.m.div_ceil(job_rows(kernel, bm, &g2));
         if t0 + t2 > self.ctx.limits.max_compute_workgroups_per_dimension {
             return false;
         }
@@ -1703,7 +1729,7 @@ impl WgpuBackend {
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
             // A thin job (the head's weight gradient) sets the tiling of both.
             (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == thin || u == thin => {
-                let t = self.grouped(thin, &[g0, g1]);
+                let t = self.grouped(thin, &[g0, g1], true);
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
             (DenseKernel::Tiled(_), DenseKernel::Tiled(_)) => {
@@ -1711,7 +1737,7 @@ impl WgpuBackend {
                     (g0.m.div_ceil(t.bm) * g0.n.div_ceil(t.bn) + jobs1 * g1.m.div_ceil(t.bm) * g1.n.div_ceil(t.bn))
                         * members
                 };
-                let t = self.grouped(self.auto_tile(wg), &[g0, g1]);
+                let t = self.grouped(self.auto_tile(wg), &[g0, g1], true);
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
             _ => return None,
