@@ -107,8 +107,7 @@ const TGB: u32 = 0u;   // @spec 1 (with DUAL, BESIDE, SUM): the tanh-Gaussian ba
 const HEAD: u32 = 0u;  // @spec 1 (with PAIR, DUAL, BESIDE): the rank-one head above in this dispatch (bindings 24–31)
 const RANGED: u32 = 0u; // @spec 1: k in KR ranges, each summed in order, the sums added in order (see the top)
 const KG: u32 = 1u;    // @spec dense_tiled's k groups: 1, or KR (RANGED; one range per group)
-const KR: u32 = 8u;    // the ranges of the ranged order
-const KR_MIN_K: u32 = 64u; // the shortest k summed in ranges
+// #include "ranges.wgsl"
 
 const TX: u32 = BN / TN; // invocations along n
 const TY: u32 = BM / TM; // invocations along m
@@ -529,10 +528,7 @@ fn hx_src(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); 
 
 // The number of k ranges a product of k is summed in (see the top).
 fn k_ranges(k: u32) -> u32 {
-    if (RANGED == 1u && k >= KR_MIN_K) {
-        return KR;
-    }
-    return 1u;
+    return range_count(k, RANGED == 1u);
 }
 
 fn naive_dot(mm: u32, nn: u32) -> f32 {

@@ -157,8 +157,10 @@ fn alpha_loss_grad(inv: Inv) {
 
 // Column sums (the bias gradient): out0[off + c] = Σ_{r < n} in0[r·cols + c], summed in row
 // order by one invocation per column (so bitwise the CPU's order). Any number of workgroups.
-// With RANGED, in dense.wgsl's ranged order instead (n ≥ 64: 8 row ranges of ⌈n / 8⌉, each in
-// row order, their sums added in order): bitwise the ones column of a ranged weight gradient.
+// With RANGED, in dense.wgsl's ranged order instead (ranges.wgsl: n ≥ 64, 8 row ranges of
+// ⌈n / 8⌉, each in row order, their sums added in order): bitwise the ones column of a ranged
+// weight gradient.
+// #include "ranges.wgsl"
 const RANGED: u32 = 0u; // @spec the rows in dense.wgsl's ranges
 @compute @workgroup_size(WG)
 fn col_sum(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -166,7 +168,7 @@ fn col_sum(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (c >= p.cols) {
         return;
     }
-    let nr = select(1u, 8u, RANGED == 1u && p.n >= 64u);
+    let nr = range_count(p.n, RANGED == 1u);
     let kr = (p.n + nr - 1u) / nr;
     var s = 0.0;
     for (var q = 0u; q < nr; q = q + 1u) {

@@ -733,3 +733,41 @@ pub fn dense_host(
     v.truncate(c0.len());
     Ok(v)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shaders' ranges (`shaders/ranges.wgsl`, included by dense.wgsl and reduce.wgsl) are
+    /// the host's: the same constants, so `k_ranges` is the order the kernels sum in.
+    #[test]
+    fn shader_ranges_are_the_hosts() {
+        let src = crate::gpu::shaders::raw("ranges.wgsl").expect("ranges.wgsl is in SHADERS");
+        for (name, v) in [("KR", KR), ("KR_MIN_K", KR_MIN_K)] {
+            let decl = format!("const {name}: u32 = {v}u;");
+            assert!(src.contains(&decl), "shaders/ranges.wgsl should declare `{decl}` (src/gpu/dense.rs)");
+        }
+        for shader in ["dense.wgsl", "reduce.wgsl"] {
+            let composed = crate::gpu::shaders::compose(shader, &[]).unwrap();
+            assert!(composed.contains("fn range_count("), "{shader} includes ranges.wgsl");
+        }
+    }
+
+    /// `k_ranges`: one range below KR_MIN_K or unranged; else KR ranges of ⌈k / KR⌉ covering k
+    /// in order (the last ones may be short or empty).
+    #[test]
+    fn k_ranges_cover_k_in_order() {
+        assert_eq!(k_ranges(256, false), vec![0..256]);
+        assert_eq!(k_ranges(63, true), vec![0..63]);
+        assert_eq!(k_range_count(63, true), 1);
+        for k in [64u32, 70, 256, 1000, 1025] {
+            let r = k_ranges(k, true);
+            assert_eq!(r.len() as u32, KR);
+            assert_eq!(k_range_count(k, true), KR);
+            assert_eq!(r[0].start, 0);
+            assert_eq!(r[r.len() - 1].end, k);
+            assert!(r.windows(2).all(|w| w[0].end == w[1].start), "{k}: {r:?}");
+            assert!(r.iter().all(|x| x.len() as u32 <= k.div_ceil(KR)), "{k}: {r:?}");
+        }
+    }
+}

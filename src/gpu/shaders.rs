@@ -36,6 +36,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("minibatch.wgsl", include_str!("../../shaders/minibatch.wgsl")),
     ("mlp.wgsl", include_str!("../../shaders/mlp.wgsl")),
     ("policy.wgsl", include_str!("../../shaders/policy.wgsl")),
+    ("ranges.wgsl", include_str!("../../shaders/ranges.wgsl")),
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
     ("rng.wgsl", include_str!("../../shaders/rng.wgsl")),
     ("rng_fill.wgsl", include_str!("../../shaders/rng_fill.wgsl")),
