@@ -12,7 +12,7 @@
 # the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh defaults` (≈ 4 min) A/Bs session 21's defaults and runs the issue's sweep;
 # `bash .device/c.sh profile` (≈ 1.5 min) the per-kernel device time at 256, 1 024 and the floor;
-# `bash .device/c.sh kgroups` (≈ 2.5 min) A/Bs session 22's ASAC_KGROUPS=1 against the default.
+# `bash .device/c.sh kgroups` (≈ 4.5 min) A/Bs session 22's ASAC_KGROUPS=1 against the default.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
 # sessions 18–20 A/B'd, and against the previous session's build where device_prep.sh --prev made
@@ -87,7 +87,7 @@ if [ "${1:-}" = profile ]; then
   exit 0
 fi
 if [ "${1:-}" = kgroups ]; then
-  # ≈ 3 min (session 22): the backward products' ranged order and k-group tiling
+  # ≈ 4.5 min (session 22): the backward products' ranged order and k-group tiling
   # (ASAC_KGROUPS=1; ASAC_KGROUP_SPREAD=0: the heads' dispatches ungrouped, session 23;
   # ASAC_KGROUP_WIDE=0: only the 16 × 32 and thin tilings grouped) against the
   # default (k order) and the previous build (device_prep.sh --prev), alternating, at batch 256 (K = 10, K = 1,
@@ -100,6 +100,17 @@ if [ "${1:-}" = kgroups ]; then
     echo "-- JAX"; jx 10x256; } > $OUT/1kgroups.txt 2>&1
   { for e in X=1 ASAC_KGROUPS=1; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30; done; } > $OUT/2profile.txt 2>&1
   { echo "== learner_gpu kgroups"; ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q kgroups 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/3tests.txt 2>&1
+  # The rounds' fastest variant of this build at 256 (highest mean), then the issue's sweep and
+  # end to end with it, and the anchor at the sweep's other shapes: the issue's table in the same
+  # call if the k groups win.
+  best=$(awk '/^-- round/ { e = ($0 ~ /previous/) ? "" : substr($0, index($0, ": ") + 2); next }
+    /gradient steps\/s/ && e != "" { for (i = 2; i <= NF; i++) if ($i == "gradient" && $(i + 1) == "steps/s") { s[e] += $(i - 1); n[e]++ }; e = "" }
+    END { for (k in s) print s[k] / n[k], k }' $OUT/1kgroups.txt | sort -rn | head -1 | cut -d' ' -f2-)
+  { echo "-- the sweep with the rounds' fastest: ${best:=X=1}"; bu "$best" $N bench-update $W --k 1,5,20
+    bu "$best" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 1
+    bu "$best" $N bench-update --backend wgpu --steps 60 --reps 2 --batch-size 4096 --k 1,10
+    echo "-- JAX"; jx 1x256 10x1024 10x4096
+    echo "-- end to end ($best)"; (export $best; e2e $N); } > $OUT/4sweep.txt 2>&1
   cat $OUT/*.txt | tail -200
   exit 0
 fi
