@@ -121,7 +121,7 @@ const SB: u32 = BN + TPAD;
 struct DenseParams {
     m: u32, n: u32, k: u32,
     flags: u32,   // bit 0: add bias, bit 1: accumulate (read C, beta), bit 2: ReLU mask, bit 3: ones column
-                  // (bit 6, the ranged order, is read by the host: it sets RANGED)
+                  // bit 6: the ranged order (with RANGED, which the host sets where any job has it)
     a_off: u32, a_sm: u32, a_sk: u32,
     b_off: u32, b_sn: u32, b_sk: u32,
     c_off: u32, c_sm: u32, c_sn: u32,
@@ -527,8 +527,11 @@ fn hd_src(i: u32) -> f32 { if (i == NONE) { return 0.0; } return hd_a(i); }
 fn hx_src(i: u32) -> f32 { if (i >= ONES) { return select(0.0, 1.0, i == ONES); } return hd_x(i); }
 
 // The number of k ranges a product of k is summed in (see the top).
+// RANGED says whether any job of the dispatch is ranged; flag bit 6 of the job's own parameters
+// (p, a uniform value: the job's) whether this one is — a dual dispatch may hold both kinds
+// (the backend's thin k groups range a head's weight gradient, not the layer's other products).
 fn k_ranges(k: u32) -> u32 {
-    return range_count(k, RANGED == 1u);
+    return range_count(k, RANGED == 1u && (p.flags & 64u) != 0u);
 }
 
 fn naive_dot(mm: u32, nn: u32) -> f32 {

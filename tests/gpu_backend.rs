@@ -3,7 +3,7 @@
 //! reference kernels (naive dense, sequential reductions). Skips with "SKIP: no wgpu adapter"
 //! when there is none.
 
-use asac_gpu::backend::wgpu::{WgpuBackend, WgpuOptions};
+use asac_gpu::backend::wgpu::{KGroups, WgpuBackend, WgpuOptions};
 
 mod default_kernels {
     use super::*;
@@ -36,15 +36,31 @@ mod split_products {
 }
 
 /// With the backward products in the ranged order and the k-group tiling
-/// (`WgpuOptions::kgroups`; the suite's products of k ≥ 64 sum in ranges): the same suite.
+/// (`WgpuOptions::kgroups`; the suite's products of k ≥ 64 sum in ranges), the wide tilings'
+/// forms too: the same suite.
 mod kgroups {
     use super::*;
-    asac_gpu::backend_testsuite!(
-        match WgpuBackend::for_tests(WgpuOptions { kgroups: true, ..WgpuOptions::default() }) {
-            Some(b) => b,
-            None => return,
-        }
-    );
+    asac_gpu::backend_testsuite!(match WgpuBackend::for_tests(WgpuOptions {
+        kgroups: KGroups::All,
+        kgroup_wide: true,
+        ..WgpuOptions::default()
+    }) {
+        Some(b) => b,
+        None => return,
+    });
+}
+
+/// Only the thin backward products ranged and grouped (`KGroups::Thin`), the others in k order,
+/// side by side in the same dispatches: the same suite.
+mod kgroups_thin {
+    use super::*;
+    asac_gpu::backend_testsuite!(match WgpuBackend::for_tests(WgpuOptions {
+        kgroups: KGroups::Thin,
+        ..WgpuOptions::default()
+    }) {
+        Some(b) => b,
+        None => return,
+    });
 }
 
 /// Every tiling of the fused MLP kernel (row tile × staged k depth) against the chain of layer

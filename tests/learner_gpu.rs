@@ -12,7 +12,7 @@
 //! Skips without an adapter.
 
 use asac_gpu::backend::Backend;
-use asac_gpu::backend::wgpu::{WgpuBackend, WgpuOptions};
+use asac_gpu::backend::wgpu::{KGroups, WgpuBackend, WgpuOptions};
 use asac_gpu::learner::testsuite as suite;
 use asac_gpu::learner::{AlphaMode, Learner, LearnerConfig, Metrics, Tensor, Variant};
 
@@ -120,17 +120,23 @@ fn fused_kernels_match_unfused() {
 }
 
 /// The backward products in the ranged order with their k-group tiling (`WgpuOptions::kgroups`,
-/// at a batch and widths of at least 64, so that the weight and data gradients sum in ranges):
-/// fused and unfused recordings still give the same bits (the unfused bias gradient's column sum
-/// sums in the same ranges), the head join too; against the default order the state differs, but
-/// only by float rounding.
+/// at a batch and widths of at least 64, so that the weight and data gradients sum in ranges),
+/// all of them or only the thin ones (`KGroups::Thin`: the heads' and input layers' weight
+/// gradients ranged, the hidden layers' products in k order): fused and unfused recordings still
+/// give the same bits (the unfused bias gradient's column sum sums in the same ranges), the head
+/// join too; against the default order the state differs, but only by float rounding.
 #[test]
 fn kgroups_fused_match_unfused() {
     if gpu(true).is_none() {
         return;
     }
-    let opts = |fuse, head_join| WgpuOptions { fuse, head_join, kgroups: true, ..WgpuOptions::default() };
-    for variant in [Variant::V1, Variant::V2] {
+    for (kgroups, variant) in [
+        (KGroups::All, Variant::V1),
+        (KGroups::All, Variant::V2),
+        (KGroups::Thin, Variant::V1),
+        (KGroups::Thin, Variant::V2),
+    ] {
+        let opts = |fuse, head_join| WgpuOptions { fuse, head_join, kgroups, ..WgpuOptions::default() };
         let cfg = LearnerConfig {
             variant,
             k: 3,
@@ -143,18 +149,19 @@ fn kgroups_fused_match_unfused() {
         };
         let run = |o| train(WgpuBackend::for_tests(o).unwrap(), &cfg, 200, 20);
         let (a, b, c) = (run(opts(true, false)), run(opts(false, false)), run(opts(true, true)));
-        assert_same_bits(&a, &b, &format!("{variant:?}: k groups, fused against unfused kernels"));
-        assert_same_bits(&c, &b, &format!("{variant:?}: k groups and the head join against unfused kernels"));
-        let plain = run(WgpuOptions { kgroups: false, ..WgpuOptions::default() });
+        let what = format!("{variant:?}, {kgroups:?}");
+        assert_same_bits(&a, &b, &format!("{what}: k groups, fused against unfused kernels"));
+        assert_same_bits(&c, &b, &format!("{what}: k groups and the head join against unfused kernels"));
+        let plain = run(WgpuOptions { kgroups: KGroups::Off, ..WgpuOptions::default() });
         let mut worst = 0.0f32;
         for (x, y) in a.0.iter().zip(&plain.0) {
             for (u, v) in x.1.iter().zip(&y.1) {
                 worst = worst.max((u - v).abs() / u.abs().max(v.abs()).max(1e-2));
             }
         }
-        println!("{variant:?}: k groups against k order after 20 steps: max rel diff {worst:e}");
-        assert!(worst > 0.0, "{variant:?}: the ranged order changed nothing: is it applied?");
-        assert!(worst < 1e-3, "{variant:?}: the ranged order moved the state by {worst:e}");
+        println!("{what}: k groups against k order after 20 steps: max rel diff {worst:e}");
+        assert!(worst > 0.0, "{what}: the ranged order changed nothing: is it applied?");
+        assert!(worst < 1e-3, "{what}: the ranged order moved the state by {worst:e}");
     }
 }
 

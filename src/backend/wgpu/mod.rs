@@ -150,23 +150,61 @@ pub struct WgpuOptions {
     /// join was ≈ 1.7 % slower at batch 256, where the card, not the dispatch count, is the bound.
     /// The same values either way. `ASAC_HEAD_JOIN=1` turns it on.
     pub head_join: bool,
-    /// The backward products (data and weight gradients) sum k in [`KR`] ranges, the range sums
-    /// added in order ([`Gemm::ranged`], `dense.wgsl`'s ranged order), so that their tilings can
-    /// run in k-group forms ([`WgpuBackend::grouped`]): one group of invocations per range, all
-    /// at once. Changes values (a different fixed order, the same from every kernel); the
-    /// forwards keep k order, so the fused MLP stays bitwise the chain of layer forwards. Off by
-    /// default until timed on a card (benches/NOTES.md session 22); `ASAC_KGROUPS=1` turns it on.
-    pub kgroups: bool,
-    /// With `kgroups`, the 16 × 64 and 32 × 64 tilings too run in their k-group forms
+    /// Which backward products (data and weight gradients) sum k in [`KR`] ranges, the range
+    /// sums added in order ([`Gemm::ranged`], `dense.wgsl`'s ranged order), so that their tilings
+    /// can run in k-group forms ([`WgpuBackend::grouped`]): one group of invocations per range,
+    /// all at once ([`KGroups`]). Changes values (a different fixed order, the same from every
+    /// kernel); the forwards keep k order, so the fused MLP stays bitwise the chain of layer
+    /// forwards. `ASAC_KGROUPS=0|1|2` (off, all, thin).
+    pub kgroups: KGroups,
+    /// With [`KGroups::All`], the 16 × 64 and 32 × 64 tilings too run in their k-group forms
     /// ([`KGROUP_WIDE_TILES`]; the hidden layers' backward at batch 256), not only the 16 × 32 and
-    /// the thin one. The same values either way. `ASAC_KGROUP_WIDE=0` turns it off.
+    /// the thin one. Off by default: on an H100 (session 23) they made those dispatches ≈ 15 µs
+    /// slower each. The same values either way. `ASAC_KGROUP_WIDE=1` turns it on.
     pub kgroup_wide: bool,
-    /// With `kgroups`, a `DUAL` dispatch whose jobs sum [`KR`] ranges or one runs in the k-group
+    /// With k groups, a `DUAL` dispatch whose jobs sum [`KR`] ranges or one runs in the k-group
     /// form too (the heads' backward: the weight gradient's 256-deep chain in 8 ranges beside
     /// data gradients of k = the head's outputs), the groups of a one-range job each summing a row
     /// tile of their own ([`Tiling::job_rows`]). The same
     /// values either way. `ASAC_KGROUP_SPREAD=0` turns it off.
     pub kgroup_spread: bool,
+}
+
+/// Which backward products sum k in the ranged order and run in k-group forms
+/// ([`WgpuOptions::kgroups`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KGroups {
+    /// None: every product sums k in order (`ASAC_KGROUPS=0`).
+    Off,
+    /// Every backward product (`=1`, session 22). On an H100 (session 23) the thin products'
+    /// k-group forms gained ≈ 9 µs per step at batch 256, and the ranged order cost the ungrouped
+    /// hidden layers as much: no faster than `Off`.
+    All,
+    /// The thin ones (`=2`): fewer than 16 rows or columns (a ones column not counted), the
+    /// products `THIN_TILE` runs — the heads' weight gradients and the input layers' — which then
+    /// run [`THIN_KGROUP_TILE`]; the others keep k order. Which products sum in ranges depends on
+    /// their shapes alone, so the fused and unfused recordings agree bitwise.
+    Thin,
+}
+
+impl KGroups {
+    /// The value of `ASAC_KGROUPS` (0, 1 or 2: `knob_values`).
+    fn of_knob(v: u32) -> Self {
+        match v {
+            0 => KGroups::Off,
+            1 => KGroups::All,
+            _ => KGroups::Thin,
+        }
+    }
+
+    /// Whether backward product `g` sums in the ranged order.
+    pub fn ranges(self, g: &Gemm) -> bool {
+        match self {
+            KGroups::Off => false,
+            KGroups::All => true,
+            KGroups::Thin => g.m < 16 || g.n - u32::from(g.has_ones()) < 16,
+        }
+    }
 }
 
 impl Default for WgpuOptions {
@@ -185,8 +223,8 @@ impl Default for WgpuOptions {
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
             head_join: false,
-            kgroups: false,
-            kgroup_wide: true,
+            kgroups: KGroups::Off,
+            kgroup_wide: false,
             kgroup_spread: true,
         }
     }
@@ -209,7 +247,7 @@ impl WgpuOptions {
             subgroups: false,
             split_min_k: u32::MAX,
             head_join: false,
-            kgroups: false,
+            kgroups: KGroups::Off,
             kgroup_wide: false,
             kgroup_spread: false,
         }
@@ -401,8 +439,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// [`WgpuOptions::subgroups`]).
 /// The knobs that change values (summation order): `ASAC_SPLIT_K=N`, the shortest k a
 /// weight gradient is split at ([`WgpuOptions::split_min_k`]; default 1 024, `0`: never), and
-/// `ASAC_KGROUPS=0|1`, the backward products' ranged order and k-group tiling
-/// ([`WgpuOptions::kgroups`]; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
+/// `ASAC_KGROUPS=0|1|2`, the backward products' ranged order and k-group tiling
+/// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
 const TUNE_KNOBS: [&str; 30] = [
@@ -464,6 +502,7 @@ fn knob_values(k: &str) -> KnobValues {
         "ASAC_MLP_BK" => KnobValues::OneOf(mlp::MLP_BKS.to_vec()),
         "ASAC_FIRST_SUBMIT" => KnobValues::Within(1, SLOTS as u32),
         "ASAC_SPLIT_K" => KnobValues::Any,
+        "ASAC_KGROUPS" => KnobValues::OneOf(vec![0, 1, 2]),
         _ => KnobValues::OneOf(vec![0, 1]),
     }
 }
@@ -525,7 +564,7 @@ struct Tune {
     first_submit: Option<u32>,
     subgroups: Option<bool>,
     split_min_k: Option<u32>,
-    kgroups: Option<bool>,
+    kgroups: Option<KGroups>,
     kgroup_wide: Option<bool>,
     kgroup_spread: Option<bool>,
 }
@@ -592,7 +631,7 @@ impl Tune {
             first_submit: num("ASAC_FIRST_SUBMIT"),
             subgroups: num("ASAC_SUBGROUPS").map(|v| v != 0),
             split_min_k: num("ASAC_SPLIT_K"),
-            kgroups: num("ASAC_KGROUPS").map(|v| v != 0),
+            kgroups: num("ASAC_KGROUPS").map(KGroups::of_knob),
             kgroup_wide: num("ASAC_KGROUP_WIDE").map(|v| v != 0),
             kgroup_spread: num("ASAC_KGROUP_SPREAD").map(|v| v != 0),
         }
@@ -1218,10 +1257,10 @@ impl WgpuBackend {
         }
     }
 
-    /// A backward product `g` in the order the options give it: ranged with
-    /// [`WgpuOptions::kgroups`] ([`Gemm::ranged`]), else k order.
+    /// A backward product `g` in the order the options give it: ranged where
+    /// [`WgpuOptions::kgroups`] says ([`KGroups::ranges`], [`Gemm::ranged`]), else k order.
     fn order(&self, g: Gemm) -> Gemm {
-        if self.opts.kgroups { g.ranged() } else { g }
+        if self.opts.kgroups.ranges(&g) { g.ranged() } else { g }
     }
 
     /// Tiling `t` of the ranged products `gs` (the jobs of one dispatch) in its k-group form,
@@ -1515,7 +1554,8 @@ impl WgpuBackend {
             return false;
         }
         let on = [("PAIR", members == 2), ("BESIDE", beside.is_some()), ("TWO", two)];
-        let (entry, spec) = self.dual_spec(kernel, &jobs[0].0, &on);
+        let ranged = jobs.iter().any(|(g0, g1)| g0.is_ranged() || g1.is_ranged());
+        let (entry, spec) = self.dual_spec(kernel, &jobs[0].0, ranged, &on);
         // DualParams: j0, j1, split, j2 (BESIDE: job 1's product on other buffers), then
         // member 1's j0, j1, split (TWO).
         let mut uni: Vec<u8> = Vec::with_capacity(256);
@@ -1648,7 +1688,8 @@ impl WgpuBackend {
         if t0 + t2 > self.ctx.limits.max_compute_workgroups_per_dimension {
             return false;
         }
-        let (entry, spec) = self.dual_spec(kernel, &g0, &[("PAIR", true), ("BESIDE", true), ("SUM", true)]);
+        let ranged = g0.is_ranged() || g2.is_ranged();
+        let (entry, spec) = self.dual_spec(kernel, &g0, ranged, &[("PAIR", true), ("BESIDE", true), ("SUM", true)]);
         // DualParams: j0, j1 (no tiles), split (job 2 right after job 0), j2.
         let mut uni: Vec<u8> = bytemuck::bytes_of(&g0).to_vec();
         uni.extend_from_slice(bytemuck::bytes_of(&g0));
@@ -1695,16 +1736,19 @@ impl WgpuBackend {
     }
 
     /// Entry point and specialisation of a `DUAL` dispatch on `kernel` (shapes from `g0`): the
-    /// load orders as runtime flags, and each of `on`'s flags that is set.
+    /// load orders as runtime flags, `RANGED` where any job is (`ranged`; each job's flag bit 6
+    /// then says whether it is), and each of `on`'s flags that is set.
     fn dual_spec(
         &self,
         kernel: DenseKernel,
         g0: &Gemm,
+        ranged: bool,
         on: &[(&'static str, bool)],
     ) -> (&'static str, Vec<(&'static str, SpecValue)>) {
         let plan = self.dense_plan(kernel, Activation::Identity, g0);
         let mut spec: Vec<(&'static str, SpecValue)> =
-            plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
+            plan.spec.into_iter().filter(|(n, _)| !matches!(*n, "A_KC" | "B_KC" | "RANGED")).collect();
+        spec.push(("RANGED", u32::from(ranged).into()));
         if matches!(kernel, DenseKernel::Tiled(_)) {
             spec.push(("A_KC", 2u32.into()));
             spec.push(("B_KC", 2u32.into()));
@@ -3139,8 +3183,8 @@ impl Backend for WgpuBackend {
 #[cfg(test)]
 mod tests {
     use super::{
-        AUTO_TILES, Layouts, THIN_TILE, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, scratch_len, tune_summary,
-        with_depth,
+        AUTO_TILES, Gemm, KGroups, Layouts, THIN_TILE, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, knob, scratch_len,
+        tune_summary, with_depth,
     };
 
     #[test]
@@ -3244,6 +3288,26 @@ mod tests {
         assert!(!on.head_join);
         let head = |v| Tune { head_join: Some(v), ..Tune::default() };
         assert!(head(true).apply(on).head_join && !head(false).apply(head(true).apply(on)).head_join);
+        // The k groups: `ASAC_KGROUPS=0|1|2` off, all, the thin products; 3 is refused.
+        let env = |v: &'static str| move |k: &str| (k == "ASAC_KGROUPS").then(|| v.to_string());
+        for (v, want) in [("0", KGroups::Off), ("1", KGroups::All), ("2", KGroups::Thin)] {
+            let t = Tune { kgroups: knob(&env(v), "ASAC_KGROUPS").unwrap().map(KGroups::of_knob), ..Tune::default() };
+            assert_eq!(t.apply(on).kgroups, want);
+        }
+        assert!(knob(&env("3"), "ASAC_KGROUPS").unwrap_err().contains("0, 1, 2"));
+    }
+
+    /// `KGroups::Thin` ranges a product by its shape alone: fewer than 16 rows or columns, its
+    /// ones column not counted (the fused weight gradient has one, the unfused one does not).
+    #[test]
+    fn thin_kgroups_depend_on_the_shape_alone() {
+        let thin = KGroups::Thin;
+        let wg = |rows, inp, out| Gemm::weight_grad(rows, inp, out);
+        assert!(thin.ranges(&wg(256, 256, 1)) && thin.ranges(&wg(256, 256, 6))); // the heads
+        assert!(thin.ranges(&wg(256, 14, 256)) && thin.ranges(&wg(256, 15, 256).ones_column(0)));
+        assert!(!thin.ranges(&wg(256, 256, 256)) && !thin.ranges(&wg(256, 16, 256).ones_column(0)));
+        assert!(!thin.ranges(&Gemm::data_grad(256, 256, 256)) && thin.ranges(&Gemm::data_grad(256, 3, 256)));
+        assert!(KGroups::All.ranges(&wg(256, 256, 256)) && !KGroups::Off.ranges(&wg(256, 256, 1)));
     }
 
     #[test]
