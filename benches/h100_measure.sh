@@ -12,7 +12,7 @@
 # the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh defaults` (≈ 4 min) A/Bs session 21's defaults and runs the issue's sweep;
 # `bash .device/c.sh profile` (≈ 1.5 min) the per-kernel device time at 256, 1 024 and the floor;
-# `bash .device/c.sh kgroups` (≈ 4.5 min) A/Bs sessions 22–23's k groups (ASAC_KGROUPS=1|2) against the default.
+# `bash .device/c.sh kgroups` (≈ 4.5 min) A/Bs sessions 22–23's k groups (the default: the thin ones) against ASAC_KGROUPS=0|1.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
 # sessions 18–20 A/B'd, and against the previous session's build where device_prep.sh --prev made
@@ -87,18 +87,18 @@ if [ "${1:-}" = profile ]; then
   exit 0
 fi
 if [ "${1:-}" = kgroups ]; then
-  # ≈ 4.5 min (sessions 22–23): the backward products' ranged order and k-group tiling — only
-  # the thin products (ASAC_KGROUPS=2; with ASAC_KGROUP_SPREAD=0 the heads' dispatches ungrouped)
-  # and all of them (=1; the wide forms off, as by default since session 23) — against the
-  # default (k order) and the previous build (device_prep.sh --prev), alternating, at batch 256
+  # ≈ 4.5 min (sessions 22–23): the backward products' ranged order and k-group tiling — the
+  # default since session 23, only the thin products (ASAC_KGROUP_SPREAD=0: the heads' dispatches
+  # ungrouped) — against k order (ASAC_KGROUPS=0), all products ranged (=1; the wide forms off)
+  # and the previous build (device_prep.sh --prev), alternating, at batch 256
   # (K = 10, K = 1, SAC-v2) and 1 024, with the anchor's bench(10, 256) beside; a profile of each
   # at 256; the GPU learner's k-group test on the card; then the rounds' fastest variant's sweep.
-  { for r in 1 2 3; do for e in X=1 ASAC_KGROUPS=2 "ASAC_KGROUPS=2 ASAC_KGROUP_SPREAD=0" ASAC_KGROUPS=1; do echo "-- round $r: $e"; bu "$e" $N bench-update $W --k 10; done
+  { for r in 1 2 3; do for e in X=1 ASAC_KGROUPS=0 ASAC_KGROUP_SPREAD=0 ASAC_KGROUPS=1; do echo "-- round $r: $e"; bu "$e" $N bench-update $W --k 10; done
       if [ -x $P ]; then echo "-- round $r: the previous build ($(cat $P.rev 2>/dev/null))"; bu X=1 $P bench-update $W --k 10; fi; done
-    for e in X=1 ASAC_KGROUPS=2; do echo "-- $e"; bu "$e" $N bench-update $W --k 1; bu "$e" $N bench-update $W --k 10 --algo sac-v2
+    for e in X=1 ASAC_KGROUPS=0; do echo "-- $e"; bu "$e" $N bench-update $W --k 1; bu "$e" $N bench-update $W --k 10 --algo sac-v2
       bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10; done
     echo "-- JAX"; jx 10x256; } > $OUT/1kgroups.txt 2>&1
-  { for e in X=1 ASAC_KGROUPS=2; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30; done; } > $OUT/2profile.txt 2>&1
+  { for e in X=1 ASAC_KGROUPS=0; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30; done; } > $OUT/2profile.txt 2>&1
   { echo "== learner_gpu kgroups"; ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q kgroups 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/3tests.txt 2>&1
   # The rounds' fastest variant of this build at 256 (highest mean), then the issue's sweep and
   # end to end with it, and the anchor at the sweep's other shapes: the issue's table in the same

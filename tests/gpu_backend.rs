@@ -50,12 +50,12 @@ mod kgroups {
     });
 }
 
-/// Only the thin backward products ranged and grouped (`KGroups::Thin`), the others in k order,
-/// side by side in the same dispatches: the same suite.
-mod kgroups_thin {
+/// Every backward product in k order (`KGroups::Off`; the default ranges the thin ones and runs
+/// them in k groups, beside k-order products in the same dispatches): the same suite.
+mod k_order {
     use super::*;
     asac_gpu::backend_testsuite!(match WgpuBackend::for_tests(WgpuOptions {
-        kgroups: KGroups::Thin,
+        kgroups: KGroups::Off,
         ..WgpuOptions::default()
     }) {
         Some(b) => b,

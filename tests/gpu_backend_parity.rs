@@ -197,8 +197,9 @@ fn simple_kernels_agree_with_fused() {
     let steps = 3;
     let (x, y) = (mini_training(&fused, steps), mini_training(&simple, steps));
     assert_eq!(x[0], y[0]);
-    // Dense: naive and tiled sum k in the same order (bitwise); only the tree reductions
-    // (losses) differ in order, and through them the gradients.
+    // Dense: naive and tiled sum k in the same order (bitwise) but for the default's thin
+    // backward products, which sum in ranges (`KGroups::Thin`; `simple` keeps k order); the tree
+    // reductions (losses) differ in order too, and through them the gradients.
     for (name, i) in [("Q params", 1), ("V params", 2), ("V target", 3), ("losses", 4)] {
         let e = max_rel(&x[i], &y[i], 1e-2);
         println!("simple vs fused after {steps} steps, {name}: max rel diff {e:e}");

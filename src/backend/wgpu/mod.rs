@@ -155,7 +155,8 @@ pub struct WgpuOptions {
     /// can run in k-group forms ([`WgpuBackend::grouped`]): one group of invocations per range,
     /// all at once ([`KGroups`]). Changes values (a different fixed order, the same from every
     /// kernel); the forwards keep k order, so the fused MLP stays bitwise the chain of layer
-    /// forwards. `ASAC_KGROUPS=0|1|2` (off, all, thin).
+    /// forwards. [`KGroups::Thin`] by default since session 23 (an H200, batch 256, K = 10:
+    /// +4.9 % over `Off`; benches/NOTES.md); `ASAC_KGROUPS=0|1|2` (off, all, thin).
     pub kgroups: KGroups,
     /// With [`KGroups::All`], the 16 × 64 and 32 × 64 tilings too run in their k-group forms
     /// ([`KGROUP_WIDE_TILES`]; the hidden layers' backward at batch 256), not only the 16 × 32 and
@@ -180,10 +181,10 @@ pub enum KGroups {
     /// k-group forms gained ≈ 9 µs per step at batch 256, and the ranged order cost the ungrouped
     /// hidden layers as much: no faster than `Off`.
     All,
-    /// The thin ones (`=2`): fewer than 16 rows or columns (a ones column not counted), the
-    /// products `THIN_TILE` runs — the heads' weight gradients and the input layers' — which then
-    /// run [`THIN_KGROUP_TILE`]; the others keep k order. Which products sum in ranges depends on
-    /// their shapes alone, so the fused and unfused recordings agree bitwise.
+    /// The thin ones (`=2`, the default): fewer than 16 rows or columns (a ones column not
+    /// counted), the products `THIN_TILE` runs — the heads' weight gradients and the input
+    /// layers' — which then run [`THIN_KGROUP_TILE`]; the others keep k order. Which products sum
+    /// in ranges depends on their shapes alone, so the fused and unfused recordings agree bitwise.
     Thin,
 }
 
@@ -223,7 +224,7 @@ impl Default for WgpuOptions {
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
             head_join: false,
-            kgroups: KGroups::Off,
+            kgroups: KGroups::Thin,
             kgroup_wide: false,
             kgroup_spread: true,
         }
