@@ -209,6 +209,14 @@ pub const THIN_TILE: Tiling = Tiling { bm: 16, bn: 16, bk: 32, tm: 1, tn: 1, kg:
 pub const SPLIT_THIN_TILE: Tiling = Tiling { bk: 64, ..THIN_TILE };
 /// The shortest k a thin product is tiled at (below it the naive kernel).
 pub const THIN_MIN_K: u32 = 32;
+/// A product with fewer rows or columns than this is thin: it runs [`THIN_TILE`] (or, split,
+/// [`SPLIT_THIN_TILE`]), and with the backend's thin k groups it sums in ranges.
+pub const THIN_BELOW: u32 = 16;
+
+/// Whether a product of `m × n` outputs is thin ([`THIN_BELOW`]).
+pub fn is_thin(m: u32, n: u32) -> bool {
+    m < THIN_BELOW || n < THIN_BELOW
+}
 
 /// The shortest k from which splitting a weight gradient pays (batch 1 024 on; the analysis in
 /// benches/NOTES.md session 12, timed in session 21: +18 % at batch 1 024, +84 % at 4 096 on an
@@ -233,7 +241,7 @@ pub fn auto_split(m: u32, n: u32, k: u32, min_k: u32) -> Option<(Tiling, u32)> {
     if k < min_k.max(2) || m == 0 || n == 0 {
         return None;
     }
-    let t = if m < 16 || n < 16 { SPLIT_THIN_TILE } else { AUTO_TILES[0] };
+    let t = if is_thin(m, n) { SPLIT_THIN_TILE } else { AUTO_TILES[0] };
     let tiles = m.div_ceil(t.bm) * n.div_ceil(t.bn);
     // (A quarter of min_k below the default, so that tests can split small products.)
     let min_range = (min_k / 4).clamp(1, SPLIT_MIN_RANGE);

@@ -502,9 +502,7 @@ impl WgpuBackend {
         let mut spec = hb.spec.to_vec();
         spec.push(("HEAD", 1u32.into()));
         if g0.is_ranged() || g1.is_ranged() {
-            // (the hidden layer's products may keep k order: `KGroups::Thin`)
-            spec.retain(|(n, _)| *n != "RANGED");
-            spec.push(("RANGED", 1u32.into()));
+            super::set_ranged(&mut spec, true); // (the hidden layer's products may keep k order)
         }
         // DualParams: the hidden layer's j0, j1, split, j2, then in TWO's member-1 fields the
         // head's weight gradient (job 3), data gradient and split.

@@ -166,8 +166,8 @@ pub struct WgpuOptions {
     /// With k groups, a `DUAL` dispatch whose jobs sum [`KR`] ranges or one runs in the k-group
     /// form too (the heads' backward: the weight gradient's 256-deep chain in 8 ranges beside
     /// data gradients of k = the head's outputs), the groups of a one-range job each summing a row
-    /// tile of their own ([`Tiling::job_rows`]). The same
-    /// values either way. `ASAC_KGROUP_SPREAD=0` turns it off.
+    /// tile of their own ([`Tiling::job_rows`]). The same values either way.
+    /// `ASAC_KGROUP_SPREAD=0` turns it off.
     pub kgroup_spread: bool,
 }
 
@@ -203,7 +203,7 @@ impl KGroups {
         match self {
             KGroups::Off => false,
             KGroups::All => true,
-            KGroups::Thin => g.m < 16 || g.n - u32::from(g.has_ones()) < 16,
+            KGroups::Thin => crate::gpu::dense::is_thin(g.m, g.n - u32::from(g.has_ones())),
         }
     }
 }
@@ -693,6 +693,13 @@ fn job_rows(kernel: DenseKernel, bm: u32, g: &Gemm) -> u32 {
         DenseKernel::Tiled(t) => t.job_rows(g),
         _ => bm,
     }
+}
+
+/// `RANGED` in a `DUAL` dispatch's specialisation: set where any of its jobs is ranged (each
+/// job's flag bit 6 then says whether it is; `dense.wgsl` `k_ranges`), replacing the plan's.
+fn set_ranged(spec: &mut Vec<(&'static str, SpecValue)>, ranged: bool) {
+    spec.retain(|(n, _)| *n != "RANGED");
+    spec.push(("RANGED", u32::from(ranged).into()));
 }
 
 /// The A/B load orders of a `DUAL` job as its runtime flags (bits 4 and 5, `A_KC = B_KC = 2`).
@@ -1250,7 +1257,7 @@ impl WgpuBackend {
             DenseChoice::Naive => DenseKernel::Naive,
             DenseChoice::Tiled(t) => DenseKernel::Tiled(t),
             DenseChoice::Auto => {
-                if g.m < 16 || g.n < 16 {
+                if crate::gpu::dense::is_thin(g.m, g.n) {
                     return if g.k < THIN_MIN_K { DenseKernel::Naive } else { DenseKernel::Tiled(self.thin_tile()) };
                 }
                 DenseKernel::Tiled(self.auto_tile(|t| g.m.div_ceil(t.bm) * g.n.div_ceil(t.bn) * members))
@@ -1748,8 +1755,8 @@ impl WgpuBackend {
     ) -> (&'static str, Vec<(&'static str, SpecValue)>) {
         let plan = self.dense_plan(kernel, Activation::Identity, g0);
         let mut spec: Vec<(&'static str, SpecValue)> =
-            plan.spec.into_iter().filter(|(n, _)| !matches!(*n, "A_KC" | "B_KC" | "RANGED")).collect();
-        spec.push(("RANGED", u32::from(ranged).into()));
+            plan.spec.into_iter().filter(|(n, _)| *n != "A_KC" && *n != "B_KC").collect();
+        set_ranged(&mut spec, ranged);
         if matches!(kernel, DenseKernel::Tiled(_)) {
             spec.push(("A_KC", 2u32.into()));
             spec.push(("B_KC", 2u32.into()));
