@@ -63,9 +63,10 @@ mod k_order {
     });
 }
 
-/// Every tiling of the fused MLP kernel (row tile × staged k depth) against the chain of layer
-/// forwards, and in the K-set targets, bitwise: they all sum k in the same order. A tiling that
-/// does not fit this device's workgroup memory is reported and skipped.
+/// Every tiling of the fused MLP kernel (row tile × staged k depth), with one staged tile in
+/// flight and with two (`mlp_two_ahead`), against the chain of layer forwards, and in the K-set
+/// targets, bitwise: they all sum k in the same order. A tiling that does not fit this device's
+/// workgroup memory is reported and skipped.
 #[test]
 fn fused_mlp_every_tiling() {
     use asac_gpu::backend::MlpLayout;
@@ -73,24 +74,23 @@ fn fused_mlp_every_tiling() {
     use asac_gpu::backend::wgpu::{MLP_BKS, MLP_ROWS};
     let wide = MlpLayout::new(vec![11, 256, 256, 1]);
     let narrow = MlpLayout::new(vec![14, 64, 40, 1]);
-    for r in MLP_ROWS {
-        for bk in MLP_BKS {
-            let Some(b) = WgpuBackend::for_tests(WgpuOptions { mlp_tile: Some((r, bk)), ..WgpuOptions::default() })
-            else {
-                return;
-            };
-            // Shapes of the suite whose tiling does not fit fall back to the chain; say so.
-            if b.fused_mlp_tile(&narrow, 40, 1) != Some((r, bk)) {
-                eprintln!("SKIP: fused MLP tiling R={r} BK={bk} does not fit this device's workgroup memory");
-                continue;
-            }
-            if b.fused_mlp_tile(&wide, 40, 1) != Some((r, bk)) {
-                eprintln!("fused MLP tiling R={r} BK={bk}: checked at hidden widths ≤ 64 only (256 does not fit)");
-            }
-            testsuite::mlp_forward_tapes(&b);
-            testsuite::averaged_value_target(&b);
-            testsuite::averaged_twin_q_target(&b);
+    let tilings = MLP_ROWS.into_iter().flat_map(|r| MLP_BKS.map(|bk| (r, bk)));
+    for ((r, bk), two) in tilings.flat_map(|t| [(t, false), (t, true)]) {
+        let o = WgpuOptions { mlp_tile: Some((r, bk)), mlp_two_ahead: two, ..WgpuOptions::default() };
+        let Some(b) = WgpuBackend::for_tests(o) else {
+            return;
+        };
+        // Shapes of the suite whose tiling does not fit fall back to the chain; say so.
+        if b.fused_mlp_tile(&narrow, 40, 1) != Some((r, bk)) {
+            eprintln!("SKIP: fused MLP tiling R={r} BK={bk} does not fit this device's workgroup memory");
+            continue;
         }
+        if b.fused_mlp_tile(&wide, 40, 1) != Some((r, bk)) {
+            eprintln!("fused MLP tiling R={r} BK={bk}: checked at hidden widths ≤ 64 only (256 does not fit)");
+        }
+        testsuite::mlp_forward_tapes(&b);
+        testsuite::averaged_value_target(&b);
+        testsuite::averaged_twin_q_target(&b);
     }
     // Each layout the other way from the default — the activation tile read four k at a time or
     // one (`HV`), padded or not (`HPAD`), warps four row groups wide or one (`WT`), weights staged
