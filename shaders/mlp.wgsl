@@ -63,6 +63,7 @@ const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a tim
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
+const UNROLL: u32 = 0u;  // @spec 1: a staged tile's k steps as straight-line code (BK ≤ 32), 0: a loop
 const AHEAD: u32 = 1u;   // @spec staged weight tiles in flight while one is multiplied: 1 or 2
 const SAMPLE: u32 = 0u;  // @spec 1 or 2: that many jobs' thin heads are sampled too (`smp`, `sample_rows`)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
@@ -479,6 +480,13 @@ fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
 }
 // #else
 fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
+    if (UNROLL == 1u) {
+        mac(acc, kk, kb, rg, cg);
+        mac(acc, kk + 1u, kb, rg, cg);
+        mac(acc, kk + 2u, kb, rg, cg);
+        mac(acc, kk + 3u, kb, rg, cg);
+        return;
+    }
     for (var j = 0u; j < 4u; j = j + 1u) {
         mac(acc, kk + j, kb, rg, cg);
     }
@@ -488,7 +496,22 @@ fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
 // acc += the staged tile at k0 (its k steps in order).
 fn tile_macs(acc: ptr<function, Acc>, l: u32, k0: u32, kin: u32, rg: u32, cg: u32) {
     let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
-    if (k0 + BK <= kin) {
+    if (k0 + BK <= kin && UNROLL == 1u) {
+        // The same steps as straight-line code (BK is 8, 16 or 32): no loop for a driver to leave
+        // rolled, so the next steps' loads can be issued under this step's FMAs.
+        mac4(acc, 0u, kb, rg, cg);
+        mac4(acc, 4u, kb, rg, cg);
+        if (BK > 8u) {
+            mac4(acc, 8u, kb, rg, cg);
+            mac4(acc, 12u, kb, rg, cg);
+        }
+        if (BK > 16u) {
+            mac4(acc, 16u, kb, rg, cg);
+            mac4(acc, 20u, kb, rg, cg);
+            mac4(acc, 24u, kb, rg, cg);
+            mac4(acc, 28u, kb, rg, cg);
+        }
+    } else if (k0 + BK <= kin) {
         for (var kk = 0u; kk < BK; kk = kk + 4u) {
             mac4(acc, kk, kb, rg, cg); // (BK and kb are multiples of 4)
         }

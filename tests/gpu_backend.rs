@@ -63,10 +63,11 @@ mod k_order {
     });
 }
 
-/// Every tiling of the fused MLP kernel (row tile × staged k depth), with one staged tile in
-/// flight and with two (`mlp_two_ahead`), against the chain of layer forwards, and in the K-set
-/// targets, bitwise: they all sum k in the same order. A tiling that does not fit this device's
-/// workgroup memory is reported and skipped.
+/// Every tiling of the fused MLP kernel (row tile × staged k depth), as the defaults run it and
+/// with two staged tiles in flight and the tile multiply unrolled (`mlp_two_ahead`,
+/// `mlp_unroll`), against the chain of layer forwards, and in the K-set targets, bitwise: they
+/// all sum k in the same order. A tiling that does not fit this device's workgroup memory is
+/// reported and skipped.
 #[test]
 fn fused_mlp_every_tiling() {
     use asac_gpu::backend::MlpLayout;
@@ -76,7 +77,7 @@ fn fused_mlp_every_tiling() {
     let narrow = MlpLayout::new(vec![14, 64, 40, 1]);
     let tilings = MLP_ROWS.into_iter().flat_map(|r| MLP_BKS.map(|bk| (r, bk)));
     for ((r, bk), two) in tilings.flat_map(|t| [(t, false), (t, true)]) {
-        let o = WgpuOptions { mlp_tile: Some((r, bk)), mlp_two_ahead: two, ..WgpuOptions::default() };
+        let o = WgpuOptions { mlp_tile: Some((r, bk)), mlp_two_ahead: two, mlp_unroll: two, ..WgpuOptions::default() };
         let Some(b) = WgpuBackend::for_tests(o) else {
             return;
         };
@@ -94,10 +95,13 @@ fn fused_mlp_every_tiling() {
     }
     // Each layout the other way from the default — the activation tile read four k at a time or
     // one (`HV`), padded or not (`HPAD`), warps four row groups wide or one (`WT`), weights staged
-    // by vec4 or scalar stores (`WV`) — and all of them off and all on, at the default tiling.
+    // by vec4 or scalar stores (`WV`), one or two staged tiles in flight (`AHEAD`), the tile
+    // multiply a loop or unrolled (`UNROLL`) — and all of them off and all on, at the default tiling.
     let d = WgpuOptions::default();
     let (quad, pad, wt, wv) = (d.mlp_quad, d.mlp_pad, d.mlp_warp_tile, d.mlp_vec_stage);
     for o in [
+        WgpuOptions { mlp_two_ahead: !d.mlp_two_ahead, ..d },
+        WgpuOptions { mlp_unroll: !d.mlp_unroll, ..d },
         WgpuOptions { mlp_quad: !quad, ..d },
         WgpuOptions { mlp_pad: !pad, ..d },
         WgpuOptions { mlp_warp_tile: !wt, ..d },

@@ -134,6 +134,11 @@ pub struct WgpuOptions {
     /// waited ≈ 0.45 µs for its L2 round trip (benches/NOTES.md, session 24). The same values
     /// either way. `ASAC_MLP_AHEAD=1|2`.
     pub mlp_two_ahead: bool,
+    /// The fused MLP's multiply of a staged tile as straight-line code (`mlp.wgsl` `UNROLL`)
+    /// instead of a loop over its k steps (session 24: a 256-wide layer cost ≈ 27 ns per k
+    /// whatever the row tile, as if every step waited for its loads). The same values either
+    /// way. `ASAC_MLP_UNROLL=0|1`.
+    pub mlp_unroll: bool,
     /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
     /// each where the tiling allows it (default [`Layouts::DEFAULT`]). The same values with any
     /// of them.
@@ -226,6 +231,7 @@ impl Default for WgpuOptions {
             mlp_warp_tile: true,
             mlp_vec_stage: true,
             mlp_two_ahead: false,
+            mlp_unroll: false,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
@@ -251,6 +257,7 @@ impl WgpuOptions {
             mlp_warp_tile: false,
             mlp_vec_stage: false,
             mlp_two_ahead: false,
+            mlp_unroll: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
             split_min_k: u32::MAX,
@@ -430,7 +437,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
 /// weights staged by vec4 stores), each `=0|1`; `ASAC_MLP_AHEAD=1|2` (its staged weight tiles in
-/// flight, [`WgpuOptions::mlp_two_ahead`]); `ASAC_FUSED_MLP=0` (record the per-layer chain
+/// flight, [`WgpuOptions::mlp_two_ahead`]), `ASAC_MLP_UNROLL=0|1` (its tile multiply unrolled,
+/// [`WgpuOptions::mlp_unroll`]); `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_LOSS_SOFT=0` (the critics' loss as its own dispatch, not beside the soft losses),
@@ -452,7 +460,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 31] = [
+const TUNE_KNOBS: [&str; 32] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -467,6 +475,7 @@ const TUNE_KNOBS: [&str; 31] = [
     "ASAC_MLP_WT",
     "ASAC_MLP_WV",
     "ASAC_MLP_AHEAD",
+    "ASAC_MLP_UNROLL",
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
@@ -562,6 +571,7 @@ struct Tune {
     mlp_wt: Option<bool>,
     mlp_wv: Option<bool>,
     mlp_ahead: Option<bool>,
+    mlp_unroll: Option<bool>,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -591,6 +601,7 @@ impl Tune {
             mlp_warp_tile: self.mlp_wt.unwrap_or(opts.mlp_warp_tile),
             mlp_vec_stage: self.mlp_wv.unwrap_or(opts.mlp_vec_stage),
             mlp_two_ahead: self.mlp_ahead.unwrap_or(opts.mlp_two_ahead),
+            mlp_unroll: self.mlp_unroll.unwrap_or(opts.mlp_unroll),
             dense_layouts: Layouts {
                 adjacent_rows: self.dense_av.unwrap_or(l.adjacent_rows),
                 adjacent_cols: self.dense_bv.unwrap_or(l.adjacent_cols),
@@ -631,6 +642,7 @@ impl Tune {
             mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
             mlp_wv: num("ASAC_MLP_WV").map(|v| v != 0),
             mlp_ahead: num("ASAC_MLP_AHEAD").map(|v| v == 2),
+            mlp_unroll: num("ASAC_MLP_UNROLL").map(|v| v != 0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
@@ -3300,6 +3312,8 @@ mod tests {
         assert!(!on.mlp_two_ahead);
         let ahead = |v| Tune { mlp_ahead: Some(v), ..Tune::default() };
         assert!(ahead(true).apply(on).mlp_two_ahead && !ahead(false).apply(ahead(true).apply(on)).mlp_two_ahead);
+        let unroll = |v| Tune { mlp_unroll: Some(v), ..Tune::default() };
+        assert!(unroll(true).apply(on).mlp_unroll && !unroll(false).apply(unroll(true).apply(on)).mlp_unroll);
         // The layouts off by default (measured slower, benches/NOTES.md session 11) turn on.
         let av = Tune { dense_av: Some(true), mlp_quad: Some(true), ..Tune::default() };
         assert!(!on.dense_layouts.adjacent_rows && !on.mlp_quad);
