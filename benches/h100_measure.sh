@@ -12,8 +12,8 @@
 # the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh defaults` (≈ 4 min) A/Bs session 21's defaults and runs the issue's sweep;
 # `bash .device/c.sh profile` (≈ 1.5 min) the per-kernel device time at 256, 1 024 and the floor;
-# `bash .device/c.sh forward` (≈ 3 min) runs forward_probe with the SM clock sampled, A/Bs the
-# fused MLP's unrolled tile multiply (ASAC_MLP_UNROLL=1), the anchor in TF32 and float32 beside.
+# `bash .device/c.sh forward` (≈ 3.5 min) runs forward_probe with the SM clock sampled, and this
+# build against the anchor in TF32 and in float32.
 # `bash .device/c.sh kgroups` (≈ 4.5 min) A/Bs sessions 22–23's k groups (the default: the thin ones) against ASAC_KGROUPS=0|1.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
@@ -89,27 +89,22 @@ if [ "${1:-}" = profile ]; then
   exit 0
 fi
 if [ "${1:-}" = forward ]; then
-  # ≈ 3 min (session 24): what bounds the fused MLP forward (benches/forward_probe.rs: rows,
-  # depth, width, head, the K-set target), with the SM clock sampled all along (is the card at
-  # its boost clock while a latency-bound chain runs?): the default, the tile multiply unrolled
-  # (ASAC_MLP_UNROLL=1) alone, with two staged tiles in flight (ASAC_MLP_AHEAD=2), at BK = 32 and
-  # R = 16, and the activation reads four k at a time (ASAC_MLP_QUAD=1) or warps one row group
-  # wide (ASAC_MLP_WT=0); then this build against the unrolled forms at 256 (K = 1, 10), SAC-v2 and
-  # 1 024, alternating, with the anchor's bench(10, 256) beside at its default precision (TF32)
-  # and in float32 (highest); a profile of each; the GPU learner's fused-against-unfused test.
+  # ≈ 3.5 min (session 24): what bounds the fused MLP forward (benches/forward_probe.rs: rows,
+  # depth, width, head, the K-set target; the default tiling, then R = 16, 8, 4, BK = 8, 32, the
+  # activations read four k at a time and warps of one row group), with
+  # the SM clock sampled all along (is the card at its boost clock while a latency-bound chain
+  # runs?); then this build (the thin k groups) against k order at 256, and the anchor in the same
+  # call at its default precision (TF32) and in float32 (highest): the like-for-like ratio.
   nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,utilization.gpu --format=csv,noheader -lms 250 > $OUT/0clocks.txt 2>&1 &
   smi=$!
-  { for e in X=1 ASAC_MLP_UNROLL=1 "ASAC_MLP_UNROLL=1 ASAC_MLP_AHEAD=2" "ASAC_MLP_UNROLL=1 ASAC_MLP_BK=32" ASAC_MLP_QUAD=1 "ASAC_MLP_QUAD=1 ASAC_MLP_UNROLL=1" ASAC_MLP_WT=0 "ASAC_MLP_UNROLL=1 ASAC_MLP_ROWS=16"; do
-      echo "-- $(date +%T) forward_probe $e"; env $e timeout 60 $D/forward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1forward.txt 2>&1
-  { for r in 1 2 3; do for e in X=1 ASAC_MLP_UNROLL=1 "ASAC_MLP_UNROLL=1 ASAC_MLP_AHEAD=2"; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
-    for e in X=1 ASAC_MLP_UNROLL=1; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2
-      bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10; done
-    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256
-    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256; } > $OUT/2ab.txt 2>&1
-  { for e in X=1 ASAC_MLP_UNROLL=1; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -14; done; } > $OUT/3profile.txt 2>&1
-  { echo "== learner_gpu fused_kernels_match_unfused with ASAC_MLP_UNROLL=1 ASAC_MLP_AHEAD=2"; ASAC_MLP_UNROLL=1 ASAC_MLP_AHEAD=2 ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q fused_kernels_match_unfused 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/4tests.txt 2>&1
+  { for e in X=1 ASAC_MLP_ROWS=16 ASAC_MLP_ROWS=8 ASAC_MLP_ROWS=4 ASAC_MLP_BK=8 ASAC_MLP_BK=32 ASAC_MLP_QUAD=1 ASAC_MLP_WT=0; do echo "-- $(date +%T) forward_probe $e"; env $e timeout 60 $D/forward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1forward.txt 2>&1
+  { for r in 1 2; do for e in X=1 ASAC_KGROUPS=0; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
+    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256 1x256 10x1024
+    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 1x256 10x1024
+    echo "-- $(date +%T) this build at 1 024"; bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10; } > $OUT/2anchor.txt 2>&1
+  { echo "-- profile"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30; } > $OUT/3profile.txt 2>&1
   kill $smi 2>/dev/null
-  cat $OUT/[1234]*.txt | tail -230; echo "-- clocks (SM MHz): $(cut -d, -f2 $OUT/0clocks.txt | sort | uniq -c | sort -rn | head -8 | tr '\n' ';')"
+  cat $OUT/[123]*.txt | tail -200; echo "-- clocks (SM MHz): $(cut -d, -f2 $OUT/0clocks.txt | sort | uniq -c | sort -rn | head -8 | tr '\n' ';')"
   exit 0
 fi
 if [ "${1:-}" = kgroups ]; then

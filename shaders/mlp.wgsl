@@ -33,10 +33,8 @@
 // k step's weight load is 8 distinct vec4s (one wavefront) and an activation load 4 rows (one
 // wavefront, the padded rows in distinct banks) — two per k and warp; without WT a warp is 32
 // column groups of one row group: 4 for the weights and 1 broadcast, five per k.
-// Staging is software-pipelined: each thread loads its share of tile t + AHEAD from global memory
-// into registers before it multiplies tile t, so the load latency hides behind the arithmetic
-// (a 16-deep tile's multiply is far shorter than an L2 round trip: AHEAD = 2 keeps two in
-// flight; benches/NOTES.md, session 24); a
+// Staging is software-pipelined: each thread loads its share of tile t + 1 from global memory
+// into registers before it multiplies tile t, so the load latency hides behind the arithmetic; a
 // tile wholly inside a hidden layer (the common case) is fetched without per-element bounds
 // arithmetic. The weight tile's rows are padded by one vec4 (WS4) to spread the transposing
 // stores over the banks.
@@ -63,8 +61,6 @@ const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a tim
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
-const UNROLL: u32 = 0u;  // @spec 1: a staged tile's k steps as straight-line code (BK ≤ 32), 0: a loop
-const AHEAD: u32 = 1u;   // @spec staged weight tiles in flight while one is multiplied: 1 or 2
 const SAMPLE: u32 = 0u;  // @spec 1 or 2: that many jobs' thin heads are sampled too (`smp`, `sample_rows`)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
@@ -480,47 +476,11 @@ fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
 }
 // #else
 fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
-    if (UNROLL == 1u) {
-        mac(acc, kk, kb, rg, cg);
-        mac(acc, kk + 1u, kb, rg, cg);
-        mac(acc, kk + 2u, kb, rg, cg);
-        mac(acc, kk + 3u, kb, rg, cg);
-        return;
-    }
     for (var j = 0u; j < 4u; j = j + 1u) {
         mac(acc, kk + j, kb, rg, cg);
     }
 }
 // #endif
-
-// acc += the staged tile at k0 (its k steps in order).
-fn tile_macs(acc: ptr<function, Acc>, l: u32, k0: u32, kin: u32, rg: u32, cg: u32) {
-    let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
-    if (k0 + BK <= kin && UNROLL == 1u) {
-        // The same steps as straight-line code (BK is 8, 16 or 32): no loop for a driver to leave
-        // rolled, so the next steps' loads can be issued under this step's FMAs.
-        mac4(acc, 0u, kb, rg, cg);
-        mac4(acc, 4u, kb, rg, cg);
-        if (BK > 8u) {
-            mac4(acc, 8u, kb, rg, cg);
-            mac4(acc, 12u, kb, rg, cg);
-        }
-        if (BK > 16u) {
-            mac4(acc, 16u, kb, rg, cg);
-            mac4(acc, 20u, kb, rg, cg);
-            mac4(acc, 24u, kb, rg, cg);
-            mac4(acc, 28u, kb, rg, cg);
-        }
-    } else if (k0 + BK <= kin) {
-        for (var kk = 0u; kk < BK; kk = kk + 4u) {
-            mac4(acc, kk, kb, rg, cg); // (BK and kb are multiples of 4)
-        }
-    } else {
-        for (var kk = 0u; kk < kin - k0; kk = kk + 1u) {
-            mac(acc, kk, kb, rg, cg);
-        }
-    }
-}
 
 // Row rg + 4i of a layer's output tile: bias, then ReLU on hidden layers, into hs (where the next
 // layer reads it and `emit_tile` stores it).
@@ -690,30 +650,23 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
             var acc: Acc;
             acc.a0 = vec4<f32>(0.0); acc.a1 = vec4<f32>(0.0); acc.a2 = vec4<f32>(0.0); acc.a3 = vec4<f32>(0.0);
             acc.a4 = vec4<f32>(0.0); acc.a5 = vec4<f32>(0.0); acc.a6 = vec4<f32>(0.0); acc.a7 = vec4<f32>(0.0);
-            // Tiles k0, k0 + BK, … in order, each staged, then multiplied; the loads of the tile
-            // AHEAD tiles on are in flight during a tile's FMAs (with AHEAD = 2 the loop body is
-            // two tiles, from `st` and `st2`, so no register set is copied into another).
             var st = fetch_tile(l, xb, sel, off, kin, nout, 0u, r0, lid);
-            var st2: Stage;
-            if (AHEAD > 1u && BK < kin) {
-                st2 = fetch_tile(l, xb, sel, off, kin, nout, BK, r0, lid);
-            }
-            for (var k0 = 0u; k0 < kin; k0 = k0 + AHEAD * BK) {
+            for (var k0 = 0u; k0 < kin; k0 = k0 + BK) {
                 workgroupBarrier(); // every read of the previous tile (and layer) is done
                 put(l, lid, st);
                 workgroupBarrier();
-                if (k0 + AHEAD * BK < kin) {
-                    st = fetch_tile(l, xb, sel, off, kin, nout, k0 + AHEAD * BK, r0, lid); // in flight during the FMAs
+                if (k0 + BK < kin) {
+                    st = fetch_tile(l, xb, sel, off, kin, nout, k0 + BK, r0, lid); // in flight during the FMAs
                 }
-                tile_macs(&acc, l, k0, kin, rg, cg);
-                if (AHEAD > 1u && k0 + BK < kin) {
-                    workgroupBarrier();
-                    put(l, lid, st2);
-                    workgroupBarrier();
-                    if (k0 + 3u * BK < kin) {
-                        st2 = fetch_tile(l, xb, sel, off, kin, nout, k0 + 3u * BK, r0, lid);
+                let kb = select(k0, 0u, l == 0u); // layer 0: the input tile sits in columns [0, BK)
+                if (k0 + BK <= kin) {
+                    for (var kk = 0u; kk < BK; kk = kk + 4u) {
+                        mac4(&acc, kk, kb, rg, cg); // (BK and kb are multiples of 4)
                     }
-                    tile_macs(&acc, l, k0 + BK, kin, rg, cg);
+                } else {
+                    for (var kk = 0u; kk < kin - k0; kk = kk + 1u) {
+                        mac(&acc, kk, kb, rg, cg);
+                    }
                 }
             }
             workgroupBarrier(); // every read of hs is done before the epilogue overwrites it

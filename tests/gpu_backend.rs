@@ -63,11 +63,9 @@ mod k_order {
     });
 }
 
-/// Every tiling of the fused MLP kernel (row tile × staged k depth), as the defaults run it and
-/// with two staged tiles in flight and the tile multiply unrolled (`mlp_two_ahead`,
-/// `mlp_unroll`), against the chain of layer forwards, and in the K-set targets, bitwise: they
-/// all sum k in the same order. A tiling that does not fit this device's workgroup memory is
-/// reported and skipped.
+/// Every tiling of the fused MLP kernel (row tile × staged k depth) against the chain of layer
+/// forwards, and in the K-set targets, bitwise: they all sum k in the same order. A tiling that
+/// does not fit this device's workgroup memory is reported and skipped.
 #[test]
 fn fused_mlp_every_tiling() {
     use asac_gpu::backend::MlpLayout;
@@ -75,33 +73,31 @@ fn fused_mlp_every_tiling() {
     use asac_gpu::backend::wgpu::{MLP_BKS, MLP_ROWS};
     let wide = MlpLayout::new(vec![11, 256, 256, 1]);
     let narrow = MlpLayout::new(vec![14, 64, 40, 1]);
-    let tilings = MLP_ROWS.into_iter().flat_map(|r| MLP_BKS.map(|bk| (r, bk)));
-    for ((r, bk), two) in tilings.flat_map(|t| [(t, false), (t, true)]) {
-        let o = WgpuOptions { mlp_tile: Some((r, bk)), mlp_two_ahead: two, mlp_unroll: two, ..WgpuOptions::default() };
-        let Some(b) = WgpuBackend::for_tests(o) else {
-            return;
-        };
-        // Shapes of the suite whose tiling does not fit fall back to the chain; say so.
-        if b.fused_mlp_tile(&narrow, 40, 1) != Some((r, bk)) {
-            eprintln!("SKIP: fused MLP tiling R={r} BK={bk} does not fit this device's workgroup memory");
-            continue;
+    for r in MLP_ROWS {
+        for bk in MLP_BKS {
+            let Some(b) = WgpuBackend::for_tests(WgpuOptions { mlp_tile: Some((r, bk)), ..WgpuOptions::default() })
+            else {
+                return;
+            };
+            // Shapes of the suite whose tiling does not fit fall back to the chain; say so.
+            if b.fused_mlp_tile(&narrow, 40, 1) != Some((r, bk)) {
+                eprintln!("SKIP: fused MLP tiling R={r} BK={bk} does not fit this device's workgroup memory");
+                continue;
+            }
+            if b.fused_mlp_tile(&wide, 40, 1) != Some((r, bk)) {
+                eprintln!("fused MLP tiling R={r} BK={bk}: checked at hidden widths ≤ 64 only (256 does not fit)");
+            }
+            testsuite::mlp_forward_tapes(&b);
+            testsuite::averaged_value_target(&b);
+            testsuite::averaged_twin_q_target(&b);
         }
-        if b.fused_mlp_tile(&wide, 40, 1) != Some((r, bk)) {
-            eprintln!("fused MLP tiling R={r} BK={bk}: checked at hidden widths ≤ 64 only (256 does not fit)");
-        }
-        testsuite::mlp_forward_tapes(&b);
-        testsuite::averaged_value_target(&b);
-        testsuite::averaged_twin_q_target(&b);
     }
     // Each layout the other way from the default — the activation tile read four k at a time or
     // one (`HV`), padded or not (`HPAD`), warps four row groups wide or one (`WT`), weights staged
-    // by vec4 or scalar stores (`WV`), one or two staged tiles in flight (`AHEAD`), the tile
-    // multiply a loop or unrolled (`UNROLL`) — and all of them off and all on, at the default tiling.
+    // by vec4 or scalar stores (`WV`) — and all of them off and all on, at the default tiling.
     let d = WgpuOptions::default();
     let (quad, pad, wt, wv) = (d.mlp_quad, d.mlp_pad, d.mlp_warp_tile, d.mlp_vec_stage);
     for o in [
-        WgpuOptions { mlp_two_ahead: !d.mlp_two_ahead, ..d },
-        WgpuOptions { mlp_unroll: !d.mlp_unroll, ..d },
         WgpuOptions { mlp_quad: !quad, ..d },
         WgpuOptions { mlp_pad: !pad, ..d },
         WgpuOptions { mlp_warp_tile: !wt, ..d },

@@ -513,8 +513,6 @@ impl WgpuBackend {
                 ("HPAD", (if self.opts.mlp_pad { MLP_HPAD } else { 0 }).into()),
                 ("WT", u32::from(self.opts.mlp_warp_tile).into()),
                 ("WV", u32::from(self.opts.mlp_vec_stage).into()),
-                ("AHEAD", (if self.opts.mlp_two_ahead { 2u32 } else { 1 }).into()),
-                ("UNROLL", u32::from(self.opts.mlp_unroll).into()),
                 ("SAMPLE", (smp.len() as u32).into()),
             ],
             words(&w),

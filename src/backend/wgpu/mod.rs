@@ -129,16 +129,6 @@ pub struct WgpuOptions {
     /// The fused MLP stages four adjacent outputs' weights per vec4 store (`mlp.wgsl` `WV`)
     /// instead of four scalar transposing stores. The same values either way.
     pub mlp_vec_stage: bool,
-    /// The fused MLP keeps two staged weight tiles in flight while it multiplies one
-    /// (`mlp.wgsl` `AHEAD = 2`) instead of one: on an H100 each 16-deep tile of a 256-wide layer
-    /// waited ≈ 0.45 µs for its L2 round trip (benches/NOTES.md, session 24). The same values
-    /// either way. `ASAC_MLP_AHEAD=1|2`.
-    pub mlp_two_ahead: bool,
-    /// The fused MLP's multiply of a staged tile as straight-line code (`mlp.wgsl` `UNROLL`)
-    /// instead of a loop over its k steps (session 24: a 256-wide layer cost ≈ 27 ns per k
-    /// whatever the row tile, as if every step waited for its loads). The same values either
-    /// way. `ASAC_MLP_UNROLL=0|1`.
-    pub mlp_unroll: bool,
     /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
     /// each where the tiling allows it (default [`Layouts::DEFAULT`]). The same values with any
     /// of them.
@@ -230,8 +220,6 @@ impl Default for WgpuOptions {
             mlp_pad: true,
             mlp_warp_tile: true,
             mlp_vec_stage: true,
-            mlp_two_ahead: false,
-            mlp_unroll: false,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
@@ -256,8 +244,6 @@ impl WgpuOptions {
             mlp_pad: false,
             mlp_warp_tile: false,
             mlp_vec_stage: false,
-            mlp_two_ahead: false,
-            mlp_unroll: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
             split_min_k: u32::MAX,
@@ -436,9 +422,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, and the layouts
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
-/// weights staged by vec4 stores), each `=0|1`; `ASAC_MLP_AHEAD=1|2` (its staged weight tiles in
-/// flight, [`WgpuOptions::mlp_two_ahead`]), `ASAC_MLP_UNROLL=0|1` (its tile multiply unrolled,
-/// [`WgpuOptions::mlp_unroll`]); `ASAC_FUSED_MLP=0` (record the per-layer chain
+/// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_LOSS_SOFT=0` (the critics' loss as its own dispatch, not beside the soft losses),
@@ -460,7 +444,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 32] = [
+const TUNE_KNOBS: [&str; 30] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -474,8 +458,6 @@ const TUNE_KNOBS: [&str; 32] = [
     "ASAC_MLP_PAD",
     "ASAC_MLP_WT",
     "ASAC_MLP_WV",
-    "ASAC_MLP_AHEAD",
-    "ASAC_MLP_UNROLL",
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
@@ -519,7 +501,6 @@ fn knob_values(k: &str) -> KnobValues {
         "ASAC_THIN_BK" => KnobValues::OneOf(vec![16, 32, 64, 128, 256]),
         "ASAC_MLP_ROWS" => KnobValues::OneOf(mlp::MLP_ROWS.to_vec()),
         "ASAC_MLP_BK" => KnobValues::OneOf(mlp::MLP_BKS.to_vec()),
-        "ASAC_MLP_AHEAD" => KnobValues::OneOf(vec![1, 2]),
         "ASAC_FIRST_SUBMIT" => KnobValues::Within(1, SLOTS as u32),
         "ASAC_SPLIT_K" => KnobValues::Any,
         "ASAC_KGROUPS" => KnobValues::OneOf(vec![0, 1, 2]),
@@ -570,8 +551,6 @@ struct Tune {
     mlp_pad: Option<bool>,
     mlp_wt: Option<bool>,
     mlp_wv: Option<bool>,
-    mlp_ahead: Option<bool>,
-    mlp_unroll: Option<bool>,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -600,8 +579,6 @@ impl Tune {
             mlp_pad: self.mlp_pad.unwrap_or(opts.mlp_pad),
             mlp_warp_tile: self.mlp_wt.unwrap_or(opts.mlp_warp_tile),
             mlp_vec_stage: self.mlp_wv.unwrap_or(opts.mlp_vec_stage),
-            mlp_two_ahead: self.mlp_ahead.unwrap_or(opts.mlp_two_ahead),
-            mlp_unroll: self.mlp_unroll.unwrap_or(opts.mlp_unroll),
             dense_layouts: Layouts {
                 adjacent_rows: self.dense_av.unwrap_or(l.adjacent_rows),
                 adjacent_cols: self.dense_bv.unwrap_or(l.adjacent_cols),
@@ -641,8 +618,6 @@ impl Tune {
             mlp_pad: num("ASAC_MLP_PAD").map(|v| v != 0),
             mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
             mlp_wv: num("ASAC_MLP_WV").map(|v| v != 0),
-            mlp_ahead: num("ASAC_MLP_AHEAD").map(|v| v == 2),
-            mlp_unroll: num("ASAC_MLP_UNROLL").map(|v| v != 0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
@@ -3308,12 +3283,6 @@ mod tests {
         assert_eq!(set(true).apply(off), all);
         let pad = Tune { dense_pad: Some(false), ..Tune::default() };
         assert_eq!(pad.apply(on).dense_layouts, Layouts { pad: false, ..on.dense_layouts });
-        // Two staged tiles in flight in the fused MLP: off by default, `ASAC_MLP_AHEAD=2` on.
-        assert!(!on.mlp_two_ahead);
-        let ahead = |v| Tune { mlp_ahead: Some(v), ..Tune::default() };
-        assert!(ahead(true).apply(on).mlp_two_ahead && !ahead(false).apply(ahead(true).apply(on)).mlp_two_ahead);
-        let unroll = |v| Tune { mlp_unroll: Some(v), ..Tune::default() };
-        assert!(unroll(true).apply(on).mlp_unroll && !unroll(false).apply(unroll(true).apply(on)).mlp_unroll);
         // The layouts off by default (measured slower, benches/NOTES.md session 11) turn on.
         let av = Tune { dense_av: Some(true), mlp_quad: Some(true), ..Tune::default() };
         assert!(!on.dense_layouts.adjacent_rows && !on.mlp_quad);
