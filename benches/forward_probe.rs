@@ -8,7 +8,8 @@
 //!   latency chain; linear means the arithmetic or the memory traffic;
 //! - depth (one to three 256-wide hidden layers) and width: what one hidden layer's chain of
 //!   staged weight tiles costs;
-//! - the head (1, 6, 32 outputs: one invocation per output; 64: the tiled path);
+//! - the head (1, 6, 12, 16, 32 outputs: one invocation per output — 6, 12 and 16 are Hopper's,
+//!   Walker's and HalfCheetah's, and Ant's policy heads; 64: the tiled path);
 //! - the K-set target (`averaged_value_target`, K = 1 and 10: the "sets" mode of 256·K rows).
 //!
 //! Each row chains `ASAC_PROBE_REPS` (default 200) forwards of one shape through the wgpu backend
@@ -62,6 +63,8 @@ const SHAPES: &[Shape] = &[
     tape("width", 256, &[64, 64], 1),
     tape("width", 256, &[128, 128], 1),
     tape("head", 256, H2, 6),
+    tape("head", 256, H2, 12),
+    tape("head", 256, H2, 16),
     tape("head", 256, H2, 32),
     tape("head", 256, H2, 64),
     Shape { label: "K-set target", rows: 256, hidden: H2, out: 1, sets: Some(1) },

@@ -61,6 +61,7 @@ const HV: u32 = 1u;      // @spec 1: the activation tile is read four k at a tim
 const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 floats)
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
+const HSK: u32 = 1u;     // @spec 1: the thin head's staged outputs k + 1 floats apart where they fit (else k)
 const SAMPLE: u32 = 0u;  // @spec 1 or 2: that many jobs' thin heads are sampled too (`smp`, `sample_rows`)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
@@ -521,7 +522,7 @@ fn wsf(i: u32) -> f32 {
     return ws[i / 4u][i % 4u];
 }
 
-fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u32, staged: bool) -> f32 {
+fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, sk: u32, r0: u32, r: u32, j: u32, staged: bool) -> f32 {
     var acc = 0.0;
     if (l == 0u) {
         for (var k = 0u; k < kin; k = k + 1u) {
@@ -530,9 +531,9 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
         return acc;
     }
     let hb = r * HS;
-    let wb = j * kin;
     var k = 0u;
     if (staged) {
+        let wb = j * sk; // output j's staged weights (row stride sk: see the thin head's staging)
         for (; k + 8u <= kin; k = k + 8u) {
             let ha = hs_quad(hb + k);
             let hc = hs_quad(hb + k + 4u);
@@ -547,6 +548,7 @@ fn thin_dot(l: u32, xb: u32, sel: u32, off: u32, kin: u32, r0: u32, r: u32, j: u
             acc = acc + hs_ld(hb + k) * wsf(wb + k);
         }
     } else {
+        let wb = j * kin;
         for (; k < kin; k = k + 1u) {
             acc = acc + hs_ld(hb + k) * load_p(sel, off + wb + k);
         }
@@ -620,10 +622,17 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
         let boff = off + nout * kin;
         if (last && nout <= THIN) {
             // Every read of ws by the previous layer is behind the barrier before its epilogue.
-            let staged = l > 0u && nout * kin <= 4u * BK * WS4;
+            // Staged, output j's weights start at j·sk; with HSK sk = kin + 1 where that fits, so
+            // that a warp's invocations (consecutive j of a row) read different banks, not all
+            // the same one for kin a multiple of 32 (`thin_dot`; the same products in the same
+            // order either way).
+            let cap = 4u * BK * WS4;
+            let staged = l > 0u && nout * kin <= cap;
+            let sk = select(kin, kin + 1u, HSK == 1u && nout * (kin + 1u) <= cap);
             if (staged) {
                 for (var e = lid; e < nout * kin; e = e + NT) {
-                    ws[e / 4u][e % 4u] = load_p(sel, off + e);
+                    let t = e + (sk - kin) * (e / kin);
+                    ws[t / 4u][t % 4u] = load_p(sel, off + e);
                 }
             }
             workgroupBarrier(); // the staged head and the previous layer's epilogue in hs
@@ -633,7 +642,7 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
                 let r = e / nout;
                 let j = e % nout;
                 if (r0 + r < u.rows) {
-                    let v = thin_dot(l, xb, sel, off, kin, r0, r, j, staged) + load_p(sel, boff + j);
+                    let v = thin_dot(l, xb, sel, off, kin, sk, r0, r, j, staged) + load_p(sel, boff + j);
                     emit(jb, s, l, r0 + r, j, nout, v);
                     hv[q] = v;
                 }

@@ -43,7 +43,8 @@ const X_AT: u32 = 1;
 const P_AT: u32 = X_AT + MLP_INPUTS as u32;
 const O_AT: u32 = P_AT + MLP_PARAM_BINDINGS as u32;
 /// Row tiles the fused MLP is built for, largest first (`R`, a multiple of 4 up to 32), and its
-/// staged k depths (`BK`), with the default depth.
+/// staged k depths (`BK`), with the default depth (the one the row tile is chosen at; with
+/// `ASAC_MLP_DEEP=1`, the depth is then the deepest that fits that row tile: `choose_tile`).
 pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
 pub const MLP_BKS: [u32; 3] = [8, 16, 32];
 const MLP_DEFAULT_BK: u32 = 16;
@@ -211,12 +212,13 @@ impl Tiles<'_> {
 
 /// The fused forward's tile `(rows per workgroup, staged k depth)` for `rows` rows × `sets`
 /// sets, widest layer `hmax`, on a device of `limits`, with the `ASAC_MLP_ROWS` / `ASAC_MLP_BK`
-/// knobs `(rows, bk)` where they fit (`None`: no tile fits, record the per-layer chain); and a
+/// knobs `(rows, bk)` where they fit (`None`: no tile fits, record the per-layer chain), and
+/// `deep` (`ASAC_MLP_DEEP=1`: with no depth knob, the deepest stage the row tile fits); and a
 /// note when a knob set could not be followed here, so that an A/B of it never measures the
 /// automatic choice twice unsaid.
 fn choose_tile(
     limits: &::wgpu::Limits,
-    (rows_knob, bk_knob): (Option<u32>, Option<u32>),
+    (rows_knob, bk_knob, deep): (Option<u32>, Option<u32>, bool),
     hmax: u32,
     rows: usize,
     sets: usize,
@@ -234,14 +236,21 @@ fn choose_tile(
     // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
     // re-reads per row), else the smallest (more parallelism).
     let auto = cands().find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128).unwrap_or(smallest);
+    // Then, with `deep` and no depth knob, the deepest stage that row tile fits: a 256-wide layer
+    // costs ≈ 0.3–0.45 µs per staged tile on an H100 whatever its depth (benches/NOTES.md, session
+    // 24). Off until a card times it in the step.
+    let deepest = |r: u32| match bk_knob {
+        None if deep => MLP_BKS.into_iter().rev().find(|&d| d >= bk && t.ok(r, d)).unwrap_or(bk),
+        _ => bk,
+    };
     match rows_knob {
-        Some(r) if MLP_ROWS.contains(&r) && t.ok(r, bk) => (Some((r, bk)), None),
+        Some(r) if MLP_ROWS.contains(&r) && t.ok(r, bk) => (Some((r, deepest(r))), None),
         Some(r) => {
             let note =
                 format!("ASAC_MLP_ROWS={r} does not fit {}: the automatic row tile runs there", t.why_not(r, bk));
-            (Some((auto, bk)), Some(note))
+            (Some((auto, deepest(auto))), Some(note))
         }
-        None => (Some((auto, bk)), None),
+        None => (Some((auto, deepest(auto))), None),
     }
 }
 
@@ -268,7 +277,7 @@ impl WgpuBackend {
             let t = Tiles { limits: l, hmax, rows };
             return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && t.ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
         }
-        let (tile, note) = choose_tile(l, (self.tune.mlp_rows, self.tune.mlp_bk), hmax, rows, sets);
+        let (tile, note) = choose_tile(l, (self.tune.mlp_rows, self.tune.mlp_bk, self.tune.mlp_deep), hmax, rows, sets);
         if let Some(n) = note {
             self.knob_note(n);
         }
@@ -513,6 +522,7 @@ impl WgpuBackend {
                 ("HPAD", (if self.opts.mlp_pad { MLP_HPAD } else { 0 }).into()),
                 ("WT", u32::from(self.opts.mlp_warp_tile).into()),
                 ("WV", u32::from(self.opts.mlp_vec_stage).into()),
+                ("HSK", u32::from(self.opts.mlp_head_skew).into()),
                 ("SAMPLE", (smp.len() as u32).into()),
             ],
             words(&w),
@@ -537,17 +547,17 @@ mod tests {
     fn a_row_tile_that_does_not_fit_is_said() {
         // 256 wide, 16 deep: 32 rows need 4 · 48 · 260 = 49 920 bytes.
         let big = limits(65_536);
-        assert_eq!(choose_tile(&big, (Some(32), None), 256, 256, 14), (Some((32, 16)), None));
-        assert_eq!(choose_tile(&big, (None, None), 256, 256, 14).1, None);
-        let (tile, note) = choose_tile(&limits(49_152), (Some(32), None), 256, 256, 14);
-        assert_eq!(tile, choose_tile(&limits(49_152), (None, None), 256, 256, 14).0);
+        assert_eq!(choose_tile(&big, (Some(32), None, false), 256, 256, 14), (Some((32, 16)), None));
+        assert_eq!(choose_tile(&big, (None, None, false), 256, 256, 14).1, None);
+        let (tile, note) = choose_tile(&limits(49_152), (Some(32), None, false), 256, 256, 14);
+        assert_eq!(tile, choose_tile(&limits(49_152), (None, None, false), 256, 256, 14).0);
         assert_ne!(tile.unwrap().0, 32);
         let note = note.expect("a note");
         assert!(note.starts_with("ASAC_MLP_ROWS=32 does not fit a 256-wide fused forward"), "{note}");
         assert!(note.contains("49920 bytes") && note.contains("49152"), "{note}");
         // Where the grid is the reason, the rows are named.
         let short = ::wgpu::Limits { max_compute_workgroups_per_dimension: 4, ..big };
-        let (tile, note) = choose_tile(&short, (Some(4), None), 64, 32, 1);
+        let (tile, note) = choose_tile(&short, (Some(4), None, false), 64, 32, 1);
         assert_eq!(tile, Some((8, 16)));
         assert!(note.unwrap().contains("32 rows (8 workgroups of 4 rows; the device allows 4"));
     }
@@ -558,10 +568,29 @@ mod tests {
     fn a_k_depth_that_leaves_no_tile_is_said() {
         let small = limits(32_768);
         // 256 wide: 4 rows 32 deep need 4 · 36 · 260 = 37 440 bytes; 16 deep 20 800.
-        let (tile, note) = choose_tile(&small, (None, Some(32)), 256, 256, 1);
+        let (tile, note) = choose_tile(&small, (None, Some(32), false), 256, 256, 1);
         assert_eq!(tile, None);
         assert!(note.unwrap().starts_with("ASAC_MLP_BK=32 leaves no row tile for a 256-wide fused forward"));
-        assert_eq!(choose_tile(&small, (None, None), 256, 256, 1), (Some((4, 16)), None));
-        assert_eq!(choose_tile(&limits(16), (None, None), 256, 256, 1), (None, None));
+        assert_eq!(choose_tile(&small, (None, None, false), 256, 256, 1), (Some((4, 16)), None));
+        assert_eq!(choose_tile(&limits(16), (None, None, false), 256, 256, 1), (None, None));
+    }
+
+    /// With `ASAC_MLP_DEEP=1` the depth is the deepest the chosen row tile fits (the row tile
+    /// chosen at 16): on 48 KiB, a batch-256 step's two merged forwards — 12 sets (the K = 10
+    /// target sets and the critics on (s, ã)) at R = 16, which 32 deep would not fit
+    /// (4 · 48 · 260 = 49 920 bytes), and 4 sets (the critics on (s, a), π and V) at R = 8,
+    /// 32 deep (41 600 bytes); a depth knob is kept as given; without it, 16 deep throughout.
+    #[test]
+    fn the_deep_rule_takes_the_deepest_stage_that_fits() {
+        let h100 = limits(49_152);
+        assert_eq!(choose_tile(&h100, (None, None, true), 256, 256, 12), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, (None, None, true), 256, 256, 4), (Some((8, 32)), None));
+        assert_eq!(choose_tile(&h100, (None, Some(16), true), 256, 256, 4), (Some((8, 16)), None));
+        assert_eq!(choose_tile(&h100, (Some(16), None, true), 256, 256, 4), (Some((16, 16)), None));
+        // 64 wide: 32 deep fits every row tile.
+        assert_eq!(choose_tile(&h100, (None, None, true), 64, 256, 12), (Some((16, 32)), None));
+        // Off (the default), the depth is 16 whatever fits.
+        assert_eq!(choose_tile(&h100, (None, None, false), 256, 256, 4), (Some((8, 16)), None));
+        assert_eq!(choose_tile(&h100, (None, None, false), 64, 256, 12), (Some((16, 16)), None));
     }
 }

@@ -129,6 +129,11 @@ pub struct WgpuOptions {
     /// The fused MLP stages four adjacent outputs' weights per vec4 store (`mlp.wgsl` `WV`)
     /// instead of four scalar transposing stores. The same values either way.
     pub mlp_vec_stage: bool,
+    /// The fused MLP's thin head (a last layer of at most `MLP_THIN` outputs, one invocation
+    /// per row and output) stages output j's weights at j·(k + 1) instead of j·k (`mlp.wgsl`
+    /// `HSK`), where they fit: a warp's invocations, consecutive outputs of a row, then read
+    /// different banks instead of one. The same values either way.
+    pub mlp_head_skew: bool,
     /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
     /// each where the tiling allows it (default [`Layouts::DEFAULT`]). The same values with any
     /// of them.
@@ -220,6 +225,7 @@ impl Default for WgpuOptions {
             mlp_pad: true,
             mlp_warp_tile: true,
             mlp_vec_stage: true,
+            mlp_head_skew: true,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
@@ -244,6 +250,7 @@ impl WgpuOptions {
             mlp_pad: false,
             mlp_warp_tile: false,
             mlp_vec_stage: false,
+            mlp_head_skew: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
             split_min_k: u32::MAX,
@@ -419,10 +426,13 @@ const SPLIT_SCRATCH: usize = 8;
 /// `Layouts::DEFAULT`), `ASAC_DENSE_BV` (register columns adjacent, `Tiling::adjacent_cols`), `ASAC_DENSE_DW`
 /// (warps of 8 × 4 invocations, `Tiling::warp_tiles`), `ASAC_DENSE_PAD` (the staged tiles' rows
 /// padded, `TILE_PAD`).
-/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, and the layouts
+/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_DEEP=0|1` (`1`: with
+/// no `ASAC_MLP_BK`, the deepest stage the chosen row tile fits, `mlp.rs` `choose_tile`; off by
+/// default until timed), and the layouts
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
-/// weights staged by vec4 stores), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
+/// weights staged by vec4 stores), `ASAC_MLP_HSK` (its thin head's staged weights one float apart
+/// per output), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_LOSS_SOFT=0` (the critics' loss as its own dispatch, not beside the soft losses),
@@ -444,7 +454,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 30] = [
+const TUNE_KNOBS: [&str; 32] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -454,10 +464,12 @@ const TUNE_KNOBS: [&str; 30] = [
     "ASAC_DENSE_PAD",
     "ASAC_MLP_ROWS",
     "ASAC_MLP_BK",
+    "ASAC_MLP_DEEP",
     "ASAC_MLP_QUAD",
     "ASAC_MLP_PAD",
     "ASAC_MLP_WT",
     "ASAC_MLP_WV",
+    "ASAC_MLP_HSK",
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
@@ -547,10 +559,12 @@ struct Tune {
     dense_pad: Option<bool>,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
+    mlp_deep: bool,
     mlp_quad: Option<bool>,
     mlp_pad: Option<bool>,
     mlp_wt: Option<bool>,
     mlp_wv: Option<bool>,
+    mlp_hsk: Option<bool>,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -579,6 +593,7 @@ impl Tune {
             mlp_pad: self.mlp_pad.unwrap_or(opts.mlp_pad),
             mlp_warp_tile: self.mlp_wt.unwrap_or(opts.mlp_warp_tile),
             mlp_vec_stage: self.mlp_wv.unwrap_or(opts.mlp_vec_stage),
+            mlp_head_skew: self.mlp_hsk.unwrap_or(opts.mlp_head_skew),
             dense_layouts: Layouts {
                 adjacent_rows: self.dense_av.unwrap_or(l.adjacent_rows),
                 adjacent_cols: self.dense_bv.unwrap_or(l.adjacent_cols),
@@ -614,10 +629,12 @@ impl Tune {
             dense_pad: num("ASAC_DENSE_PAD").map(|v| v != 0),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
+            mlp_deep: num("ASAC_MLP_DEEP") == Some(1),
             mlp_quad: num("ASAC_MLP_QUAD").map(|v| v != 0),
             mlp_pad: num("ASAC_MLP_PAD").map(|v| v != 0),
             mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
             mlp_wv: num("ASAC_MLP_WV").map(|v| v != 0),
+            mlp_hsk: num("ASAC_MLP_HSK").map(|v| v != 0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
@@ -3258,6 +3275,7 @@ mod tests {
             mlp_pad: Some(v),
             mlp_wt: Some(v),
             mlp_wv: Some(v),
+            mlp_hsk: Some(v),
             subgroups: Some(v),
             ..Tune::default()
         };
@@ -3266,6 +3284,7 @@ mod tests {
             mlp_pad: false,
             mlp_warp_tile: false,
             mlp_vec_stage: false,
+            mlp_head_skew: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
             ..on
@@ -3276,6 +3295,7 @@ mod tests {
             mlp_pad: true,
             mlp_warp_tile: true,
             mlp_vec_stage: true,
+            mlp_head_skew: true,
             dense_layouts: Layouts::ALL,
             subgroups: true,
             ..on
