@@ -3,7 +3,8 @@
 # command: each session starts from a fresh checkout, and the steps by hand (four builds, three
 # strips, two copies) are where a call's minutes get lost. Run from anywhere in the checkout.
 #
-#   benches/device_prep.sh               this build: asac-gpu, coop_probe, forward_probe, learner_gpu (stripped),
+#   benches/device_prep.sh               this build: asac-gpu, coop_probe, forward_probe, backward_probe,
+#                                        learner_gpu (stripped),
 #                                        the JAX anchor, the measurement script as .device/c.sh
 #   benches/device_prep.sh --base REV    also REV's asac-gpu as .device/h100/asac-gpu-base (the
 #                                        full run compares against it; `first` and `short` do not),
@@ -39,14 +40,16 @@ executable() {
     | jq -r --arg n "$name" 'select(.executable != null and .target.name == $n) | .executable'
 }
 mkdir -p .device/h100 .device/anchors
-echo "device_prep: building asac-gpu, coop_probe, forward_probe and learner_gpu (release)"
+echo "device_prep: building asac-gpu, coop_probe, forward_probe, backward_probe and learner_gpu (release)"
 bin=$(executable asac-gpu build --release --bin asac-gpu)
 probe=$(executable coop_probe bench --no-run --bench coop_probe) # the bench profile: release
 fprobe=$(executable forward_probe bench --no-run --bench forward_probe)
+bprobe=$(executable backward_probe bench --no-run --bench backward_probe)
 tests=$(executable learner_gpu test --release --no-run --test learner_gpu)
 strip -o .device/h100/asac-gpu "$bin"
 strip -o .device/h100/coop_probe "$probe"
 strip -o .device/h100/forward_probe "$fprobe"
+strip -o .device/h100/backward_probe "$bprobe"
 strip -o .device/h100/learner_gpu "$tests"
 install -m 644 "$anchor" .device/anchors/
 install -m 755 benches/h100_measure.sh .device/c.sh

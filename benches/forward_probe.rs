@@ -14,9 +14,9 @@
 //!
 //! Each row chains `ASAC_PROBE_REPS` (default 200) forwards of one shape through the wgpu backend
 //! exactly as the learner records them (each writes the same outputs, so each waits for the one
-//! before, as the step's dependent chain does) and reports µs per forward: the device's span
-//! (`ASAC_PROFILE=span`, which this probe sets when it is unset: two timestamps per submission,
-//! so no stall per dispatch) and the wall clock; then the GFLOP/s of the span and the worst
+//! before, as the step's dependent chain does) and reports the dispatches one forward records
+//! and µs per forward: the device's span (`ASAC_PROFILE=span`, which this probe sets when it is
+//! unset: two timestamps per submission, so no stall per dispatch) and the wall clock; then the GFLOP/s of the span and the worst
 //! difference of the last layer from the CPU backend's (relative to its largest magnitude), so a
 //! fast wrong kernel cannot pass. The backend's knobs apply as in training, e.g.
 //! `ASAC_MLP_ROWS=8` or `ASAC_MLP_BK=32` (benches/h100_measure.sh runs a few).
@@ -24,12 +24,12 @@
 //! Run: `cargo bench --bench forward_probe` (or its built binary,
 //! `target/release/deps/forward_probe-*`). With no adapter at all: `SKIP: …`.
 
+mod probe;
+
 use anyhow::{Context, Result, bail};
-use asac_gpu::backend::wgpu::{WgpuBackend, WgpuOptions};
+use asac_gpu::backend::wgpu::WgpuBackend;
 use asac_gpu::backend::{Backend, CpuBackend, MlpLayout};
-use asac_gpu::gpu::{GpuError, GpuOptions, ShaderChecks};
-use asac_gpu::rng::Philox;
-use std::time::Instant;
+use probe::draw;
 
 /// Hopper's observation width (the networks' input).
 const OBS: usize = 11;
@@ -72,42 +72,25 @@ const SHAPES: &[Shape] = &[
 ];
 
 fn main() -> Result<()> {
-    if std::env::var_os("ASAC_PROFILE").is_none() {
-        // SAFETY: no other thread exists yet (the device is opened below).
-        unsafe { std::env::set_var("ASAC_PROFILE", "span") };
-    }
-    let reps: usize =
-        std::env::var("ASAC_PROBE_REPS").ok().map_or(Ok(200), |v| v.parse()).context("ASAC_PROBE_REPS")?;
-    if reps == 0 {
-        bail!("ASAC_PROBE_REPS=0: give at least one forward to time");
-    }
-    let gpu = GpuOptions { shader_checks: ShaderChecks::from_env_or(ShaderChecks::Off)?, ..GpuOptions::default() };
-    let b = match WgpuBackend::open(&gpu, WgpuOptions::default()) {
-        Ok(b) => b,
-        Err(e @ GpuError::NoAdapter { .. }) => {
-            println!("SKIP: no wgpu adapter ({e})");
-            return Ok(());
-        }
-        Err(e) => return Err(e.into()),
-    };
-    println!("backend: {}; {reps} forwards per row; knobs: {}", b.name(), knobs());
+    let Some((b, reps)) = probe::open()? else { return Ok(()) };
+    println!("backend: {}; {reps} forwards per row; knobs: {}", b.name(), probe::knobs(&["ASAC_MLP"]));
     let cpu = CpuBackend::new();
     println!(
-        "{:<13} {:>5} {:>13} {:>4} {:>4} {:>7} {:>5} {:>11} {:>11} {:>9} {:>9}",
-        "shape", "rows", "hidden", "out", "K", "R×BK", "wgs", "device µs", "wall µs", "GFLOP/s", "max err"
+        "{:<13} {:>5} {:>13} {:>4} {:>4} {:>7} {:>5} {:>4} {:>11} {:>11} {:>9} {:>9}",
+        "shape", "rows", "hidden", "out", "K", "R×BK", "wgs", "disp", "device µs", "wall µs", "GFLOP/s", "max err"
     );
     for s in SHAPES {
-        let r = probe(&b, &cpu, s, reps).with_context(|| format!("{} at {} rows", s.label, s.rows))?;
+        let r = measure(&b, &cpu, s, reps).with_context(|| format!("{} at {} rows", s.label, s.rows))?;
         let k = s.sets.map_or("-".into(), |k| k.to_string());
         let sets = s.sets.unwrap_or(1);
         let tile = b.fused_mlp_tile(&MlpLayout::with_hidden(OBS, s.hidden, s.out), s.rows, sets);
         let (rbk, wgs) = tile.map_or(("chain".into(), "-".into()), |(r, bk)| {
             (format!("{r}×{bk}"), (s.rows.div_ceil(r as usize) * sets).to_string())
         });
-        let dev = r.device_us.map_or("-".into(), |d| format!("{d:.2}"));
-        let gflops = r.device_us.map_or("-".into(), |d| format!("{:.1}", r.flop / d / 1e3));
+        let dev = r.t.device_us.map_or("-".into(), |d| format!("{d:.2}"));
+        let gflops = r.t.device_us.map_or("-".into(), |d| format!("{:.1}", r.flop / d / 1e3));
         println!(
-            "{:<13} {:>5} {:>13} {:>4} {:>4} {:>7} {:>5} {:>11} {:>11.2} {:>9} {:>9.1e}",
+            "{:<13} {:>5} {:>13} {:>4} {:>4} {:>7} {:>5} {:>4} {:>11} {:>11.2} {:>9} {:>9.1e}",
             s.label,
             s.rows,
             format!("{:?}", s.hidden),
@@ -115,8 +98,9 @@ fn main() -> Result<()> {
             k,
             rbk,
             wgs,
+            r.t.dispatches.map_or("-".into(), |d| d.to_string()),
             dev,
-            r.wall_us,
+            r.t.wall_us,
             gflops,
             r.err
         );
@@ -127,29 +111,14 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-/// The tuning knobs set in the environment (they change the kernel's tiling, not its values).
-fn knobs() -> String {
-    let set: Vec<String> = std::env::vars()
-        .filter(|(k, _)| k.starts_with("ASAC_MLP") || k == "ASAC_PROFILE")
-        .map(|(k, v)| format!("{k}={v}"))
-        .collect();
-    if set.is_empty() { "none".into() } else { set.join(" ") }
-}
-
+/// What one row measured: the chain's times, its FLOP per forward, its error against the CPU.
 struct Timing {
-    device_us: Option<f64>,
-    wall_us: f64,
+    t: probe::Timing,
     flop: f64,
     err: f64,
 }
 
-/// Random values in [−0.5, 0.5) (stream `stream` of the probe's seed).
-fn draw(n: usize, stream: u64) -> Vec<f32> {
-    let mut rng = Philox::new(7, stream);
-    (0..n).map(|_| rng.uniform_f32() - 0.5).collect()
-}
-
-fn probe(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<Timing> {
+fn measure(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<Timing> {
     let net = MlpLayout::with_hidden(OBS, s.hidden, s.out);
     let k = s.sets.unwrap_or(1);
     // Small weights so that the activations stay O(1) through every layer.
@@ -159,11 +128,6 @@ fn probe(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<Ti
     let flop =
         2.0 * (s.rows * k) as f64 * (0..net.n_layers()).map(|l| (net.sizes[l] * net.sizes[l + 1]) as f64).sum::<f64>();
     // The same forward on both backends: the last layer's output (or the target y).
-    fn setup<B: Backend>(bk: &B, data: &[f32]) -> B::Buf {
-        let mut buf = bk.alloc(data.len());
-        bk.upload(&mut buf, 0, data);
-        buf
-    }
     struct Bufs<B: Backend> {
         p: B::Buf,
         x: B::Buf,
@@ -174,10 +138,10 @@ fn probe(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<Ti
     }
     fn bufs<B: Backend>(bk: &B, net: &MlpLayout, rows: usize, d: [&[f32]; 4]) -> Bufs<B> {
         Bufs {
-            p: setup(bk, d[0]),
-            x: setup(bk, d[1]),
-            r: setup(bk, d[2]),
-            d: setup(bk, d[3]),
+            p: probe::buf(bk, d[0]),
+            x: probe::buf(bk, d[1]),
+            r: probe::buf(bk, d[2]),
+            d: probe::buf(bk, d[3]),
             outs: (0..net.n_layers()).map(|l| bk.alloc(rows * net.sizes[l + 1])).collect(),
             y: bk.alloc(rows),
         }
@@ -200,25 +164,8 @@ fn probe(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<Ti
         None => (cpu.download(c.outs.last().unwrap()), b.download(g.outs.last().unwrap())),
         Some(_) => (cpu.download(&c.y), b.download(&g.y)),
     };
-    let scale = want.iter().fold(1e-30f32, |m, v| m.max(v.abs()));
-    let err = want.iter().zip(&got).map(|(w, v)| ((w - v).abs() / scale) as f64).fold(0.0, f64::max);
-    // Warm-up (pipelines built, clocks up), then the timed chain.
-    for _ in 0..20 {
-        run(b, &net, s.rows, s.sets, &mut g);
-    }
-    b.flush();
-    b.download(&g.r);
-    b.profile_reset();
-    let t = Instant::now();
-    for _ in 0..reps {
-        run(b, &net, s.rows, s.sets, &mut g);
-    }
-    b.flush();
-    b.download(&g.r); // waits for the chain
-    let wall_us = t.elapsed().as_secs_f64() * 1e6 / reps as f64;
-    let device_us = b
-        .profile_report()
-        .and_then(|v| v.into_iter().find(|(name, _, _)| name.starts_with("device span")))
-        .map(|(_, _, us)| us / reps as f64);
-    Ok(Timing { device_us, wall_us, flop, err })
+    let err = probe::worst_err(&[(want, got)]);
+    let sync = probe::buf(b, &[0.0]);
+    let t = probe::time_chain(b, reps, &sync, || run(b, &net, s.rows, s.sets, &mut g));
+    Ok(Timing { t, flop, err })
 }
