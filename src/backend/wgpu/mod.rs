@@ -174,6 +174,18 @@ pub struct WgpuOptions {
     /// tile of their own ([`Tiling::job_rows`]). The same values either way.
     /// `ASAC_KGROUP_SPREAD=0` turns it off.
     pub kgroup_spread: bool,
+    /// A layer whose weight gradient runs on the thin tile (the heads: 1 or 2A outputs; the
+    /// critics' input layer: obs + act + 1 columns) has its data gradients in the same `DUAL`
+    /// dispatch, on that tile — whose k stage (32 deep) a head's data gradients, k = its
+    /// outputs, mostly pad (on lavapipe the critics' head's dispatch executes ≈ 3× the work of
+    /// its weight and data gradients recorded apart; session 26, `benches/backward_probe.rs`).
+    /// Off: they go in dispatches of their own, each on its own kernel — three for the critics'
+    /// head beside the policy gradient's pass, four for π's and V's heads, two for the critics'
+    /// input layer beside the summed action gradient (whose epilogue then no longer takes the
+    /// tanh-Gaussian backward: one more), 7 more per step — and the head join
+    /// ([`Self::head_join`]) has no head dispatch to hold. On by default until a card times it;
+    /// the same values either way. `ASAC_THIN_DUAL=0` turns it off.
+    pub thin_dual: bool,
 }
 
 /// Which backward products sum k in the ranged order and run in k-group forms
@@ -233,6 +245,7 @@ impl Default for WgpuOptions {
             kgroups: KGroups::Thin,
             kgroup_wide: false,
             kgroup_spread: true,
+            thin_dual: true,
         }
     }
 }
@@ -258,6 +271,7 @@ impl WgpuOptions {
             kgroups: KGroups::Off,
             kgroup_wide: false,
             kgroup_spread: false,
+            thin_dual: false,
         }
     }
 }
@@ -420,7 +434,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// defaults are the automatic choices; none but `ASAC_SPLIT_K` changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
 /// `ASAC_THIN_BK=16|32|64|128|256` (the staged k depth of the thin tile, `THIN_TILE`: the heads'
-/// and input layers' weight gradients, the action gradient; 32 by default),
+/// and input layers' weight gradients, the action gradient; 32 by default), `ASAC_THIN_DUAL=0`
+/// (a head's data gradients apart from its weight gradient, [`WgpuOptions::thin_dual`]),
 /// The layouts, each `=0` (off) or `=1` (on; unset: the default): `ASAC_DENSE_AV` (the tiles'
 /// register rows adjacent, one load each, `Tiling::adjacent_rows`; off by default, see
 /// `Layouts::DEFAULT`), `ASAC_DENSE_BV` (register columns adjacent, `Tiling::adjacent_cols`), `ASAC_DENSE_DW`
@@ -454,7 +469,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 32] = [
+const TUNE_KNOBS: [&str; 33] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -487,6 +502,7 @@ const TUNE_KNOBS: [&str; 32] = [
     "ASAC_KGROUPS",
     "ASAC_KGROUP_WIDE",
     "ASAC_KGROUP_SPREAD",
+    "ASAC_THIN_DUAL",
 ];
 
 /// The values a knob takes.
@@ -582,6 +598,7 @@ struct Tune {
     kgroups: Option<KGroups>,
     kgroup_wide: Option<bool>,
     kgroup_spread: Option<bool>,
+    thin_dual: Option<bool>,
 }
 
 impl Tune {
@@ -605,6 +622,7 @@ impl Tune {
             kgroups: self.kgroups.unwrap_or(opts.kgroups),
             kgroup_wide: self.kgroup_wide.unwrap_or(opts.kgroup_wide),
             kgroup_spread: self.kgroup_spread.unwrap_or(opts.kgroup_spread),
+            thin_dual: self.thin_dual.unwrap_or(opts.thin_dual),
             split_min_k: self.split_min_k.map_or(opts.split_min_k, |k| if k == 0 { u32::MAX } else { k }),
             ..opts
         }
@@ -652,6 +670,7 @@ impl Tune {
             kgroups: num("ASAC_KGROUPS").map(KGroups::of_knob),
             kgroup_wide: num("ASAC_KGROUP_WIDE").map(|v| v != 0),
             kgroup_spread: num("ASAC_KGROUP_SPREAD").map(|v| v != 0),
+            thin_dual: num("ASAC_THIN_DUAL").map(|v| v != 0),
         }
     }
 }
@@ -1798,6 +1817,9 @@ impl WgpuBackend {
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
             // A thin job (the head's weight gradient) sets the tiling of both.
             (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == thin || u == thin => {
+                if !self.opts.thin_dual {
+                    return None; // apart, each on its own kernel (`WgpuOptions::thin_dual`)
+                }
                 let t = self.grouped(thin, &[g0, g1], true);
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
@@ -3316,6 +3338,11 @@ mod tests {
         assert!(!on.head_join);
         let head = |v| Tune { head_join: Some(v), ..Tune::default() };
         assert!(head(true).apply(on).head_join && !head(false).apply(head(true).apply(on)).head_join);
+        // The heads' data gradients in their weight gradient's dispatch: on by default,
+        // `ASAC_THIN_DUAL=0` apart.
+        assert!(on.thin_dual);
+        let dual = |v| Tune { thin_dual: Some(v), ..Tune::default() };
+        assert!(!dual(false).apply(on).thin_dual && dual(true).apply(dual(false).apply(on)).thin_dual);
         // The k groups: `ASAC_KGROUPS=0|1|2` off, all, the thin products; 3 is refused.
         let env = |v: &'static str| move |k: &str| (k == "ASAC_KGROUPS").then(|| v.to_string());
         for (v, want) in [("0", KGroups::Off), ("1", KGroups::All), ("2", KGroups::Thin)] {
