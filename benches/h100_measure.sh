@@ -12,10 +12,10 @@
 # the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh defaults` (≈ 4 min) A/Bs session 21's defaults and runs the issue's sweep;
 # `bash .device/c.sh profile` (≈ 1.5 min) the per-kernel device time at 256, 1 024 and the floor;
-# `bash .device/c.sh forward` (≈ 7.5 min; timeout_s 600) runs forward_probe with the SM clock
-# sampled, A/Bs the fused MLP's deepest-stage rule (ASAC_MLP_DEEP=1) against the default 16 deep
-# and the heads' data gradients apart (ASAC_THIN_DUAL=0), runs backward_probe (the backward ops
-# beside their weight and data gradients alone), the anchor in TF32 and float32 beside, end to end.
+# `bash .device/c.sh forward` (≈ 5 min) runs forward_probe with the SM clock sampled and A/Bs the
+# fused MLP's untimed tiling rules (ASAC_MLP_DEEP=1, ASAC_MLP_WIDE=1, ASAC_MLP_HSK=0) in the
+# step, the anchor in TF32 and float32 beside, end to end; `bash .device/c.sh backward` (≈ 3.5
+# min) runs backward_probe and A/Bs the heads' data gradients apart (ASAC_THIN_DUAL=0).
 # `bash .device/c.sh kgroups` (≈ 4.5 min) A/Bs sessions 22–23's k groups (the default: the thin ones) against ASAC_KGROUPS=0|1.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
@@ -91,34 +91,46 @@ if [ "${1:-}" = profile ]; then
   exit 0
 fi
 if [ "${1:-}" = forward ]; then
-  # ≈ 7.5 min (sessions 24–26): what bounds the fused MLP forward (benches/forward_probe.rs:
-  # rows, depth, width, head, the K-set target) and what inside each backward op costs
-  # (benches/backward_probe.rs; also with the heads' data gradients apart, ASAC_THIN_DUAL=0, and
-  # in k order, ASAC_KGROUPS=0), with the SM clock sampled all along (is the card at its boost
-  # clock while a latency-bound chain runs?), at the automatic tiling (16 deep) and with the
-  # deepest stage each row tile fits (ASAC_MLP_DEEP=1, session 24's rule, off until this times
-  # it), R = 16 and 4, and the activations read four k at a time; then the build, the deep rule
-  # and the heads apart (ASAC_THIN_DUAL=0, session 26) alternating at 256 (K = 1, 10), SAC-v2 and
-  # 1 024, the thin head's skew (ASAC_MLP_HSK=0: off) at Ant's shape, with the anchor's
-  # bench(10, 256) beside at its default precision (TF32) and in float32 (highest); a profile;
-  # the GPU learner's fused-against-unfused tests (also with the heads apart); end to end
-  # (Hopper-v5, 64 envs) each.
+  # ≈ 5 min (sessions 24–26): what bounds the fused MLP forward (benches/forward_probe.rs: rows,
+  # depth, width, head, the K-set target) with the SM clock sampled all along, at the automatic
+  # tiling and with each of the forward's untimed rules — the deepest stage each row tile fits
+  # (ASAC_MLP_DEEP=1, session 24), the thin head's skew off (ASAC_MLP_HSK=0, session 25), 32 rows
+  # at 8 deep on full grids (ASAC_MLP_WIDE=1, session 26); then the build against the deep rule
+  # at 256 (K = 1, 10) in alternating rounds, against the wide rule at 1 024 and 4 096 (K = 10),
+  # the skew at Ant's shape, with the anchor beside at those shapes (TF32) and at 256 in float32
+  # (highest); end to end (Hopper-v5, 64 envs) with the build and the deep rule.
   nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,utilization.gpu --format=csv,noheader -lms 250 > $OUT/0clocks.txt 2>&1 &
   smi=$!
-  { for e in X=1 ASAC_MLP_DEEP=1 ASAC_MLP_HSK=0 ASAC_MLP_ROWS=16 ASAC_MLP_ROWS=4 ASAC_MLP_QUAD=1; do
-      echo "-- $(date +%T) forward_probe $e"; env $e timeout 60 $D/forward_probe 2>&1 | grep -v -i warn; done
-    for e in X=1 ASAC_THIN_DUAL=0 ASAC_KGROUPS=0; do echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1forward.txt 2>&1
-  { for r in 1 2 3; do for e in X=1 ASAC_MLP_DEEP=1 ASAC_THIN_DUAL=0; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
-    for e in X=1 ASAC_MLP_DEEP=1 ASAC_THIN_DUAL=0; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2
-      bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10; done
+  { for e in X=1 ASAC_MLP_DEEP=1 ASAC_MLP_HSK=0 ASAC_MLP_WIDE=1; do
+      echo "-- $(date +%T) forward_probe $e"; env $e timeout 60 $D/forward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1forward.txt 2>&1
+  { for r in 1 2 3; do for e in X=1 ASAC_MLP_DEEP=1; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
+    for e in X=1 ASAC_MLP_DEEP=1; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    for r in 1 2; do for e in X=1 ASAC_MLP_WIDE=1; do echo "-- $(date +%T) batch 1 024 and 4 096, round $r: $e"
+      bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
+      bu "$e" $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10; done; done
     for r in 1 2; do for e in X=1 ASAC_MLP_HSK=0; do echo "-- $(date +%T) Ant's shape (27 → 8), round $r: $e"; bu "$e" $N bench-update $W --k 10 --obs-dim 27 --act-dim 8; done; done
-    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256
+    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256 10x1024 10x4096
     echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256; } > $OUT/2ab.txt 2>&1
-  { echo "-- profile"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -14; } > $OUT/3profile.txt 2>&1
-  { for e in X=1 ASAC_THIN_DUAL=0; do echo "== learner_gpu fused, $e"; env $e ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q fused 2>&1 | grep -E "test result|FAILED|panicked"; done
-    for e in X=1 ASAC_MLP_DEEP=1 ASAC_THIN_DUAL=0; do echo "-- end to end, $e"; (export $e; e2e $N); done; } > $OUT/4tests.txt 2>&1
+  { for e in X=1 ASAC_MLP_DEEP=1; do echo "-- end to end, $e"; (export $e; e2e $N); done; } > $OUT/3e2e.txt 2>&1
   kill $smi 2>/dev/null
-  cat $OUT/[1234]*.txt | tail -230; echo "-- clocks (SM MHz): $(cut -d, -f2 $OUT/0clocks.txt | sort | uniq -c | sort -rn | head -8 | tr '\n' ';')"
+  cat $OUT/[123]*.txt | tail -230; echo "-- clocks (SM MHz): $(cut -d, -f2 $OUT/0clocks.txt | sort | uniq -c | sort -rn | head -8 | tr '\n' ';')"
+  exit 0
+fi
+if [ "${1:-}" = backward ]; then
+  # ≈ 3.5 min (session 26): what inside each backward op costs (benches/backward_probe.rs: the
+  # trainer's ops beside their weight and data gradients alone) at the defaults, with the heads'
+  # data gradients apart (ASAC_THIN_DUAL=0) and in k order (ASAC_KGROUPS=0); then the build
+  # against the heads apart at 256 (K = 1, 10) in alternating rounds and for SAC-v2, with the
+  # anchor's bench(10, 256) beside; a profile of each; the GPU learner's fused-against-unfused
+  # tests with each; end to end with the heads apart.
+  { for e in X=1 ASAC_THIN_DUAL=0 ASAC_KGROUPS=0; do echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1backward.txt 2>&1
+  { for r in 1 2 3; do for e in X=1 ASAC_THIN_DUAL=0; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
+    for e in X=1 ASAC_THIN_DUAL=0; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
+    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256; } > $OUT/2ab.txt 2>&1
+  { for e in X=1 ASAC_THIN_DUAL=0; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -16; done; } > $OUT/3profile.txt 2>&1
+  { for e in X=1 ASAC_THIN_DUAL=0; do echo "== learner_gpu fused, $e"; env $e ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q fused 2>&1 | grep -E "test result|FAILED|panicked"; done
+    echo "-- end to end, ASAC_THIN_DUAL=0"; (export ASAC_THIN_DUAL=0; e2e $N); } > $OUT/4tests.txt 2>&1
+  cat $OUT/[1234]*.txt | tail -230
   exit 0
 fi
 if [ "${1:-}" = kgroups ]; then

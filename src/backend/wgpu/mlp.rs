@@ -44,7 +44,8 @@ const P_AT: u32 = X_AT + MLP_INPUTS as u32;
 const O_AT: u32 = P_AT + MLP_PARAM_BINDINGS as u32;
 /// Row tiles the fused MLP is built for, largest first (`R`, a multiple of 4 up to 32), and its
 /// staged k depths (`BK`), with the default depth (the one the row tile is chosen at; with
-/// `ASAC_MLP_DEEP=1`, the depth is then the deepest that fits that row tile: `choose_tile`).
+/// `ASAC_MLP_DEEP=1`, the depth is then the deepest that fits that row tile, and with
+/// `ASAC_MLP_WIDE=1` a larger row tile may take a shallower one: `choose_tile`).
 pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
 pub const MLP_BKS: [u32; 3] = [8, 16, 32];
 const MLP_DEFAULT_BK: u32 = 16;
@@ -210,19 +211,31 @@ impl Tiles<'_> {
     }
 }
 
+/// The fused forward's tiling knobs (`Tune`): `ASAC_MLP_ROWS`, `ASAC_MLP_BK`, and the two
+/// rules off until a card times them, `ASAC_MLP_DEEP=1` and `ASAC_MLP_WIDE=1`.
+#[derive(Clone, Copy, Debug, Default)]
+struct TileKnobs {
+    rows: Option<u32>,
+    bk: Option<u32>,
+    /// With no depth knob, the deepest stage the row tile fits.
+    deep: bool,
+    /// With neither knob, a larger row tile at a shallower stage where it still gives a full grid.
+    wide: bool,
+}
+
 /// The fused forward's tile `(rows per workgroup, staged k depth)` for `rows` rows × `sets`
 /// sets, widest layer `hmax`, on a device of `limits`, with the `ASAC_MLP_ROWS` / `ASAC_MLP_BK`
-/// knobs `(rows, bk)` where they fit (`None`: no tile fits, record the per-layer chain), and
-/// `deep` (`ASAC_MLP_DEEP=1`: with no depth knob, the deepest stage the row tile fits); and a
-/// note when a knob set could not be followed here, so that an A/B of it never measures the
-/// automatic choice twice unsaid.
+/// knobs where they fit (`None`: no tile fits, record the per-layer chain) and the `deep` and
+/// `wide` rules ([`TileKnobs`]); and a note when a knob set could not be followed here, so that
+/// an A/B of it never measures the automatic choice twice unsaid.
 fn choose_tile(
     limits: &::wgpu::Limits,
-    (rows_knob, bk_knob, deep): (Option<u32>, Option<u32>, bool),
+    knobs: TileKnobs,
     hmax: u32,
     rows: usize,
     sets: usize,
 ) -> (Option<(u32, u32)>, Option<String>) {
+    let TileKnobs { rows: rows_knob, bk: bk_knob, deep, wide } = knobs;
     let t = Tiles { limits, hmax, rows };
     let bk = bk_knob.unwrap_or(MLP_DEFAULT_BK);
     // (No list of the candidates: this runs for every fused forward a gradient step records.)
@@ -235,7 +248,20 @@ fn choose_tile(
     };
     // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
     // re-reads per row), else the smallest (more parallelism).
-    let auto = cands().find(|&r| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128).unwrap_or(smallest);
+    let full = |r: u32| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128;
+    let auto = cands().find(|&r| full(r)).unwrap_or(smallest);
+    // With `wide` and neither knob, a larger row tile that does not fit at this depth but does
+    // at a shallower one, where it still fills the grid: each workgroup streams every layer's
+    // weights, so twice the rows per workgroup halves that stream, which bounds large grids
+    // (the probe's 4 096 rows on an H100: 32 × 8 43.1 µs against 16 × 16 52.3; benches/NOTES.md,
+    // sessions 24 and 26). Off until a card times it in the step.
+    if wide && rows_knob.is_none() && bk_knob.is_none() {
+        let shallower = |r: u32| MLP_BKS.into_iter().rev().find(|&d| d < bk && t.ok(r, d));
+        let wider = MLP_ROWS.into_iter().take_while(|&r| r > auto).filter(|&r| full(r));
+        if let Some(tile) = wider.filter_map(|r| shallower(r).map(|d| (r, d))).next() {
+            return (Some(tile), None);
+        }
+    }
     // Then, with `deep` and no depth knob, the deepest stage that row tile fits: a 256-wide layer
     // costs ≈ 0.3–0.45 µs per staged tile on an H100 whatever its depth (benches/NOTES.md, session
     // 24). Off until a card times it in the step.
@@ -277,7 +303,13 @@ impl WgpuBackend {
             let t = Tiles { limits: l, hmax, rows };
             return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && t.ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
         }
-        let (tile, note) = choose_tile(l, (self.tune.mlp_rows, self.tune.mlp_bk, self.tune.mlp_deep), hmax, rows, sets);
+        let knobs = TileKnobs {
+            rows: self.tune.mlp_rows,
+            bk: self.tune.mlp_bk,
+            deep: self.tune.mlp_deep,
+            wide: self.tune.mlp_wide,
+        };
+        let (tile, note) = choose_tile(l, knobs, hmax, rows, sets);
         if let Some(n) = note {
             self.knob_note(n);
         }
@@ -534,7 +566,16 @@ impl WgpuBackend {
 
 #[cfg(test)]
 mod tests {
-    use super::choose_tile;
+    use super::{TileKnobs, choose_tile};
+
+    /// The row and depth knobs, both rules off.
+    fn knobs(rows: Option<u32>, bk: Option<u32>) -> TileKnobs {
+        TileKnobs { rows, bk, deep: false, wide: false }
+    }
+
+    fn deep(k: TileKnobs) -> TileKnobs {
+        TileKnobs { deep: true, ..k }
+    }
 
     /// A device of `bytes` workgroup memory and the default grid.
     fn limits(bytes: u32) -> ::wgpu::Limits {
@@ -547,17 +588,17 @@ mod tests {
     fn a_row_tile_that_does_not_fit_is_said() {
         // 256 wide, 16 deep: 32 rows need 4 · 48 · 260 = 49 920 bytes.
         let big = limits(65_536);
-        assert_eq!(choose_tile(&big, (Some(32), None, false), 256, 256, 14), (Some((32, 16)), None));
-        assert_eq!(choose_tile(&big, (None, None, false), 256, 256, 14).1, None);
-        let (tile, note) = choose_tile(&limits(49_152), (Some(32), None, false), 256, 256, 14);
-        assert_eq!(tile, choose_tile(&limits(49_152), (None, None, false), 256, 256, 14).0);
+        assert_eq!(choose_tile(&big, knobs(Some(32), None), 256, 256, 14), (Some((32, 16)), None));
+        assert_eq!(choose_tile(&big, knobs(None, None), 256, 256, 14).1, None);
+        let (tile, note) = choose_tile(&limits(49_152), knobs(Some(32), None), 256, 256, 14);
+        assert_eq!(tile, choose_tile(&limits(49_152), knobs(None, None), 256, 256, 14).0);
         assert_ne!(tile.unwrap().0, 32);
         let note = note.expect("a note");
         assert!(note.starts_with("ASAC_MLP_ROWS=32 does not fit a 256-wide fused forward"), "{note}");
         assert!(note.contains("49920 bytes") && note.contains("49152"), "{note}");
         // Where the grid is the reason, the rows are named.
         let short = ::wgpu::Limits { max_compute_workgroups_per_dimension: 4, ..big };
-        let (tile, note) = choose_tile(&short, (Some(4), None, false), 64, 32, 1);
+        let (tile, note) = choose_tile(&short, knobs(Some(4), None), 64, 32, 1);
         assert_eq!(tile, Some((8, 16)));
         assert!(note.unwrap().contains("32 rows (8 workgroups of 4 rows; the device allows 4"));
     }
@@ -568,11 +609,11 @@ mod tests {
     fn a_k_depth_that_leaves_no_tile_is_said() {
         let small = limits(32_768);
         // 256 wide: 4 rows 32 deep need 4 · 36 · 260 = 37 440 bytes; 16 deep 20 800.
-        let (tile, note) = choose_tile(&small, (None, Some(32), false), 256, 256, 1);
+        let (tile, note) = choose_tile(&small, knobs(None, Some(32)), 256, 256, 1);
         assert_eq!(tile, None);
         assert!(note.unwrap().starts_with("ASAC_MLP_BK=32 leaves no row tile for a 256-wide fused forward"));
-        assert_eq!(choose_tile(&small, (None, None, false), 256, 256, 1), (Some((4, 16)), None));
-        assert_eq!(choose_tile(&limits(16), (None, None, false), 256, 256, 1), (None, None));
+        assert_eq!(choose_tile(&small, knobs(None, None), 256, 256, 1), (Some((4, 16)), None));
+        assert_eq!(choose_tile(&limits(16), knobs(None, None), 256, 256, 1), (None, None));
     }
 
     /// With `ASAC_MLP_DEEP=1` the depth is the deepest the chosen row tile fits (the row tile
@@ -583,14 +624,38 @@ mod tests {
     #[test]
     fn the_deep_rule_takes_the_deepest_stage_that_fits() {
         let h100 = limits(49_152);
-        assert_eq!(choose_tile(&h100, (None, None, true), 256, 256, 12), (Some((16, 16)), None));
-        assert_eq!(choose_tile(&h100, (None, None, true), 256, 256, 4), (Some((8, 32)), None));
-        assert_eq!(choose_tile(&h100, (None, Some(16), true), 256, 256, 4), (Some((8, 16)), None));
-        assert_eq!(choose_tile(&h100, (Some(16), None, true), 256, 256, 4), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, deep(knobs(None, None)), 256, 256, 12), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, deep(knobs(None, None)), 256, 256, 4), (Some((8, 32)), None));
+        assert_eq!(choose_tile(&h100, deep(knobs(None, Some(16))), 256, 256, 4), (Some((8, 16)), None));
+        assert_eq!(choose_tile(&h100, deep(knobs(Some(16), None)), 256, 256, 4), (Some((16, 16)), None));
         // 64 wide: 32 deep fits every row tile.
-        assert_eq!(choose_tile(&h100, (None, None, true), 64, 256, 12), (Some((16, 32)), None));
+        assert_eq!(choose_tile(&h100, deep(knobs(None, None)), 64, 256, 12), (Some((16, 32)), None));
         // Off (the default), the depth is 16 whatever fits.
-        assert_eq!(choose_tile(&h100, (None, None, false), 256, 256, 4), (Some((8, 16)), None));
-        assert_eq!(choose_tile(&h100, (None, None, false), 64, 256, 12), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, knobs(None, None), 256, 256, 4), (Some((8, 16)), None));
+        assert_eq!(choose_tile(&h100, knobs(None, None), 64, 256, 12), (Some((16, 16)), None));
+    }
+
+    /// With `ASAC_MLP_WIDE=1` and neither knob, a larger row tile at a shallower stage where
+    /// the default depth does not fit it and it still fills the grid (≥ 128 workgroups): on
+    /// 48 KiB at 256 wide, 32 rows fit 8 deep (4 · 40 · 260 = 41 600 bytes), not 16 — so 4 096
+    /// rows, and a batch-1 024 step's two forwards (12 and 4 sets), take 32 × 8; at batch 256
+    /// (96 and 32 workgroups at 32 rows) and 2 048 rows (64) the tile stays; a knob turns the
+    /// rule off, and so does a device where 32 rows fit the default depth already.
+    #[test]
+    fn the_wide_rule_trades_depth_for_rows_on_full_grids() {
+        let h100 = limits(49_152);
+        let wide = |k: TileKnobs| TileKnobs { wide: true, ..k };
+        let auto = wide(knobs(None, None));
+        assert_eq!(choose_tile(&h100, auto, 256, 4096, 1), (Some((32, 8)), None));
+        assert_eq!(choose_tile(&h100, auto, 256, 1024, 12), (Some((32, 8)), None));
+        assert_eq!(choose_tile(&h100, auto, 256, 1024, 4), (Some((32, 8)), None));
+        assert_eq!(choose_tile(&h100, auto, 256, 256, 12), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, auto, 256, 256, 4), (Some((8, 16)), None));
+        assert_eq!(choose_tile(&h100, auto, 256, 2048, 1), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, wide(knobs(None, Some(16))), 256, 4096, 1), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, wide(knobs(Some(16), None)), 256, 4096, 1), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&limits(65_536), auto, 256, 4096, 1), (Some((32, 16)), None));
+        // Off (the default): 16 × 16 at 4 096 rows.
+        assert_eq!(choose_tile(&h100, knobs(None, None), 256, 4096, 1), (Some((16, 16)), None));
     }
 }

@@ -443,7 +443,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// padded, `TILE_PAD`).
 /// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_DEEP=0|1` (`1`: with
 /// no `ASAC_MLP_BK`, the deepest stage the chosen row tile fits, `mlp.rs` `choose_tile`; off by
-/// default until timed), and the layouts
+/// default until timed), `ASAC_MLP_WIDE=0|1` (`1`: with neither knob, a larger row tile at a
+/// shallower stage where it still fills the grid; off until timed), and the layouts
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
 /// weights staged by vec4 stores), `ASAC_MLP_HSK` (its thin head's staged weights one float apart
@@ -469,7 +470,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 33] = [
+const TUNE_KNOBS: [&str; 34] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -480,6 +481,7 @@ const TUNE_KNOBS: [&str; 33] = [
     "ASAC_MLP_ROWS",
     "ASAC_MLP_BK",
     "ASAC_MLP_DEEP",
+    "ASAC_MLP_WIDE",
     "ASAC_MLP_QUAD",
     "ASAC_MLP_PAD",
     "ASAC_MLP_WT",
@@ -576,6 +578,7 @@ struct Tune {
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
     mlp_deep: bool,
+    mlp_wide: bool,
     mlp_quad: Option<bool>,
     mlp_pad: Option<bool>,
     mlp_wt: Option<bool>,
@@ -648,6 +651,7 @@ impl Tune {
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
             mlp_deep: num("ASAC_MLP_DEEP") == Some(1),
+            mlp_wide: num("ASAC_MLP_WIDE") == Some(1),
             mlp_quad: num("ASAC_MLP_QUAD").map(|v| v != 0),
             mlp_pad: num("ASAC_MLP_PAD").map(|v| v != 0),
             mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
