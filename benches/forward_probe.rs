@@ -16,9 +16,9 @@
 //! exactly as the learner records them (each writes the same outputs, so each waits for the one
 //! before, as the step's dependent chain does) and reports the dispatches one forward records
 //! and µs per forward: the device's span (`ASAC_PROFILE=span`, which this probe sets when it is
-//! unset: two timestamps per submission, so no stall per dispatch) and the wall clock; then the GFLOP/s of the span and the worst
-//! difference of the last layer from the CPU backend's (relative to its largest magnitude), so a
-//! fast wrong kernel cannot pass. The backend's knobs apply as in training, e.g.
+//! unset: two timestamps per submission, so no stall per dispatch) and the wall clock; then the
+//! GFLOP/s of the span and the worst difference of the last layer from the CPU backend's
+//! (relative to its largest magnitude), so a fast wrong kernel cannot pass. The backend's knobs apply as in training, e.g.
 //! `ASAC_MLP_ROWS=8` or `ASAC_MLP_BK=32` (benches/h100_measure.sh runs a few).
 //!
 //! Run: `cargo bench --bench forward_probe` (or its built binary,

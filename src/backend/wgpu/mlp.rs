@@ -250,15 +250,17 @@ fn choose_tile(
     // re-reads per row), else the smallest (more parallelism).
     let full = |r: u32| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128;
     let auto = cands().find(|&r| full(r)).unwrap_or(smallest);
+    // The deepest stage row tile `r` fits among those `keep` allows (the two rules below).
+    let deepest_fit =
+        |r: u32, keep: fn(u32, u32) -> bool| MLP_BKS.into_iter().rev().find(|&d| keep(d, bk) && t.ok(r, d));
     // With `wide` and neither knob, a larger row tile that does not fit at this depth but does
     // at a shallower one, where it still fills the grid: each workgroup streams every layer's
     // weights, so twice the rows per workgroup halves that stream, which bounds large grids
     // (the probe's 4 096 rows on an H100: 32 × 8 43.1 µs against 16 × 16 52.3; benches/NOTES.md,
     // sessions 24 and 26). Off until a card times it in the step.
     if wide && rows_knob.is_none() && bk_knob.is_none() {
-        let shallower = |r: u32| MLP_BKS.into_iter().rev().find(|&d| d < bk && t.ok(r, d));
         let wider = MLP_ROWS.into_iter().take_while(|&r| r > auto).filter(|&r| full(r));
-        if let Some(tile) = wider.filter_map(|r| shallower(r).map(|d| (r, d))).next() {
+        if let Some(tile) = wider.filter_map(|r| deepest_fit(r, |d, bk| d < bk).map(|d| (r, d))).next() {
             return (Some(tile), None);
         }
     }
@@ -266,7 +268,7 @@ fn choose_tile(
     // costs ≈ 0.3–0.45 µs per staged tile on an H100 whatever its depth (benches/NOTES.md, session
     // 24). Off until a card times it in the step.
     let deepest = |r: u32| match bk_knob {
-        None if deep => MLP_BKS.into_iter().rev().find(|&d| d >= bk && t.ok(r, d)).unwrap_or(bk),
+        None if deep => deepest_fit(r, |d, bk| d >= bk).unwrap_or(bk),
         _ => bk,
     };
     match rows_knob {
@@ -577,6 +579,10 @@ mod tests {
         TileKnobs { deep: true, ..k }
     }
 
+    fn wide(k: TileKnobs) -> TileKnobs {
+        TileKnobs { wide: true, ..k }
+    }
+
     /// A device of `bytes` workgroup memory and the default grid.
     fn limits(bytes: u32) -> ::wgpu::Limits {
         ::wgpu::Limits { max_compute_workgroup_storage_size: bytes, ..::wgpu::Limits::default() }
@@ -644,7 +650,6 @@ mod tests {
     #[test]
     fn the_wide_rule_trades_depth_for_rows_on_full_grids() {
         let h100 = limits(49_152);
-        let wide = |k: TileKnobs| TileKnobs { wide: true, ..k };
         let auto = wide(knobs(None, None));
         assert_eq!(choose_tile(&h100, auto, 256, 4096, 1), (Some((32, 8)), None));
         assert_eq!(choose_tile(&h100, auto, 256, 1024, 12), (Some((32, 8)), None));
