@@ -565,24 +565,12 @@ fn submit_times_count_every_submission() {
 /// `linear_backward_pair_beside` records the pair's weight and data gradients and the second
 /// batch's data gradient as ONE dispatch (`dense.wgsl` `DUAL` + `BESIDE`) for the layer shapes
 /// of the critics' backward (a hidden layer and the 1-output head); the values are checked
-/// bitwise against the separate ops by the suite's `layer_backward_fused`. With `thin_dual` off
-/// (`ASAC_THIN_DUAL=0`) the head, whose weight gradient runs on the thin tile, is three: its
-/// weight gradients, and each batch's data gradients, apart — the separate ops themselves.
+/// bitwise against the separate ops by the suite's `layer_backward_fused`.
 #[test]
 fn backward_beside_is_one_dispatch() {
-    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
-    backward_beside_dispatches(&b, [1, 1, 1]);
-    backward_beside_dispatches(
-        &WgpuBackend::for_tests(WgpuOptions { thin_dual: false, ..WgpuOptions::default() }).unwrap(),
-        [1, 1, 3],
-    );
-}
-
-/// `linear_backward_pair_beside` at a hidden layer's shapes, a wide head's and the critics' head's
-/// (rank one, the thin tile's weight gradient): `want[i]` dispatches each.
-fn backward_beside_dispatches(b: &WgpuBackend, want: [u64; 3]) {
     use asac_gpu::backend::{Backend, DataGradPair, Layer};
-    for ((rows, ni, no), want) in [(256usize, 64usize, 64usize), (70, 64, 40), (37, 48, 1)].into_iter().zip(want) {
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
+    for (rows, ni, no) in [(256usize, 64usize, 64usize), (70, 64, 40), (37, 48, 1)] {
         let layer = Layer { in_dim: ni, out_dim: no, offset: 0 };
         let buf = |n: usize| b.alloc(n);
         let (p, x, dy, x2, dy2) = (
@@ -612,25 +600,17 @@ fn backward_beside_dispatches(b: &WgpuBackend, want: [u64; 3]) {
             DataGradPair { dy: [&dy2[0], &dy2[1]], relu_input: [&x2[0], &x2[1]], dx: [f0, f1] },
         );
         let n = b.dispatch_count().unwrap() - d0;
-        assert_eq!(n, want, "linear_backward_pair_beside {rows}x{ni}->{no}: {n} dispatches");
+        assert_eq!(n, 1, "linear_backward_pair_beside {rows}x{ni}->{no}: {n} dispatches");
     }
 }
 
 /// `linear_backward_two` records π's and V's heads (different output widths, one input width)
 /// as ONE dispatch (`dense.wgsl` `DUAL` + `PAIR` + `TWO`); values: the suite's
-/// `layer_backward_fused`. With `thin_dual` off, four: each head's weight and data gradient apart.
+/// `layer_backward_fused`.
 #[test]
 fn backward_two_heads_is_one_dispatch() {
-    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
-    backward_two_heads_dispatches(&b, 1);
-    backward_two_heads_dispatches(
-        &WgpuBackend::for_tests(WgpuOptions { thin_dual: false, ..WgpuOptions::default() }).unwrap(),
-        4,
-    );
-}
-
-fn backward_two_heads_dispatches(b: &WgpuBackend, want: u64) {
     use asac_gpu::backend::{Backend, Layer};
+    let Some(b) = WgpuBackend::for_tests(WgpuOptions::default()) else { return };
     let rows = 256;
     let layers = [Layer { in_dim: 256, out_dim: 12, offset: 0 }, Layer { in_dim: 256, out_dim: 1, offset: 0 }];
     let p = layers.map(|l| b.alloc(l.n_params()));
@@ -642,7 +622,7 @@ fn backward_two_heads_dispatches(b: &WgpuBackend, want: u64) {
     let ([g0, g1], [e0, e1]) = (&mut g, &mut dx);
     b.linear_backward_two(layers, [&p[0], &p[1]], [&x[0], &x[1]], [&dy[0], &dy[1]], rows, [g0, g1], [e0, e1]);
     let n = b.dispatch_count().unwrap() - d0;
-    assert_eq!(n, want, "linear_backward_two of the heads: {n} dispatches");
+    assert_eq!(n, 1, "linear_backward_two of the heads: {n} dispatches");
 }
 
 /// `linear_backward_params_pair_and_sum` records the critics' input-layer weight gradients and the

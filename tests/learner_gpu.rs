@@ -87,8 +87,7 @@ fn assert_same_bits(a: &Run, b: &Run, what: &str) {
 }
 
 /// Both variants, K = 1 and a full ring of K = 4, learned α: fused and unfused recordings of
-/// the same learner give the same state after 60 steps (snapshots pushed every 5 steps), and so
-/// do the head join and the heads' backward apart (`thin_dual` off).
+/// the same learner give the same state after 60 steps (snapshots pushed every 5 steps).
 #[test]
 fn fused_kernels_match_unfused() {
     if gpu(true).is_none() {
@@ -112,19 +111,11 @@ fn fused_kernels_match_unfused() {
         assert!(a.2 < b.2, "fusion must record fewer dispatches");
         assert_same_bits(&a, &b, &format!("{variant:?} K={k}, fused against unfused kernels"));
         // The critics' heads inside the hidden layer's backward (off by default): one dispatch
-        // fewer per step, the same bits — where the head has a `DUAL` dispatch to join
-        // (`thin_dual`, on unless `ASAC_THIN_DUAL=0`), else none joins.
+        // fewer per step, the same bits.
         let head = WgpuBackend::for_tests(WgpuOptions { head_join: true, ..WgpuOptions::default() }).unwrap();
-        let saved = if head.options().thin_dual { 60 } else { 0 };
         let c = train(head, &cfg, 300, 60);
-        assert_eq!(c.2 + saved, a.2, "{variant:?} K={k}: the head join saves {saved} dispatches in 60 steps");
+        assert_eq!(c.2 + 60, a.2, "{variant:?} K={k}: the head join saves one dispatch per step");
         assert_same_bits(&c, &b, &format!("{variant:?} K={k}, the head join against unfused kernels"));
-        // The heads' data gradients in dispatches apart from their weight gradients
-        // (`thin_dual` off): more dispatches, the same bits.
-        let apart = WgpuBackend::for_tests(WgpuOptions { thin_dual: false, ..WgpuOptions::default() }).unwrap();
-        let d = train(apart, &cfg, 300, 60);
-        assert!(d.2 >= a.2, "{variant:?} K={k}: the heads apart record {} dispatches, joined {}", d.2, a.2);
-        assert_same_bits(&d, &b, &format!("{variant:?} K={k}, the heads apart against unfused kernels"));
     }
 }
 

@@ -43,12 +43,14 @@ const X_AT: u32 = 1;
 const P_AT: u32 = X_AT + MLP_INPUTS as u32;
 const O_AT: u32 = P_AT + MLP_PARAM_BINDINGS as u32;
 /// Row tiles the fused MLP is built for, largest first (`R`, a multiple of 4 up to 32), and its
-/// staged k depths (`BK`), with the default depth (the one the row tile is chosen at; with
-/// `ASAC_MLP_DEEP=1`, the depth is then the deepest that fits that row tile, and with
-/// `ASAC_MLP_WIDE=1` a larger row tile may take a shallower one: `choose_tile`).
+/// staged k depths (`BK`), with the default depth (the one the row tile is chosen at; a larger
+/// row tile may then take a shallower one on a full grid: `choose_tile`'s wide rule).
 pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
 pub const MLP_BKS: [u32; 3] = [8, 16, 32];
 const MLP_DEFAULT_BK: u32 = 16;
+/// The fewest workgroups a wider row tile must give for the wide rule to take it
+/// (`ASAC_MLP_WIDE_AT` overrides it; `choose_tile`).
+const MLP_WIDE_AT: usize = 128;
 /// Padding of the activation tile's rows, in floats (`HPAD`; the weight tile's rows have one vec4).
 const MLP_HPAD: u32 = 4;
 
@@ -211,23 +213,21 @@ impl Tiles<'_> {
     }
 }
 
-/// The fused forward's tiling knobs (`Tune`): `ASAC_MLP_ROWS`, `ASAC_MLP_BK`, and the two
-/// rules off until a card times them, `ASAC_MLP_DEEP=1` and `ASAC_MLP_WIDE=1`.
+/// The fused forward's tiling knobs (`Tune`): `ASAC_MLP_ROWS`, `ASAC_MLP_BK` and
+/// `ASAC_MLP_WIDE_AT`.
 #[derive(Clone, Copy, Debug, Default)]
 struct TileKnobs {
     rows: Option<u32>,
     bk: Option<u32>,
-    /// With no depth knob, the deepest stage the row tile fits.
-    deep: bool,
-    /// With neither knob, a larger row tile at a shallower stage where it still gives a full grid.
-    wide: bool,
+    /// The wide rule's least grid (`None`: [`MLP_WIDE_AT`]; `Some(0)`: the rule is off).
+    wide_at: Option<u32>,
 }
 
 /// The fused forward's tile `(rows per workgroup, staged k depth)` for `rows` rows × `sets`
 /// sets, widest layer `hmax`, on a device of `limits`, with the `ASAC_MLP_ROWS` / `ASAC_MLP_BK`
-/// knobs where they fit (`None`: no tile fits, record the per-layer chain) and the `deep` and
-/// `wide` rules ([`TileKnobs`]); and a note when a knob set could not be followed here, so that
-/// an A/B of it never measures the automatic choice twice unsaid.
+/// knobs where they fit (`None`: no tile fits, record the per-layer chain) and the wide rule
+/// ([`TileKnobs`]); and a note when a knob set could not be followed here, so that an A/B of it
+/// never measures the automatic choice twice unsaid.
 fn choose_tile(
     limits: &::wgpu::Limits,
     knobs: TileKnobs,
@@ -235,7 +235,7 @@ fn choose_tile(
     rows: usize,
     sets: usize,
 ) -> (Option<(u32, u32)>, Option<String>) {
-    let TileKnobs { rows: rows_knob, bk: bk_knob, deep, wide } = knobs;
+    let TileKnobs { rows: rows_knob, bk: bk_knob, wide_at } = knobs;
     let t = Tiles { limits, hmax, rows };
     let bk = bk_knob.unwrap_or(MLP_DEFAULT_BK);
     // (No list of the candidates: this runs for every fused forward a gradient step records.)
@@ -246,39 +246,33 @@ fn choose_tile(
             bk_knob.map(|_| format!("ASAC_MLP_BK={bk} leaves no row tile for {w}: it records the per-layer chain"));
         return (None, note);
     };
+    let grid = |r: u32| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS);
     // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
     // re-reads per row), else the smallest (more parallelism).
-    let full = |r: u32| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS) >= 128;
-    let auto = cands().find(|&r| full(r)).unwrap_or(smallest);
-    // The deepest stage row tile `r` fits among those `keep` allows (the two rules below).
-    let deepest_fit =
-        |r: u32, keep: fn(u32, u32) -> bool| MLP_BKS.into_iter().rev().find(|&d| keep(d, bk) && t.ok(r, d));
-    // With `wide` and neither knob, a larger row tile that does not fit at this depth but does
-    // at a shallower one, where it still fills the grid: each workgroup streams every layer's
-    // weights, so twice the rows per workgroup halves that stream, which bounds large grids
-    // (the probe's 4 096 rows on an H100: 32 × 8 43.1 µs against 16 × 16 52.3; benches/NOTES.md,
-    // sessions 24 and 26). Off until a card times it in the step.
-    if wide && rows_knob.is_none() && bk_knob.is_none() {
-        let wider = MLP_ROWS.into_iter().take_while(|&r| r > auto).filter(|&r| full(r));
-        if let Some(tile) = wider.filter_map(|r| deepest_fit(r, |d, bk| d < bk).map(|d| (r, d))).next() {
+    let auto = cands().find(|&r| grid(r) >= 128).unwrap_or(smallest);
+    // The wide rule, with neither knob: a larger row tile, at the deepest stage up to this one
+    // that it fits, where it still gives `wide_at` workgroups (at the default 128 only a tile
+    // that does not fit this depth can be larger than `auto`: a shallower stage). Each workgroup streams
+    // every layer's weights, so twice the rows per workgroup halves that stream, which bounds
+    // large grids: on an H100, 32 × 8 against 16 × 16 is 43.1 µs against 52.2 for the probe's
+    // 4 096 rows, and +7 % / +15 % on the step at batch 1 024 / 4 096, K = 10 (benches/NOTES.md,
+    // sessions 24, 26 and 27).
+    let wide_at = wide_at.map_or(MLP_WIDE_AT, |n| n as usize);
+    if wide_at > 0 && rows_knob.is_none() && bk_knob.is_none() {
+        let wider = MLP_ROWS.into_iter().take_while(|&r| r > auto).filter(|&r| grid(r) >= wide_at);
+        let fit = |r: u32| MLP_BKS.into_iter().rev().find(|&d| d <= bk && t.ok(r, d));
+        if let Some(tile) = wider.filter_map(|r| fit(r).map(|d| (r, d))).next() {
             return (Some(tile), None);
         }
     }
-    // Then, with `deep` and no depth knob, the deepest stage that row tile fits: a 256-wide layer
-    // costs ≈ 0.3–0.45 µs per staged tile on an H100 whatever its depth (benches/NOTES.md, session
-    // 24). Off until a card times it in the step.
-    let deepest = |r: u32| match bk_knob {
-        None if deep => deepest_fit(r, |d, bk| d >= bk).unwrap_or(bk),
-        _ => bk,
-    };
     match rows_knob {
-        Some(r) if MLP_ROWS.contains(&r) && t.ok(r, bk) => (Some((r, deepest(r))), None),
+        Some(r) if MLP_ROWS.contains(&r) && t.ok(r, bk) => (Some((r, bk)), None),
         Some(r) => {
             let note =
                 format!("ASAC_MLP_ROWS={r} does not fit {}: the automatic row tile runs there", t.why_not(r, bk));
-            (Some((auto, deepest(auto))), Some(note))
+            (Some((auto, bk)), Some(note))
         }
-        None => (Some((auto, deepest(auto))), None),
+        None => (Some((auto, bk)), None),
     }
 }
 
@@ -305,12 +299,7 @@ impl WgpuBackend {
             let t = Tiles { limits: l, hmax, rows };
             return (MLP_ROWS.contains(&r) && MLP_BKS.contains(&bk) && t.ok(r, bk)).then_some(MlpPlan { r, hmax, bk });
         }
-        let knobs = TileKnobs {
-            rows: self.tune.mlp_rows,
-            bk: self.tune.mlp_bk,
-            deep: self.tune.mlp_deep,
-            wide: self.tune.mlp_wide,
-        };
+        let knobs = TileKnobs { rows: self.tune.mlp_rows, bk: self.tune.mlp_bk, wide_at: self.tune.mlp_wide_at };
         let (tile, note) = choose_tile(l, knobs, hmax, rows, sets);
         if let Some(n) = note {
             self.knob_note(n);
@@ -570,17 +559,14 @@ impl WgpuBackend {
 mod tests {
     use super::{TileKnobs, choose_tile};
 
-    /// The row and depth knobs, both rules off.
+    /// The row and depth knobs (the wide rule at its default grid).
     fn knobs(rows: Option<u32>, bk: Option<u32>) -> TileKnobs {
-        TileKnobs { rows, bk, deep: false, wide: false }
+        TileKnobs { rows, bk, wide_at: None }
     }
 
-    fn deep(k: TileKnobs) -> TileKnobs {
-        TileKnobs { deep: true, ..k }
-    }
-
-    fn wide(k: TileKnobs) -> TileKnobs {
-        TileKnobs { wide: true, ..k }
+    /// `ASAC_MLP_WIDE_AT=n`.
+    fn wide_at(n: u32) -> TileKnobs {
+        TileKnobs { wide_at: Some(n), ..TileKnobs::default() }
     }
 
     /// A device of `bytes` workgroup memory and the default grid.
@@ -622,45 +608,35 @@ mod tests {
         assert_eq!(choose_tile(&limits(16), knobs(None, None), 256, 256, 1), (None, None));
     }
 
-    /// With `ASAC_MLP_DEEP=1` the depth is the deepest the chosen row tile fits (the row tile
-    /// chosen at 16): on 48 KiB, a batch-256 step's two merged forwards — 12 sets (the K = 10
-    /// target sets and the critics on (s, ã)) at R = 16, which 32 deep would not fit
-    /// (4 · 48 · 260 = 49 920 bytes), and 4 sets (the critics on (s, a), π and V) at R = 8,
-    /// 32 deep (41 600 bytes); a depth knob is kept as given; without it, 16 deep throughout.
-    #[test]
-    fn the_deep_rule_takes_the_deepest_stage_that_fits() {
-        let h100 = limits(49_152);
-        assert_eq!(choose_tile(&h100, deep(knobs(None, None)), 256, 256, 12), (Some((16, 16)), None));
-        assert_eq!(choose_tile(&h100, deep(knobs(None, None)), 256, 256, 4), (Some((8, 32)), None));
-        assert_eq!(choose_tile(&h100, deep(knobs(None, Some(16))), 256, 256, 4), (Some((8, 16)), None));
-        assert_eq!(choose_tile(&h100, deep(knobs(Some(16), None)), 256, 256, 4), (Some((16, 16)), None));
-        // 64 wide: 32 deep fits every row tile.
-        assert_eq!(choose_tile(&h100, deep(knobs(None, None)), 64, 256, 12), (Some((16, 32)), None));
-        // Off (the default), the depth is 16 whatever fits.
-        assert_eq!(choose_tile(&h100, knobs(None, None), 256, 256, 4), (Some((8, 16)), None));
-        assert_eq!(choose_tile(&h100, knobs(None, None), 64, 256, 12), (Some((16, 16)), None));
-    }
-
-    /// With `ASAC_MLP_WIDE=1` and neither knob, a larger row tile at a shallower stage where
-    /// the default depth does not fit it and it still fills the grid (≥ 128 workgroups): on
-    /// 48 KiB at 256 wide, 32 rows fit 8 deep (4 · 40 · 260 = 41 600 bytes), not 16 — so 4 096
-    /// rows, and a batch-1 024 step's two forwards (12 and 4 sets), take 32 × 8; at batch 256
-    /// (96 and 32 workgroups at 32 rows) and 2 048 rows (64) the tile stays; a knob turns the
-    /// rule off, and so does a device where 32 rows fit the default depth already.
+    /// The wide rule, with neither knob: a larger row tile at a shallower stage where the default
+    /// depth does not fit it and it still fills the grid (≥ 128 workgroups): on 48 KiB at 256
+    /// wide, 32 rows fit 8 deep (4 · 40 · 260 = 41 600 bytes), not 16 — so 4 096 rows, and a
+    /// batch-1 024 step's two forwards (12 and 4 sets), take 32 × 8; at batch 256 (96 and 32
+    /// workgroups at 32 rows) and 2 048 rows (64) the tile stays, and K = 20's 22 sets (176) take
+    /// it; a knob turns the rule off, and so does a device where 32 rows fit the default depth
+    /// already. `ASAC_MLP_WIDE_AT=N` sets the grid it needs (`0`: never).
     #[test]
     fn the_wide_rule_trades_depth_for_rows_on_full_grids() {
         let h100 = limits(49_152);
-        let auto = wide(knobs(None, None));
+        let auto = knobs(None, None);
         assert_eq!(choose_tile(&h100, auto, 256, 4096, 1), (Some((32, 8)), None));
         assert_eq!(choose_tile(&h100, auto, 256, 1024, 12), (Some((32, 8)), None));
         assert_eq!(choose_tile(&h100, auto, 256, 1024, 4), (Some((32, 8)), None));
         assert_eq!(choose_tile(&h100, auto, 256, 256, 12), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, auto, 256, 256, 22), (Some((32, 8)), None));
         assert_eq!(choose_tile(&h100, auto, 256, 256, 4), (Some((8, 16)), None));
         assert_eq!(choose_tile(&h100, auto, 256, 2048, 1), (Some((16, 16)), None));
-        assert_eq!(choose_tile(&h100, wide(knobs(None, Some(16))), 256, 4096, 1), (Some((16, 16)), None));
-        assert_eq!(choose_tile(&h100, wide(knobs(Some(16), None)), 256, 4096, 1), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, knobs(None, Some(16)), 256, 4096, 1), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, knobs(Some(16), None), 256, 4096, 1), (Some((16, 16)), None));
         assert_eq!(choose_tile(&limits(65_536), auto, 256, 4096, 1), (Some((32, 16)), None));
-        // Off (the default): 16 × 16 at 4 096 rows.
-        assert_eq!(choose_tile(&h100, knobs(None, None), 256, 4096, 1), (Some((16, 16)), None));
+        // 64 wide: 32 rows fit 16 deep, so the row tile is the automatic one and 16 deep.
+        assert_eq!(choose_tile(&h100, auto, 64, 4096, 1), (Some((32, 16)), None));
+        // The grid it needs: 96 takes the batch-256 target sets' 32 rows, 0 turns it off.
+        assert_eq!(choose_tile(&h100, wide_at(96), 256, 256, 12), (Some((32, 8)), None));
+        assert_eq!(choose_tile(&h100, wide_at(96), 256, 256, 4), (Some((8, 16)), None));
+        // K = 5's 7 sets: 8 rows (224 workgroups) by default; at 96, 16 rows at 16 deep (112).
+        assert_eq!(choose_tile(&h100, auto, 256, 256, 7), (Some((8, 16)), None));
+        assert_eq!(choose_tile(&h100, wide_at(96), 256, 256, 7), (Some((16, 16)), None));
+        assert_eq!(choose_tile(&h100, wide_at(0), 256, 4096, 1), (Some((16, 16)), None));
     }
 }

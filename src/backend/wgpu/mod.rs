@@ -174,18 +174,6 @@ pub struct WgpuOptions {
     /// tile of their own ([`Tiling::job_rows`]). The same values either way.
     /// `ASAC_KGROUP_SPREAD=0` turns it off.
     pub kgroup_spread: bool,
-    /// A layer whose weight gradient runs on the thin tile (the heads: 1 or 2A outputs; the
-    /// critics' input layer: obs + act + 1 columns) has its data gradients in the same `DUAL`
-    /// dispatch, on that tile — whose k stage (32 deep) a head's data gradients, k = its
-    /// outputs, mostly pad (on lavapipe the critics' head's dispatch executes ≈ 3× the work of
-    /// its weight and data gradients recorded apart; session 26, `benches/backward_probe.rs`).
-    /// Off: they go in dispatches of their own, each on its own kernel — three for the critics'
-    /// head beside the policy gradient's pass, four for π's and V's heads, two for the critics'
-    /// input layer beside the summed action gradient (whose epilogue then no longer takes the
-    /// tanh-Gaussian backward: one more), 7 more per step — and the head join
-    /// ([`Self::head_join`]) has no head dispatch to hold. On by default until a card times it;
-    /// the same values either way. `ASAC_THIN_DUAL=0` turns it off.
-    pub thin_dual: bool,
 }
 
 /// Which backward products sum k in the ranged order and run in k-group forms
@@ -245,7 +233,6 @@ impl Default for WgpuOptions {
             kgroups: KGroups::Thin,
             kgroup_wide: false,
             kgroup_spread: true,
-            thin_dual: true,
         }
     }
 }
@@ -271,7 +258,6 @@ impl WgpuOptions {
             kgroups: KGroups::Off,
             kgroup_wide: false,
             kgroup_spread: false,
-            thin_dual: false,
         }
     }
 }
@@ -434,17 +420,15 @@ const SPLIT_SCRATCH: usize = 8;
 /// defaults are the automatic choices; none but `ASAC_SPLIT_K` changes a value). Dense products:
 /// `ASAC_DENSE_TILE=64|32|16`, `ASAC_DENSE_BK=16|32|64` (the staged k depth of those tiles),
 /// `ASAC_THIN_BK=16|32|64|128|256` (the staged k depth of the thin tile, `THIN_TILE`: the heads'
-/// and input layers' weight gradients, the action gradient; 32 by default), `ASAC_THIN_DUAL=0`
-/// (a head's data gradients apart from its weight gradient, [`WgpuOptions::thin_dual`]),
+/// and input layers' weight gradients, the action gradient; 32 by default),
 /// The layouts, each `=0` (off) or `=1` (on; unset: the default): `ASAC_DENSE_AV` (the tiles'
 /// register rows adjacent, one load each, `Tiling::adjacent_rows`; off by default, see
 /// `Layouts::DEFAULT`), `ASAC_DENSE_BV` (register columns adjacent, `Tiling::adjacent_cols`), `ASAC_DENSE_DW`
 /// (warps of 8 × 4 invocations, `Tiling::warp_tiles`), `ASAC_DENSE_PAD` (the staged tiles' rows
 /// padded, `TILE_PAD`).
-/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_DEEP=0|1` (`1`: with
-/// no `ASAC_MLP_BK`, the deepest stage the chosen row tile fits, `mlp.rs` `choose_tile`; off by
-/// default until timed), `ASAC_MLP_WIDE=0|1` (`1`: with neither knob, a larger row tile at a
-/// shallower stage where it still fills the grid; off until timed), and the layouts
+/// The fused MLP: `ASAC_MLP_ROWS=4|8|16|32`, `ASAC_MLP_BK=8|16|32`, `ASAC_MLP_WIDE_AT=N` (with
+/// neither knob, a larger row tile, at a shallower stage where it needs one, where it still
+/// gives ≥ N workgroups; 128 by default, `0`: never; `mlp.rs` `choose_tile`), and the layouts
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
 /// weights staged by vec4 stores), `ASAC_MLP_HSK` (its thin head's staged weights one float apart
@@ -470,7 +454,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 34] = [
+const TUNE_KNOBS: [&str; 32] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -480,8 +464,7 @@ const TUNE_KNOBS: [&str; 34] = [
     "ASAC_DENSE_PAD",
     "ASAC_MLP_ROWS",
     "ASAC_MLP_BK",
-    "ASAC_MLP_DEEP",
-    "ASAC_MLP_WIDE",
+    "ASAC_MLP_WIDE_AT",
     "ASAC_MLP_QUAD",
     "ASAC_MLP_PAD",
     "ASAC_MLP_WT",
@@ -504,7 +487,6 @@ const TUNE_KNOBS: [&str; 34] = [
     "ASAC_KGROUPS",
     "ASAC_KGROUP_WIDE",
     "ASAC_KGROUP_SPREAD",
-    "ASAC_THIN_DUAL",
 ];
 
 /// The values a knob takes.
@@ -532,7 +514,7 @@ fn knob_values(k: &str) -> KnobValues {
         "ASAC_MLP_ROWS" => KnobValues::OneOf(mlp::MLP_ROWS.to_vec()),
         "ASAC_MLP_BK" => KnobValues::OneOf(mlp::MLP_BKS.to_vec()),
         "ASAC_FIRST_SUBMIT" => KnobValues::Within(1, SLOTS as u32),
-        "ASAC_SPLIT_K" => KnobValues::Any,
+        "ASAC_SPLIT_K" | "ASAC_MLP_WIDE_AT" => KnobValues::Any,
         "ASAC_KGROUPS" => KnobValues::OneOf(vec![0, 1, 2]),
         _ => KnobValues::OneOf(vec![0, 1]),
     }
@@ -542,8 +524,25 @@ fn knob_values(k: &str) -> KnobValues {
 /// and the planners would pass over any other value and run the default, unnoticed, in a
 /// benchmark meant to A/B it.
 fn check_knobs(var: impl Fn(&str) -> Option<String>) -> Result<(), String> {
+    if let Some((k, why)) = RETIRED_KNOBS.iter().find(|(k, _)| var(k).is_some()) {
+        return Err(format!("{k} is no longer a knob ({why}; benches/NOTES.md): unset it"));
+    }
     TUNE_KNOBS.iter().try_for_each(|k| knob(&var, k).map(drop))
 }
+
+/// Knobs that were taken out once a card had timed them, and what became of each: set, one
+/// would otherwise be passed over in silence and an A/B of it measure the default twice.
+const RETIRED_KNOBS: [(&str, &str); 6] = [
+    (
+        "ASAC_LOSS_SAMPLE",
+        "the critics' loss runs beside the soft losses since session 19; ASAC_LOSS_SOFT=0 keeps it apart",
+    ),
+    ("ASAC_MLP_AHEAD", "two staged tiles in flight did not move the fused forward on an H100, session 24"),
+    ("ASAC_MLP_UNROLL", "the unrolled tile multiply did not move the fused forward on an H100, session 24"),
+    ("ASAC_MLP_DEEP", "the deepest-stage rule was slower in the step on an H100, session 27"),
+    ("ASAC_MLP_WIDE", "the wide rule is the default since session 27; ASAC_MLP_WIDE_AT=0 turns it off"),
+    ("ASAC_THIN_DUAL", "the heads' data gradients apart were slower on an H100, session 27"),
+];
 
 /// Knob `k`'s value (`None`: unset), or why it cannot be used.
 fn knob(var: &impl Fn(&str) -> Option<String>, k: &str) -> Result<Option<u32>, String> {
@@ -577,8 +576,7 @@ struct Tune {
     dense_pad: Option<bool>,
     mlp_rows: Option<u32>,
     mlp_bk: Option<u32>,
-    mlp_deep: bool,
-    mlp_wide: bool,
+    mlp_wide_at: Option<u32>,
     mlp_quad: Option<bool>,
     mlp_pad: Option<bool>,
     mlp_wt: Option<bool>,
@@ -601,7 +599,6 @@ struct Tune {
     kgroups: Option<KGroups>,
     kgroup_wide: Option<bool>,
     kgroup_spread: Option<bool>,
-    thin_dual: Option<bool>,
 }
 
 impl Tune {
@@ -625,7 +622,6 @@ impl Tune {
             kgroups: self.kgroups.unwrap_or(opts.kgroups),
             kgroup_wide: self.kgroup_wide.unwrap_or(opts.kgroup_wide),
             kgroup_spread: self.kgroup_spread.unwrap_or(opts.kgroup_spread),
-            thin_dual: self.thin_dual.unwrap_or(opts.thin_dual),
             split_min_k: self.split_min_k.map_or(opts.split_min_k, |k| if k == 0 { u32::MAX } else { k }),
             ..opts
         }
@@ -650,8 +646,7 @@ impl Tune {
             dense_pad: num("ASAC_DENSE_PAD").map(|v| v != 0),
             mlp_rows: num("ASAC_MLP_ROWS"),
             mlp_bk: num("ASAC_MLP_BK"),
-            mlp_deep: num("ASAC_MLP_DEEP") == Some(1),
-            mlp_wide: num("ASAC_MLP_WIDE") == Some(1),
+            mlp_wide_at: num("ASAC_MLP_WIDE_AT"),
             mlp_quad: num("ASAC_MLP_QUAD").map(|v| v != 0),
             mlp_pad: num("ASAC_MLP_PAD").map(|v| v != 0),
             mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
@@ -674,7 +669,6 @@ impl Tune {
             kgroups: num("ASAC_KGROUPS").map(KGroups::of_knob),
             kgroup_wide: num("ASAC_KGROUP_WIDE").map(|v| v != 0),
             kgroup_spread: num("ASAC_KGROUP_SPREAD").map(|v| v != 0),
-            thin_dual: num("ASAC_THIN_DUAL").map(|v| v != 0),
         }
     }
 }
@@ -1821,9 +1815,6 @@ impl WgpuBackend {
             (DenseKernel::Tiled(_), DenseKernel::Naive) if short(g0) => (16, 16, DenseKernel::Naive),
             // A thin job (the head's weight gradient) sets the tiling of both.
             (DenseKernel::Tiled(t), DenseKernel::Tiled(u)) if t == thin || u == thin => {
-                if !self.opts.thin_dual {
-                    return None; // apart, each on its own kernel (`WgpuOptions::thin_dual`)
-                }
                 let t = self.grouped(thin, &[g0, g1], true);
                 (t.bm, t.bn, DenseKernel::Tiled(t))
             }
@@ -3234,8 +3225,8 @@ impl Backend for WgpuBackend {
 #[cfg(test)]
 mod tests {
     use super::{
-        AUTO_TILES, Gemm, KGroups, Layouts, THIN_TILE, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, knob, scratch_len,
-        tune_summary, with_depth,
+        AUTO_TILES, Gemm, KGroups, Layouts, RETIRED_KNOBS, THIN_TILE, TUNE_KNOBS, Tune, WgpuOptions, check_knobs, knob,
+        scratch_len, tune_summary, with_depth,
     };
 
     #[test]
@@ -3342,11 +3333,6 @@ mod tests {
         assert!(!on.head_join);
         let head = |v| Tune { head_join: Some(v), ..Tune::default() };
         assert!(head(true).apply(on).head_join && !head(false).apply(head(true).apply(on)).head_join);
-        // The heads' data gradients in their weight gradient's dispatch: on by default,
-        // `ASAC_THIN_DUAL=0` apart.
-        assert!(on.thin_dual);
-        let dual = |v| Tune { thin_dual: Some(v), ..Tune::default() };
-        assert!(!dual(false).apply(on).thin_dual && dual(true).apply(dual(false).apply(on)).thin_dual);
         // The k groups: `ASAC_KGROUPS=0|1|2` off, all, the thin products; 3 is refused.
         let env = |v: &'static str| move |k: &str| (k == "ASAC_KGROUPS").then(|| v.to_string());
         for (v, want) in [("0", KGroups::Off), ("1", KGroups::All), ("2", KGroups::Thin)] {
@@ -3377,6 +3363,19 @@ mod tests {
         let e = check_knobs(env("big")).unwrap_err();
         assert!(e.starts_with("ASAC_DENSE_TILE=\"big\" is not a whole number"), "{e}");
         assert!(check_knobs(env("-1")).is_err());
+    }
+
+    /// A knob taken out is an error that says what became of it, whatever its value.
+    #[test]
+    fn a_retired_knob_is_an_error() {
+        let env = |k0: &'static str| move |k: &str| (k == k0).then(|| "1".to_string());
+        let e = check_knobs(env("ASAC_MLP_WIDE")).unwrap_err();
+        assert!(e.starts_with("ASAC_MLP_WIDE is no longer a knob (the wide rule is the default"), "{e}");
+        assert!(e.ends_with("unset it"), "{e}");
+        for (k, _) in RETIRED_KNOBS {
+            assert!(check_knobs(env(k)).is_err(), "{k}");
+            assert!(!TUNE_KNOBS.contains(&k), "{k} is both a knob and retired");
+        }
     }
 
     /// A whole number that the knob does not take (one its planner would pass over) is an
