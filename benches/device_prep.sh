@@ -82,5 +82,5 @@ size=$(du -scm "${carry[@]}" | tail -1 | cut -f1)
 echo "device_prep: ready, $size MiB to carry (the device tool takes 64 MiB in all)"
 [ "$size" -lt 64 ] || echo "device_prep: too large to carry: leave out asac-gpu-base, asac-gpu-prev or learner_gpu" >&2
 printf 'carry: ["%s"' "${carry[0]}"; printf ', "%s"' "${carry[@]:1}"; echo ']'
-echo 'command: bash .device/c.sh forward   (≈ 5 min; then `backward` ≈ 3.5 min: the untimed changes, benches/NOTES.md "What remains";'
-echo '         `first` ≈ 6–7 min; `short` ≈ 2.5 min; no argument: the full run, ≈ 8 min; timeout_s 600)'
+echo 'command: bash .device/c.sh wide   (≈ 5 min: the wide rule'"'"'s grid and the issue'"'"'s sweep beside the anchor, benches/NOTES.md "What remains";'
+echo '         `forward` / `backward` ≈ 1 min each (the probes); `first` ≈ 6–7 min; `short` ≈ 2.5 min; no argument: the full run, ≈ 8 min; timeout_s 600)'

@@ -12,10 +12,14 @@
 # the joins off), the spans and the probe only, for a call with little device time left.
 # `bash .device/c.sh defaults` (≈ 4 min) A/Bs session 21's defaults and runs the issue's sweep;
 # `bash .device/c.sh profile` (≈ 1.5 min) the per-kernel device time at 256, 1 024 and the floor;
-# `bash .device/c.sh forward` (≈ 5 min) runs forward_probe with the SM clock sampled and A/Bs the
-# fused MLP's untimed tiling rules (ASAC_MLP_DEEP=1, ASAC_MLP_WIDE=1, ASAC_MLP_HSK=0) in the
-# step, the anchor in TF32 and float32 beside, end to end; `bash .device/c.sh backward` (≈ 3.5
-# min) runs backward_probe and A/Bs the heads' data gradients apart (ASAC_THIN_DUAL=0).
+# `bash .device/c.sh forward` (≈ 1 min) runs forward_probe with the SM clock sampled, at the
+# defaults and with the thin head's skew off (ASAC_MLP_HSK=0); `bash .device/c.sh backward`
+# (≈ 1 min) runs backward_probe at the defaults and in k order (ASAC_KGROUPS=0), and a profile.
+# `bash .device/c.sh forwards` (≈ 1 min, session 27) profiles the step with its forwards apart.
+# `bash .device/c.sh wide` (≈ 5 min, session 27) A/Bs the wide rule's grid (ASAC_MLP_WIDE_AT=96:
+# the batch-256 target sets at 32 × 8; =0: the rule off, K = 20's target sets at 16 × 16), runs
+# the issue's sweep (K = 1, 5, 10, 20 at batch 256; batch 1 024 and 4 096 at K = 10) with the
+# anchor at the same shapes in TF32 and at 256 in float32, a profile, and end to end.
 # `bash .device/c.sh kgroups` (≈ 4.5 min) A/Bs sessions 22–23's k groups (the default: the thin ones) against ASAC_KGROUPS=0|1.
 # `bash .device/c.sh first` (≈ 6–7 min with the previous build beside it) runs only what NOTES'
 # "What remains" asks of the next card first: this build against JAX at 256 with the joins of
@@ -47,7 +51,7 @@ JOINS_OFF="ASAC_FORWARD_SAMPLE=0 ASAC_LOSS_SOFT=0 ASAC_TANH_JOIN=0 ASAC_SAMPLE_P
 # bench-update with the environment assignments in $1 ("X=1" for none).
 bu() { local e="$1"; shift; env $e timeout 40 "$@" 2>&1 | grep -E "bench-update|µs|rror|panic"; }
 # The anchor's bench() at chosen (K, batch) pairs: "10x256 1x256".
-jx() { timeout 70 python3 - "$@" <<'PY' 2>&1 | grep jax-scan
+jx() { timeout 120 python3 - "$@" <<'PY' 2>&1 | grep jax-scan
 import sys; sys.path.insert(0, '.device/anchors'); cfgs = [tuple(map(int, a.split('x'))) for a in sys.argv[1:]]
 sys.argv = ['jax_sac.py', '11']
 import jax_sac as j
@@ -91,46 +95,55 @@ if [ "${1:-}" = profile ]; then
   exit 0
 fi
 if [ "${1:-}" = forward ]; then
-  # ≈ 5 min (sessions 24–26): what bounds the fused MLP forward (benches/forward_probe.rs: rows,
-  # depth, width, head, the K-set target) with the SM clock sampled all along, at the automatic
-  # tiling and with each of the forward's untimed rules — the deepest stage each row tile fits
-  # (ASAC_MLP_DEEP=1, session 24), the thin head's skew off (ASAC_MLP_HSK=0, session 25), 32 rows
-  # at 8 deep on full grids (ASAC_MLP_WIDE=1, session 26); then the build against the deep rule
-  # at 256 (K = 1, 10) in alternating rounds, against the wide rule at 1 024 and 4 096 (K = 10),
-  # the skew at Ant's shape, with the anchor beside at those shapes (TF32) and at 256 in float32
-  # (highest); end to end (Hopper-v5, 64 envs) with the build and the deep rule.
+  # ≈ 1 min (sessions 24–27): what bounds the fused MLP forward (benches/forward_probe.rs: rows,
+  # depth, width, head, the K-set target) with the SM clock sampled all along, at the defaults
+  # and with the thin head's skew off (ASAC_MLP_HSK=0). (Session 27 measured the deep and wide
+  # rules and the heads apart in the step and settled them: benches/NOTES.md.)
   nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,utilization.gpu --format=csv,noheader -lms 250 > $OUT/0clocks.txt 2>&1 &
   smi=$!
-  { for e in X=1 ASAC_MLP_DEEP=1 ASAC_MLP_HSK=0 ASAC_MLP_WIDE=1; do
+  { for e in X=1 ASAC_MLP_HSK=0; do
       echo "-- $(date +%T) forward_probe $e"; env $e timeout 60 $D/forward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1forward.txt 2>&1
-  { for r in 1 2 3; do for e in X=1 ASAC_MLP_DEEP=1; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
-    for e in X=1 ASAC_MLP_DEEP=1; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
-    for r in 1 2; do for e in X=1 ASAC_MLP_WIDE=1; do echo "-- $(date +%T) batch 1 024 and 4 096, round $r: $e"
-      bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
-      bu "$e" $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10; done; done
-    for r in 1 2; do for e in X=1 ASAC_MLP_HSK=0; do echo "-- $(date +%T) Ant's shape (27 → 8), round $r: $e"; bu "$e" $N bench-update $W --k 10 --obs-dim 27 --act-dim 8; done; done
-    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256 10x1024 10x4096
-    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256; } > $OUT/2ab.txt 2>&1
-  { for e in X=1 ASAC_MLP_DEEP=1; do echo "-- end to end, $e"; (export $e; e2e $N); done; } > $OUT/3e2e.txt 2>&1
   kill $smi 2>/dev/null
-  cat $OUT/[123]*.txt | tail -230; echo "-- clocks (SM MHz): $(cut -d, -f2 $OUT/0clocks.txt | sort | uniq -c | sort -rn | head -8 | tr '\n' ';')"
+  cat $OUT/1*.txt | tail -120; echo "-- clocks (SM MHz): $(cut -d, -f2 $OUT/0clocks.txt | sort | uniq -c | sort -rn | head -8 | tr '\n' ';')"
   exit 0
 fi
 if [ "${1:-}" = backward ]; then
-  # ≈ 3.5 min (session 26): what inside each backward op costs (benches/backward_probe.rs: the
-  # trainer's ops beside their weight and data gradients alone) at the defaults, with the heads'
-  # data gradients apart (ASAC_THIN_DUAL=0) and in k order (ASAC_KGROUPS=0); then the build
-  # against the heads apart at 256 (K = 1, 10) in alternating rounds and for SAC-v2, with the
-  # anchor's bench(10, 256) beside; a profile of each; the GPU learner's fused-against-unfused
-  # tests with each; end to end with the heads apart.
-  { for e in X=1 ASAC_THIN_DUAL=0 ASAC_KGROUPS=0; do echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1backward.txt 2>&1
-  { for r in 1 2 3; do for e in X=1 ASAC_THIN_DUAL=0; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
-    for e in X=1 ASAC_THIN_DUAL=0; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done
-    echo "-- $(date +%T) JAX (default: TF32)"; jx 10x256; } > $OUT/2ab.txt 2>&1
-  { for e in X=1 ASAC_THIN_DUAL=0; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -16; done; } > $OUT/3profile.txt 2>&1
-  { for e in X=1 ASAC_THIN_DUAL=0; do echo "== learner_gpu fused, $e"; env $e ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q fused 2>&1 | grep -E "test result|FAILED|panicked"; done
-    echo "-- end to end, ASAC_THIN_DUAL=0"; (export ASAC_THIN_DUAL=0; e2e $N); } > $OUT/4tests.txt 2>&1
-  cat $OUT/[1234]*.txt | tail -230
+  # ≈ 1 min (sessions 26–27): what inside each backward op costs (benches/backward_probe.rs: the
+  # trainer's ops beside their weight and data gradients alone) at the defaults and in k order
+  # (ASAC_KGROUPS=0); a profile of the step at 256.
+  { for e in X=1 ASAC_KGROUPS=0; do echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1backward.txt 2>&1
+  { echo "-- profile"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -16; } > $OUT/2profile.txt 2>&1
+  cat $OUT/[12]*.txt | tail -120
+  exit 0
+fi
+if [ "${1:-}" = forwards ]; then
+  # ≈ 1 min (session 27): where the step's two fused forwards' time goes — the 4-set one (the
+  # critics on (s, a), π with its sample, V: 32 × 4 workgroups of 8 rows, ≈ 45 µs) takes twice
+  # forward_probe's single network on the same grid (1 024 rows, 22.8 µs). A profile at 256,
+  # K = 10 (and K = 1) at the defaults, each forward in its own dispatch (ASAC_MLP_MERGE=0), the
+  # sample in its own (ASAC_FORWARD_SAMPLE=0), and both.
+  for e in X=1 ASAC_MLP_MERGE=0 ASAC_FORWARD_SAMPLE=0 "ASAC_MLP_MERGE=0 ASAC_FORWARD_SAMPLE=0"; do for k in 10 1; do
+    echo "-- profile K = $k, $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k $k 2>&1 | grep -v -i warn | grep -E "µs|steps/s" | tail -22; done; done > $OUT/1forwards.txt 2>&1
+  cat $OUT/1forwards.txt | tail -200
+  exit 0
+fi
+if [ "${1:-}" = wide ]; then
+  # ≈ 5 min (session 27): the wide rule's grid — ASAC_MLP_WIDE_AT=96 (the batch-256 step's 12
+  # target-and-critic sets at 32 × 8, 96 workgroups, instead of 16 × 16, 192) and =0 (the rule
+  # off: K = 20's 22 sets at 16 × 16 instead of 32 × 8) — in alternating rounds at 256 (K = 10,
+  # 20) and for SAC-v2; a profile at 256 with each; the issue's sweep at the defaults (K = 1, 5,
+  # 10, 20 at 256; 1 024 and 4 096 at K = 10) with the anchor at the same shapes (TF32) and at
+  # 256 in float32 (highest); end to end (Hopper-v5, 64 envs).
+  { for r in 1 2 3; do for e in X=1 ASAC_MLP_WIDE_AT=96 ASAC_MLP_WIDE_AT=0; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 10,20; done; done
+    for e in X=1 ASAC_MLP_WIDE_AT=96; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done; } > $OUT/1ab.txt 2>&1
+  { for e in X=1 ASAC_MLP_WIDE_AT=96; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -14; done; } > $OUT/2profile.txt 2>&1
+  { echo "-- $(date +%T) the sweep at 256"; bu X=1 $N bench-update $W --k 1,5,10,20
+    echo "-- $(date +%T) batch 1 024 and 4 096"; bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
+    bu X=1 $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10
+    echo "-- $(date +%T) JAX (default: TF32)"; jx 1x256 5x256 10x256; jx 20x256 10x1024 10x4096
+    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 1x256; } > $OUT/3sweep.txt 2>&1
+  { echo "-- end to end"; e2e $N; } > $OUT/4e2e.txt 2>&1
+  cat $OUT/[1234]*.txt | tail -200
   exit 0
 fi
 if [ "${1:-}" = kgroups ]; then
