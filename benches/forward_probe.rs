@@ -10,7 +10,13 @@
 //!   staged weight tiles costs;
 //! - the head (1, 6, 12, 16, 32 outputs: one invocation per output — 6, 12 and 16 are Hopper's,
 //!   Walker's and HalfCheetah's, and Ant's policy heads; 64: the tiled path);
-//! - the K-set target (`averaged_value_target`, K = 1 and 10: the "sets" mode of 256·K rows).
+//! - the K-set target (`averaged_value_target`, K = 1 and 10: the "sets" mode of 256·K rows);
+//! - the step's first forward (a second table): the twin critics on (s, a) and π and V on s,
+//!   merged into one 4-set dispatch with π's sample in it, as SAC-v1's step records them at
+//!   batch 256 — and the same with each of its differences from the single network of the first
+//!   table taken away: the sample, the four parameter bindings (one buffer for all: `NP = 1`),
+//!   the two inputs and three head widths (four critics on (s, a)). Session 27's profile put it
+//!   at ≈ 10 µs more than the 1 024-row single network on the same grid (benches/NOTES.md).
 //!
 //! Each row chains `ASAC_PROBE_REPS` (default 200) forwards of one shape through the wgpu backend
 //! exactly as the learner records them (each writes the same outputs, so each waits for the one
@@ -27,6 +33,7 @@
 mod probe;
 
 use anyhow::{Context, Result, bail};
+use asac_gpu::backend::NoiseAt;
 use asac_gpu::backend::wgpu::WgpuBackend;
 use asac_gpu::backend::{Backend, CpuBackend, MlpLayout};
 use probe::draw;
@@ -108,7 +115,109 @@ fn main() -> Result<()> {
             bail!("{} at {} rows: the forward is {:.1e} off the CPU backend's", s.label, s.rows, r.err);
         }
     }
+    println!();
+    println!(
+        "{:<34} {:>5} {:>4} {:>11} {:>11} {:>9}",
+        "the step's first forward", "rows", "disp", "device µs", "wall µs", "max err"
+    );
+    for v in STEP_FORWARDS {
+        let (t, err) = step_forward(&b, &cpu, v, reps).with_context(|| v.label)?;
+        let dev = t.device_us.map_or("-".into(), |d| format!("{d:.2}"));
+        let disp = t.dispatches.map_or("-".into(), |d| d.to_string());
+        println!("{:<34} {:>5} {:>4} {:>11} {:>11.2} {:>9.1e}", v.label, STEP_ROWS, disp, dev, t.wall_us, err);
+        if err > 1e-5 {
+            bail!("{}: the forward is {:.1e} off the CPU backend's", v.label, err);
+        }
+    }
     Ok(())
+}
+
+/// Hopper's action width, and the step's batch.
+const ACT: usize = 3;
+const STEP_ROWS: usize = 256;
+
+/// One variant of the step's first forward.
+struct StepForward {
+    label: &'static str,
+    /// π and V on s beside the critics (else a second pair of critics on (s, a)).
+    pi_v: bool,
+    /// π's sample recorded after it (it joins π's dispatch).
+    sample: bool,
+    /// Every network reads one parameter buffer (`NP = 1`), not one each.
+    one_binding: bool,
+}
+
+const STEP_FORWARDS: &[StepForward] = &[
+    StepForward { label: "the trainer's (4 bindings, sample)", pi_v: true, sample: true, one_binding: false },
+    StepForward { label: "no sample", pi_v: true, sample: false, one_binding: false },
+    StepForward { label: "one binding", pi_v: true, sample: true, one_binding: true },
+    StepForward { label: "one binding, no sample", pi_v: true, sample: false, one_binding: true },
+    StepForward { label: "4 critics on (s, a), 4 bindings", pi_v: false, sample: false, one_binding: false },
+    StepForward { label: "4 critics on (s, a), one binding", pi_v: false, sample: false, one_binding: true },
+];
+
+/// The step's first forward in variant `v` on both backends (the same draws), its chain timed
+/// on `b`, every network's head output (and the sample's actions) checked against the CPU's.
+fn step_forward(b: &WgpuBackend, cpu: &CpuBackend, v: &StepForward, reps: usize) -> Result<(probe::Timing, f64)> {
+    let (n, h) = (STEP_ROWS, H2);
+    let q = MlpLayout::with_hidden(OBS + ACT, h, 1);
+    let (pi, val) = (MlpLayout::with_hidden(OBS, h, 2 * ACT), MlpLayout::with_hidden(OBS, h, 1));
+    let most = q.n_params().max(pi.n_params());
+    let ps: Vec<Vec<f32>> = (0..4).map(|i| draw(most, 10 + i).iter().map(|w| w * 0.2).collect()).collect();
+    let (s, sa) = (draw(n * OBS, 20), draw(n * (OBS + ACT), 21));
+    struct Bufs<B: Backend> {
+        p: Vec<B::Buf>,
+        s: B::Buf,
+        sa: B::Buf,
+        /// Four networks' tapes: the critics, then π and V (or two more critics).
+        outs: [Vec<B::Buf>; 4],
+        eps: B::Buf,
+        a: B::Buf,
+        logp: B::Buf,
+        spa: B::Buf,
+    }
+    fn alloc<B: Backend>(bk: &B, ps: &[Vec<f32>], s: &[f32], sa: &[f32], nets: [&MlpLayout; 4], n: usize) -> Bufs<B> {
+        let tape = |net: &MlpLayout| (0..net.n_layers()).map(|l| bk.alloc(n * net.sizes[l + 1])).collect::<Vec<_>>();
+        Bufs {
+            p: ps.iter().map(|p| probe::buf(bk, p)).collect(),
+            s: probe::buf(bk, s),
+            sa: probe::buf(bk, sa),
+            outs: nets.map(tape),
+            eps: bk.alloc(n * ACT),
+            a: bk.alloc(n * ACT),
+            logp: bk.alloc(n),
+            spa: bk.alloc(n * (OBS + ACT)),
+        }
+    }
+    fn run<B: Backend>(bk: &B, v: &StepForward, nets: [&MlpLayout; 4], f: &mut Bufs<B>, n: usize) {
+        let pb = |i: usize| if v.one_binding { &f.p[0] } else { &f.p[i] };
+        let [o0, o1, o2, o3] = &mut f.outs;
+        bk.mlp_forward_pair(nets[0], [pb(0), pb(1)], &f.sa, n, [o0, o1]);
+        if v.pi_v {
+            bk.mlp_forward_two([nets[2], nets[3]], [pb(2), pb(3)], &f.s, n, [o2, o3]);
+        } else {
+            bk.mlp_forward_pair(nets[2], [pb(2), pb(3)], &f.sa, n, [o2, o3]);
+        }
+        if v.sample {
+            let noise = NoiseAt { seed: 5, stream: 3, step: 1, elem_offset: 0 };
+            let head = f.outs[2].last().unwrap();
+            bk.sample_policy_into(n, ACT, head, noise, &mut f.eps, &mut f.a, &mut f.logp, (&mut f.spa, OBS + ACT, OBS));
+        }
+    }
+    let nets = if v.pi_v { [&q, &q, &pi, &val] } else { [&q, &q, &q, &q] };
+    let mut g = alloc(b, &ps, &s, &sa, nets, n);
+    let mut c = alloc(cpu, &ps, &s, &sa, nets, n);
+    run(cpu, v, nets, &mut c, n);
+    run(b, v, nets, &mut g, n);
+    let mut pairs: Vec<(Vec<f32>, Vec<f32>)> =
+        (0..4).map(|m| (cpu.download(c.outs[m].last().unwrap()), b.download(g.outs[m].last().unwrap()))).collect();
+    if v.sample {
+        pairs.push((cpu.download(&c.a), b.download(&g.a)));
+    }
+    let err = probe::worst_err(&pairs);
+    let sync = probe::buf(b, &[0.0]);
+    let t = probe::time_chain(b, reps, &sync, || run(b, v, nets, &mut g, n));
+    Ok((t, err))
 }
 
 /// What one row measured: the chain's times, its FLOP per forward, its error against the CPU.

@@ -7,7 +7,10 @@ use asac_gpu::backend::Backend;
 use asac_gpu::backend::wgpu::{WgpuBackend, WgpuOptions};
 use asac_gpu::gpu::{GpuError, GpuOptions, ShaderChecks};
 use asac_gpu::rng::Philox;
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// The least wall-clock time a timed chain warms up for ([`time_chain`]).
+const WARM_UP: Duration = Duration::from_millis(200);
 
 /// The wgpu backend with the default options and `ASAC_PROBE_REPS` (default 200: the timed
 /// chain's length); `None` (having printed `SKIP: …`) where there is no adapter at all.
@@ -79,14 +82,22 @@ pub struct Timing {
 }
 
 /// `op` (which writes the same buffers each time, so each waits for the one before, as the
-/// step's dependent chain does) 20 times to warm up, then `reps` times timed; `sync` is any
-/// small buffer of `b`, downloaded to wait for the chain.
+/// step's dependent chain does) to warm up — at least 20 times and for at least [`WARM_UP`] of
+/// wall clock, so that the card's clock is back up after the host's checks (an H100 idle for a
+/// second falls from 1 980 to 345 MHz, and a 200-op chain of 100 µs ops then runs at whatever it
+/// has reached: session 27) — then `reps` times timed; `sync` is any small buffer of `b`,
+/// downloaded to wait for the chain.
 pub fn time_chain(b: &WgpuBackend, reps: usize, sync: &<WgpuBackend as Backend>::Buf, mut op: impl FnMut()) -> Timing {
-    for _ in 0..20 {
-        op();
+    let warm = Instant::now();
+    let mut n = 0;
+    while n < 20 || warm.elapsed() < WARM_UP {
+        for _ in 0..20 {
+            op();
+        }
+        n += 20;
+        b.flush();
+        b.download(sync);
     }
-    b.flush();
-    b.download(sync);
     let before = b.dispatch_count();
     op();
     b.flush(); // an op held back to join the next one is recorded by now
