@@ -62,6 +62,7 @@ const HPAD: u32 = 4u;    // @spec padding of the activation tile's rows (0 or 4 
 const WT: u32 = 1u;      // @spec 1: a warp is 8 column groups × 4 row groups (else 32 × 1)
 const WV: u32 = 1u;      // @spec 1: a thread stages four adjacent outputs' weights, one vec4 store
 const HSK: u32 = 1u;     // @spec 1: the thin head's staged outputs k + 1 floats apart where they fit (else k)
+const SW: u32 = 1u;      // @spec 1: one branch on the binding per hidden tile (`share`) and per four head weights staged
 const SAMPLE: u32 = 0u;  // @spec 1 or 2: that many jobs' thin heads are sampled too (`smp`, `sample_rows`)
 const TC: u32 = HMAX / 64u; // 1, 2 or 4
 const TR: u32 = R / 4u;
@@ -367,6 +368,9 @@ fn fetch_fast(sel: u32, off: u32, kin: u32, k0: u32, lid: u32) -> Stage {
     var st: Stage;
     let base = off + select(1u, 4u, WV == 1u) * (lid / BK) * kin + lid % BK + k0;
     let step = (NT / BK) * kin;
+    if (SW == 1u && NP > 1u) {
+        return share(sel, base, step, select(step, kin, WV == 1u));
+    }
     st.w0 = w4_fast(sel, base, step, 0u, kin);
     if (NPF > 4u) { st.w1 = w4_fast(sel, base, step, 1u, kin); }
     if (NPF > 8u) { st.w2 = w4_fast(sel, base, step, 2u, kin); }
@@ -375,6 +379,135 @@ fn fetch_fast(sel: u32, off: u32, kin: u32, k0: u32, lid: u32) -> Stage {
     if (NPF > 20u) { st.w5 = w4_fast(sel, base, step, 5u, kin); }
     if (NPF > 24u) { st.w6 = w4_fast(sel, base, step, 6u, kin); }
     if (NPF > 28u) { st.w7 = w4_fast(sel, base, step, 7u, kin); }
+    return st;
+}
+
+// `fetch_fast`'s share with one branch on the binding for the whole tile (SW): a branch per
+// four loads, as `ld4` has, ends each four's loads before the next can start (their values must
+// be in the branch's result registers), so a tile's 32 loads went four at a time; here all of a
+// binding's are straight-line code. Vec4 q's components are at i0 + 4·step·q + c·d (c < 4);
+// every index is inside the layer (the fast path's tile is), so no NONE check.
+fn share(sel: u32, base: u32, step: u32, d: u32) -> Stage {
+    let i = vec4<u32>(base, base + d, base + 2u * d, base + 3u * d);
+    let q = vec4<u32>(4u * step);
+    if (NP > 4u && sel >= 4u) {
+        switch sel {
+            case 4u: { return share4(i, q); }
+            case 5u: { return share5(i, q); }
+            case 6u: { return share6(i, q); }
+            default: { return share7(i, q); }
+        }
+    }
+    switch sel {
+        case 0u: { return share0(i, q); }
+        case 1u: { return share1(i, q); }
+        case 2u: { return share2(i, q); }
+        default: { return share3(i, q); }
+    }
+}
+
+// The share of binding pN at indices i + q·n (n < NPF / 4): one function per binding, since WGSL
+// passes no storage pointers.
+fn share0(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p0[i.x], p0[i.y], p0[i.z], p0[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p0[j.x], p0[j.y], p0[j.z], p0[j.w]); }
+    return st;
+}
+fn share1(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p1[i.x], p1[i.y], p1[i.z], p1[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p1[j.x], p1[j.y], p1[j.z], p1[j.w]); }
+    return st;
+}
+
+fn share2(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p2[i.x], p2[i.y], p2[i.z], p2[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p2[j.x], p2[j.y], p2[j.z], p2[j.w]); }
+    return st;
+}
+
+fn share3(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p3[i.x], p3[i.y], p3[i.z], p3[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p3[j.x], p3[j.y], p3[j.z], p3[j.w]); }
+    return st;
+}
+
+fn share4(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p4[i.x], p4[i.y], p4[i.z], p4[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p4[j.x], p4[j.y], p4[j.z], p4[j.w]); }
+    return st;
+}
+
+fn share5(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p5[i.x], p5[i.y], p5[i.z], p5[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p5[j.x], p5[j.y], p5[j.z], p5[j.w]); }
+    return st;
+}
+
+fn share6(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p6[i.x], p6[i.y], p6[i.z], p6[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p6[j.x], p6[j.y], p6[j.z], p6[j.w]); }
+    return st;
+}
+
+fn share7(i: vec4<u32>, q: vec4<u32>) -> Stage {
+    var st: Stage;
+    st.w0 = vec4<f32>(p7[i.x], p7[i.y], p7[i.z], p7[i.w]);
+    if (NPF > 4u) { let j = i + q; st.w1 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
+    if (NPF > 8u) { let j = i + 2u * q; st.w2 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
+    if (NPF > 12u) { let j = i + 3u * q; st.w3 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
+    if (NPF > 16u) { let j = i + 4u * q; st.w4 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
+    if (NPF > 20u) { let j = i + 5u * q; st.w5 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
+    if (NPF > 24u) { let j = i + 6u * q; st.w6 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
+    if (NPF > 28u) { let j = i + 7u * q; st.w7 = vec4<f32>(p7[j.x], p7[j.y], p7[j.z], p7[j.w]); }
     return st;
 }
 
@@ -485,12 +618,24 @@ fn mac4(acc: ptr<function, Acc>, kk: u32, kb: u32, rg: u32, cg: u32) {
 
 // Row rg + 4i of a layer's output tile: bias, then ReLU on hidden layers, into hs (where the next
 // layer reads it and `emit_tile` stores it).
-fn finish_row(sel: u32, rg: u32, cg: u32, i: u32, nout: u32, boff: u32, last: bool, acc: vec4<f32>) {
+// This thread's TC biases (columns TC·cg + j of the layer whose biases start at boff), loaded
+// once for all its rows (0 past nout).
+fn bias_of(sel: u32, cg: u32, nout: u32, boff: u32) -> vec4<f32> {
+    var i = vec4<u32>(NONE);
+    for (var j = 0u; j < TC; j = j + 1u) {
+        if (TC * cg + j < nout) {
+            i[j] = boff + TC * cg + j;
+        }
+    }
+    return ld4(sel, i);
+}
+
+fn finish_row(rg: u32, cg: u32, i: u32, nout: u32, bias: vec4<f32>, last: bool, acc: vec4<f32>) {
     let r = rg + 4u * i;
     for (var j = 0u; j < TC; j = j + 1u) {
         let o = TC * cg + j;
         if (o < nout) {
-            var v = acc[j] + load_p(sel, boff + o);
+            var v = acc[j] + bias[j];
             if (!last) {
                 v = max(v, 0.0);
             }
@@ -629,10 +774,24 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
             let cap = 4u * BK * WS4;
             let staged = l > 0u && nout * kin <= cap;
             let sk = select(kin, kin + 1u, HSK == 1u && nout * (kin + 1u) <= cap);
-            if (staged) {
+            if (staged && SW == 0u) {
                 for (var e = lid; e < nout * kin; e = e + NT) {
                     let t = e + (sk - kin) * (e / kin);
                     ws[t / 4u][t % 4u] = load_p(sel, off + e);
+                }
+            } else if (staged) {
+                // Four elements NT apart per branch on the binding (`ld4`), so that a thread's
+                // loads are in flight four at a time, not one (SW).
+                let n = nout * kin;
+                for (var e = lid; e < n; e = e + 4u * NT) {
+                    let ev = vec4<u32>(e, e + NT, e + 2u * NT, e + 3u * NT);
+                    let w = ld4(sel, select(vec4<u32>(NONE), vec4<u32>(off) + ev, ev < vec4<u32>(n)));
+                    for (var c = 0u; c < 4u; c = c + 1u) {
+                        if (ev[c] < n) {
+                            let t = ev[c] + (sk - kin) * (ev[c] / kin);
+                            ws[t / 4u][t % 4u] = w[c];
+                        }
+                    }
                 }
             }
             workgroupBarrier(); // the staged head and the previous layer's epilogue in hs
@@ -681,14 +840,15 @@ fn mlp_forward(@builtin(workgroup_id) wid: vec3<u32>,
             workgroupBarrier(); // every read of hs is done before the epilogue overwrites it
             // Epilogue: bias after the sum, ReLU on hidden layers; the outputs become the next
             // layer's input tile, and are stored from there.
-            finish_row(sel, rg, cg, 0u, nout, boff, last, acc.a0);
-            if (TR > 1u) { finish_row(sel, rg, cg, 1u, nout, boff, last, acc.a1); }
-            if (TR > 2u) { finish_row(sel, rg, cg, 2u, nout, boff, last, acc.a2); }
-            if (TR > 3u) { finish_row(sel, rg, cg, 3u, nout, boff, last, acc.a3); }
-            if (TR > 4u) { finish_row(sel, rg, cg, 4u, nout, boff, last, acc.a4); }
-            if (TR > 5u) { finish_row(sel, rg, cg, 5u, nout, boff, last, acc.a5); }
-            if (TR > 6u) { finish_row(sel, rg, cg, 6u, nout, boff, last, acc.a6); }
-            if (TR > 7u) { finish_row(sel, rg, cg, 7u, nout, boff, last, acc.a7); }
+            let bias = bias_of(sel, cg, nout, boff);
+            finish_row(rg, cg, 0u, nout, bias, last, acc.a0);
+            if (TR > 1u) { finish_row(rg, cg, 1u, nout, bias, last, acc.a1); }
+            if (TR > 2u) { finish_row(rg, cg, 2u, nout, bias, last, acc.a2); }
+            if (TR > 3u) { finish_row(rg, cg, 3u, nout, bias, last, acc.a3); }
+            if (TR > 4u) { finish_row(rg, cg, 4u, nout, bias, last, acc.a4); }
+            if (TR > 5u) { finish_row(rg, cg, 5u, nout, bias, last, acc.a5); }
+            if (TR > 6u) { finish_row(rg, cg, 6u, nout, bias, last, acc.a6); }
+            if (TR > 7u) { finish_row(rg, cg, 7u, nout, bias, last, acc.a7); }
             workgroupBarrier(); // the tile is complete in hs
             emit_tile(jb, s, l, r0, nout, lid);
         }

@@ -94,18 +94,27 @@ fn fused_mlp_every_tiling() {
     }
     // Each layout the other way from the default — the activation tile read four k at a time or
     // one (`HV`), padded or not (`HPAD`), warps four row groups wide or one (`WT`), weights staged
-    // by vec4 or scalar stores (`WV`), the thin head's staged outputs skewed or not (`HSK`) — and
-    // all of them off and all on, at the default tiling.
+    // by vec4 or scalar stores (`WV`), the thin head's staged outputs skewed or not (`HSK`), a
+    // hidden tile's loads under one branch on the binding or one per four (`SW`) — and all of
+    // them off and all on, at the default tiling.
     let d = WgpuOptions::default();
     let (quad, pad, wt, wv, hsk) = (d.mlp_quad, d.mlp_pad, d.mlp_warp_tile, d.mlp_vec_stage, d.mlp_head_skew);
-    let all =
-        |v: bool| WgpuOptions { mlp_quad: v, mlp_pad: v, mlp_warp_tile: v, mlp_vec_stage: v, mlp_head_skew: v, ..d };
+    let all = |v: bool| WgpuOptions {
+        mlp_quad: v,
+        mlp_pad: v,
+        mlp_warp_tile: v,
+        mlp_vec_stage: v,
+        mlp_head_skew: v,
+        mlp_tile_switch: v,
+        ..d
+    };
     for o in [
         WgpuOptions { mlp_quad: !quad, ..d },
         WgpuOptions { mlp_pad: !pad, ..d },
         WgpuOptions { mlp_warp_tile: !wt, ..d },
         WgpuOptions { mlp_vec_stage: !wv, ..d },
         WgpuOptions { mlp_head_skew: !hsk, ..d },
+        WgpuOptions { mlp_tile_switch: !d.mlp_tile_switch, ..d },
         all(false),
         all(true),
     ] {

@@ -546,6 +546,7 @@ impl WgpuBackend {
                 ("WT", u32::from(self.opts.mlp_warp_tile).into()),
                 ("WV", u32::from(self.opts.mlp_vec_stage).into()),
                 ("HSK", u32::from(self.opts.mlp_head_skew).into()),
+                ("SW", u32::from(self.opts.mlp_tile_switch).into()),
                 ("SAMPLE", (smp.len() as u32).into()),
             ],
             words(&w),

@@ -134,6 +134,10 @@ pub struct WgpuOptions {
     /// `HSK`), where they fit: a warp's invocations, consecutive outputs of a row, then read
     /// different banks instead of one. The same values either way.
     pub mlp_head_skew: bool,
+    /// The fused MLP's hidden-layer tiles of a dispatch that binds several parameter buffers
+    /// load their weights under one branch on the binding per tile (`mlp.wgsl` `SW`, `share`)
+    /// instead of one per four loads. The same values either way.
+    pub mlp_tile_switch: bool,
     /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
     /// each where the tiling allows it (default [`Layouts::DEFAULT`]). The same values with any
     /// of them.
@@ -226,6 +230,7 @@ impl Default for WgpuOptions {
             mlp_warp_tile: true,
             mlp_vec_stage: true,
             mlp_head_skew: true,
+            mlp_tile_switch: true,
             dense_layouts: Layouts::DEFAULT,
             subgroups: true,
             split_min_k: crate::gpu::dense::SPLIT_MIN_K,
@@ -251,6 +256,7 @@ impl WgpuOptions {
             mlp_warp_tile: false,
             mlp_vec_stage: false,
             mlp_head_skew: false,
+            mlp_tile_switch: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
             split_min_k: u32::MAX,
@@ -432,7 +438,8 @@ const SPLIT_SCRATCH: usize = 8;
 /// `ASAC_MLP_QUAD` (its activations read four k at a time; off by default), `ASAC_MLP_PAD` (its
 /// activation rows padded), `ASAC_MLP_WT` (its warps four row groups wide), `ASAC_MLP_WV` (its
 /// weights staged by vec4 stores), `ASAC_MLP_HSK` (its thin head's staged weights one float apart
-/// per output), each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
+/// per output), `ASAC_MLP_SW` (a hidden tile's loads under one branch on the parameter binding),
+/// each `=0|1`; `ASAC_FUSED_MLP=0` (record the per-layer chain
 /// instead), `ASAC_MLP_MERGE=0` (one dispatch per fused forward, none shared). The step:
 /// `ASAC_TARGET_JOIN=0` (the averaged target's combine as its own dispatch, see `target.rs`),
 /// `ASAC_LOSS_SOFT=0` (the critics' loss as its own dispatch, not beside the soft losses),
@@ -454,7 +461,7 @@ const SPLIT_SCRATCH: usize = 8;
 /// ([`WgpuOptions::kgroups`], [`KGroups`]: off, all, the thin ones; `ASAC_KGROUP_WIDE=0|1`, its wider tilings' forms, and
 /// `ASAC_KGROUP_SPREAD=0|1`, its dual dispatches with one-range jobs, change no value).
 /// Those set are named in [`Backend::name`], so a benchmark's log says what it ran.
-const TUNE_KNOBS: [&str; 32] = [
+const TUNE_KNOBS: [&str; 33] = [
     "ASAC_DENSE_TILE",
     "ASAC_DENSE_BK",
     "ASAC_THIN_BK",
@@ -470,6 +477,7 @@ const TUNE_KNOBS: [&str; 32] = [
     "ASAC_MLP_WT",
     "ASAC_MLP_WV",
     "ASAC_MLP_HSK",
+    "ASAC_MLP_SW",
     "ASAC_FUSED_MLP",
     "ASAC_MLP_MERGE",
     "ASAC_TARGET_JOIN",
@@ -582,6 +590,7 @@ struct Tune {
     mlp_wt: Option<bool>,
     mlp_wv: Option<bool>,
     mlp_hsk: Option<bool>,
+    mlp_sw: Option<bool>,
     no_fused_mlp: bool,
     no_mlp_merge: bool,
     no_target_join: bool,
@@ -611,6 +620,7 @@ impl Tune {
             mlp_warp_tile: self.mlp_wt.unwrap_or(opts.mlp_warp_tile),
             mlp_vec_stage: self.mlp_wv.unwrap_or(opts.mlp_vec_stage),
             mlp_head_skew: self.mlp_hsk.unwrap_or(opts.mlp_head_skew),
+            mlp_tile_switch: self.mlp_sw.unwrap_or(opts.mlp_tile_switch),
             dense_layouts: Layouts {
                 adjacent_rows: self.dense_av.unwrap_or(l.adjacent_rows),
                 adjacent_cols: self.dense_bv.unwrap_or(l.adjacent_cols),
@@ -652,6 +662,7 @@ impl Tune {
             mlp_wt: num("ASAC_MLP_WT").map(|v| v != 0),
             mlp_wv: num("ASAC_MLP_WV").map(|v| v != 0),
             mlp_hsk: num("ASAC_MLP_HSK").map(|v| v != 0),
+            mlp_sw: num("ASAC_MLP_SW").map(|v| v != 0),
             no_fused_mlp: num("ASAC_FUSED_MLP") == Some(0),
             no_mlp_merge: num("ASAC_MLP_MERGE") == Some(0),
             no_target_join: num("ASAC_TARGET_JOIN") == Some(0),
@@ -3293,6 +3304,7 @@ mod tests {
             mlp_wt: Some(v),
             mlp_wv: Some(v),
             mlp_hsk: Some(v),
+            mlp_sw: Some(v),
             subgroups: Some(v),
             ..Tune::default()
         };
@@ -3302,6 +3314,7 @@ mod tests {
             mlp_warp_tile: false,
             mlp_vec_stage: false,
             mlp_head_skew: false,
+            mlp_tile_switch: false,
             dense_layouts: Layouts::NONE,
             subgroups: false,
             ..on
@@ -3313,6 +3326,7 @@ mod tests {
             mlp_warp_tile: true,
             mlp_vec_stage: true,
             mlp_head_skew: true,
+            mlp_tile_switch: true,
             dense_layouts: Layouts::ALL,
             subgroups: true,
             ..on
