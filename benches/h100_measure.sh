@@ -16,6 +16,8 @@
 # defaults and with the thin head's skew off (ASAC_MLP_HSK=0); `bash .device/c.sh backward`
 # (≈ 1 min) runs backward_probe at the defaults and in k order (ASAC_KGROUPS=0), and a profile.
 # `bash .device/c.sh forwards` (≈ 1 min, session 27) profiles the step with its forwards apart.
+# `bash .device/c.sh sw [KNOB=0]` (≈ 3 min, session 27) A/Bs one branch per staged share (ASAC_MLP_SW=0: per
+# four loads). `bash .device/c.sh sweep` (≈ 3 min) the issue's sweep beside the anchor, end to end, the GPU tests.
 # `bash .device/c.sh wide` (≈ 5 min, session 27) A/Bs the wide rule's grid (ASAC_MLP_WIDE_AT=96:
 # the batch-256 target sets at 32 × 8; =0: the rule off, K = 20's target sets at 16 × 16), runs
 # the issue's sweep (K = 1, 5, 10, 20 at batch 256; batch 1 024 and 4 096 at K = 10) with the
@@ -125,6 +127,36 @@ if [ "${1:-}" = forwards ]; then
   for e in X=1 ASAC_MLP_MERGE=0 ASAC_FORWARD_SAMPLE=0 "ASAC_MLP_MERGE=0 ASAC_FORWARD_SAMPLE=0"; do for k in 10 1; do
     echo "-- profile K = $k, $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k $k 2>&1 | grep -v -i warn | grep -E "µs|steps/s" | tail -22; done; done > $OUT/1forwards.txt 2>&1
   cat $OUT/1forwards.txt | tail -200
+  exit 0
+fi
+if [ "${1:-}" = sw ]; then
+  # ≈ 3 min (session 27): one branch on the binding per staged share — the fused MLP's hidden
+  # tiles and head staging (mlp.wgsl SW) — against the knob given as $2 (default
+  # ASAC_MLP_SW=0; the dense products' tiles the same way measured ±0 and were not kept): forward_probe's
+  # step's-first-forward rows and backward_probe (each checks its values against the CPU), the
+  # step at 256 (K = 1, 10) in alternating rounds and SAC-v2, a profile of each.
+  off=${2:-ASAC_MLP_SW=0}
+  { for e in X=1 $off; do echo "-- $(date +%T) forward_probe $e"; env $e timeout 60 $D/forward_probe 2>&1 | grep -v -i warn | tail -8
+      echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn | tail -18; done; } > $OUT/1probe.txt 2>&1
+  { for r in 1 2 3; do for e in X=1 $off; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
+    for e in X=1 $off; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done; } > $OUT/2ab.txt 2>&1
+  { for e in X=1 $off; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | grep -E "µs" | head -12; done; } > $OUT/3profile.txt 2>&1
+  cat $OUT/[123]*.txt | tail -150
+  exit 0
+fi
+if [ "${1:-}" = sweep ]; then
+  # ≈ 3 min (session 27): the issue's sweep at this build's defaults (K = 1, 5, 10, 20 at batch
+  # 256; 1 024 and 4 096 at K = 10) with the anchor at the same shapes (TF32) and at 256 in
+  # float32 (highest); end to end (Hopper-v5, 64 envs); the GPU learner tests.
+  { echo "-- $(date +%T) the sweep at 256"; bu X=1 $N bench-update $W --k 1,5,10,20
+    echo "-- $(date +%T) batch 1 024 and 4 096"; bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
+    bu X=1 $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10
+    echo "-- $(date +%T) JAX (default: TF32)"; jx 1x256 5x256 10x256; jx 20x256 10x1024 10x4096
+    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 1x256
+    echo "-- $(date +%T) this build again at 256"; bu X=1 $N bench-update $W --k 1,10; } > $OUT/1sweep.txt 2>&1
+  { echo "-- end to end"; e2e $N; } > $OUT/2e2e.txt 2>&1
+  { echo "== learner_gpu"; ASAC_REQUIRE_GPU=1 timeout 120 $D/learner_gpu 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/3tests.txt 2>&1
+  cat $OUT/[123]*.txt | tail -120
   exit 0
 fi
 if [ "${1:-}" = wide ]; then
