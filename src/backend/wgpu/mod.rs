@@ -136,7 +136,9 @@ pub struct WgpuOptions {
     pub mlp_head_skew: bool,
     /// The fused MLP's hidden-layer tiles of a dispatch that binds several parameter buffers
     /// load their weights under one branch on the binding per tile (`mlp.wgsl` `SW`, `share`)
-    /// instead of one per four loads. The same values either way.
+    /// instead of one per four loads, and its thin head stages its weights four per branch
+    /// instead of one: a branch's loads must land before the next branch's start (+4–6 % per
+    /// step on an H100, benches/NOTES.md session 27). The same values either way.
     pub mlp_tile_switch: bool,
     /// The shared-memory layouts of the tiled dense products (`dense.wgsl` AV, BV, DW, TPAD),
     /// each where the tiling allows it (default [`Layouts::DEFAULT`]). The same values with any
