@@ -48,9 +48,10 @@ const O_AT: u32 = P_AT + MLP_PARAM_BINDINGS as u32;
 pub const MLP_ROWS: [u32; 4] = [32, 16, 8, 4];
 pub const MLP_BKS: [u32; 3] = [8, 16, 32];
 const MLP_DEFAULT_BK: u32 = 16;
-/// The fewest workgroups a wider row tile must give for the wide rule to take it
-/// (`ASAC_MLP_WIDE_AT` overrides it; `choose_tile`).
-const MLP_WIDE_AT: usize = 128;
+/// A full grid: about one workgroup per SM of a big GPU. The automatic row tile is the largest
+/// that gives one, and the wide rule's larger tile must still give one (`ASAC_MLP_WIDE_AT`
+/// overrides the latter; `choose_tile`).
+const MLP_FULL_GRID: usize = 128;
 /// Padding of the activation tile's rows, in floats (`HPAD`; the weight tile's rows have one vec4).
 const MLP_HPAD: u32 = 4;
 
@@ -219,7 +220,7 @@ impl Tiles<'_> {
 struct TileKnobs {
     rows: Option<u32>,
     bk: Option<u32>,
-    /// The wide rule's least grid (`None`: [`MLP_WIDE_AT`]; `Some(0)`: the rule is off).
+    /// The wide rule's least grid (`None`: [`MLP_FULL_GRID`]; `Some(0)`: the rule is off).
     wide_at: Option<u32>,
 }
 
@@ -247,17 +248,17 @@ fn choose_tile(
         return (None, note);
     };
     let grid = |r: u32| rows.div_ceil(r as usize) * sets.min(MLP_MAX_SETS);
-    // The largest row tile that still gives ~one workgroup per SM of a big GPU (fewer weight
-    // re-reads per row), else the smallest (more parallelism).
-    let auto = cands().find(|&r| grid(r) >= 128).unwrap_or(smallest);
+    // The largest row tile that still gives a full grid (fewer weight re-reads per row), else
+    // the smallest (more parallelism).
+    let auto = cands().find(|&r| grid(r) >= MLP_FULL_GRID).unwrap_or(smallest);
     // The wide rule, with neither knob: a larger row tile, at the deepest stage up to this one
-    // that it fits, where it still gives `wide_at` workgroups (at the default 128 only a tile
-    // that does not fit this depth can be larger than `auto`: a shallower stage). Each workgroup streams
-    // every layer's weights, so twice the rows per workgroup halves that stream, which bounds
-    // large grids: on an H100, 32 × 8 against 16 × 16 is 43.1 µs against 52.2 for the probe's
-    // 4 096 rows, and +7 % / +15 % on the step at batch 1 024 / 4 096, K = 10 (benches/NOTES.md,
-    // sessions 24, 26 and 27).
-    let wide_at = wide_at.map_or(MLP_WIDE_AT, |n| n as usize);
+    // that it fits, where it still gives `wide_at` workgroups (at the default, a full grid, only
+    // a tile that does not fit this depth can be larger than `auto`: a shallower stage). Each
+    // workgroup streams every layer's weights, so twice the rows per workgroup halves that
+    // stream, which bounds large grids: on an H100, 32 × 8 against 16 × 16 is 43.1 µs against
+    // 52.2 for the probe's 4 096 rows, and +7 % / +15 % on the step at batch 1 024 / 4 096,
+    // K = 10 (benches/NOTES.md, sessions 24, 26 and 27).
+    let wide_at = wide_at.map_or(MLP_FULL_GRID, |n| n as usize);
     if wide_at > 0 && rows_knob.is_none() && bk_knob.is_none() {
         let wider = MLP_ROWS.into_iter().take_while(|&r| r > auto).filter(|&r| grid(r) >= wide_at);
         let fit = |r: u32| MLP_BKS.into_iter().rev().find(|&d| d <= bk && t.ok(r, d));
