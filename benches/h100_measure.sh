@@ -61,6 +61,9 @@ for K, B in cfgs:
     j.bench(K, B)
 PY
 }
+# A per-kernel profile at batch 256 with the environment assignments in $1 ("X=1" for none) and
+# K = $2 (default 10), the warnings dropped.
+pf() { env $1 ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k ${2:-10} 2>&1 | grep -v -i warn; }
 sp() { env "$@" 2>&1 | grep -E "bench-update|device|rror|panic"; }
 # End to end: Hopper-v5, 64 envs, 40 000 env steps (10 000 warm-up) with binary $1.
 e2e() { timeout 60 "$@" train --env Hopper-v5 --num-envs 64 --backend wgpu --total-steps 40000 --warmup-steps 10000 --eval-every 0 --eval-episodes 5 --checkpoint-every 0 --out /tmp/h64_$RANDOM 2>&1 | grep -v -i warn | tail -4; }
@@ -70,6 +73,15 @@ spans() {
   echo "-- span 256"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --batch-size 256 --k 10
   echo "-- floor, unprofiled"; bu X=1 $N bench-update --backend wgpu --steps 400 --reps 2 --hidden 32,32 --batch-size 32 --k 10
   echo "-- span floor"; sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 --hidden 32,32 --batch-size 32 --k 10
+}
+# The issue's sweep at this build's defaults (K = 1, 5, 10, 20 at batch 256; 1 024 and 4 096 at
+# K = 10), the anchor at the same shapes (TF32) and at 256 in float32 (highest).
+issue_sweep() {
+  echo "-- $(date +%T) the sweep at 256"; bu X=1 $N bench-update $W --k 1,5,10,20
+  echo "-- $(date +%T) batch 1 024 and 4 096"; bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
+  bu X=1 $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10
+  echo "-- $(date +%T) JAX (default: TF32)"; jx 1x256 5x256 10x256; jx 20x256 10x1024 10x4096
+  echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 1x256
 }
 if [ "${1:-}" = short ]; then
   # ≈ 2.5 min, for a call with little device time left: the headline against JAX at 256, the
@@ -90,7 +102,7 @@ if [ "${1:-}" = profile ]; then
     sp ASAC_PROFILE=span timeout 40 $N bench-update --backend wgpu --steps 400 --reps 1 "$@"
     ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 "$@" 2>&1 | grep -v -i warn | tail -30; }
   { pr --batch-size 256 --k 10; pr --batch-size 256 --k 10 --algo sac-v2
-    ASAC_HEAD_JOIN=1 ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30
+    pf ASAC_HEAD_JOIN=1 | tail -30
   } > $OUT/1profile256.txt 2>&1
   { pr --batch-size 1024 --k 10; pr --batch-size 32 --hidden 32,32 --k 10; } > $OUT/2profile_other.txt 2>&1
   cat $OUT/*.txt | tail -250
@@ -114,7 +126,7 @@ if [ "${1:-}" = backward ]; then
   # trainer's ops beside their weight and data gradients alone) at the defaults and in k order
   # (ASAC_KGROUPS=0); a profile of the step at 256.
   { for e in X=1 ASAC_KGROUPS=0; do echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn; done; } > $OUT/1backward.txt 2>&1
-  { echo "-- profile"; ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -16; } > $OUT/2profile.txt 2>&1
+  { echo "-- profile"; pf X=1 | tail -16; } > $OUT/2profile.txt 2>&1
   cat $OUT/[12]*.txt | tail -120
   exit 0
 fi
@@ -125,7 +137,7 @@ if [ "${1:-}" = forwards ]; then
   # K = 10 (and K = 1) at the defaults, each forward in its own dispatch (ASAC_MLP_MERGE=0), the
   # sample in its own (ASAC_FORWARD_SAMPLE=0), and both.
   for e in X=1 ASAC_MLP_MERGE=0 ASAC_FORWARD_SAMPLE=0 "ASAC_MLP_MERGE=0 ASAC_FORWARD_SAMPLE=0"; do for k in 10 1; do
-    echo "-- profile K = $k, $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k $k 2>&1 | grep -v -i warn | grep -E "µs|steps/s" | tail -22; done; done > $OUT/1forwards.txt 2>&1
+    echo "-- profile K = $k, $e"; pf "$e" $k | grep -E "µs|steps/s" | tail -22; done; done > $OUT/1forwards.txt 2>&1
   cat $OUT/1forwards.txt | tail -200
   exit 0
 fi
@@ -140,7 +152,7 @@ if [ "${1:-}" = sw ]; then
       echo "-- $(date +%T) backward_probe $e"; env $e timeout 60 $D/backward_probe 2>&1 | grep -v -i warn | tail -18; done; } > $OUT/1probe.txt 2>&1
   { for r in 1 2 3; do for e in X=1 $off; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 1,10; done; done
     for e in X=1 $off; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done; } > $OUT/2ab.txt 2>&1
-  { for e in X=1 $off; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | grep -E "µs" | head -12; done; } > $OUT/3profile.txt 2>&1
+  { for e in X=1 $off; do echo "-- profile $e"; pf $e | grep -E "µs" | head -12; done; } > $OUT/3profile.txt 2>&1
   cat $OUT/[123]*.txt | tail -150
   exit 0
 fi
@@ -148,12 +160,7 @@ if [ "${1:-}" = sweep ]; then
   # ≈ 3 min (session 27): the issue's sweep at this build's defaults (K = 1, 5, 10, 20 at batch
   # 256; 1 024 and 4 096 at K = 10) with the anchor at the same shapes (TF32) and at 256 in
   # float32 (highest); end to end (Hopper-v5, 64 envs); the GPU learner tests.
-  { echo "-- $(date +%T) the sweep at 256"; bu X=1 $N bench-update $W --k 1,5,10,20
-    echo "-- $(date +%T) batch 1 024 and 4 096"; bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
-    bu X=1 $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10
-    echo "-- $(date +%T) JAX (default: TF32)"; jx 1x256 5x256 10x256; jx 20x256 10x1024 10x4096
-    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 1x256
-    echo "-- $(date +%T) this build again at 256"; bu X=1 $N bench-update $W --k 1,10; } > $OUT/1sweep.txt 2>&1
+  { issue_sweep; echo "-- $(date +%T) this build again at 256"; bu X=1 $N bench-update $W --k 1,10; } > $OUT/1sweep.txt 2>&1
   { echo "-- end to end"; e2e $N; } > $OUT/2e2e.txt 2>&1
   { echo "== learner_gpu"; ASAC_REQUIRE_GPU=1 timeout 120 $D/learner_gpu 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/3tests.txt 2>&1
   cat $OUT/[123]*.txt | tail -120
@@ -168,12 +175,8 @@ if [ "${1:-}" = wide ]; then
   # 256 in float32 (highest); end to end (Hopper-v5, 64 envs).
   { for r in 1 2 3; do for e in X=1 ASAC_MLP_WIDE_AT=96 ASAC_MLP_WIDE_AT=0; do echo "-- $(date +%T) round $r: $e"; bu "$e" $N bench-update $W --k 10,20; done; done
     for e in X=1 ASAC_MLP_WIDE_AT=96; do echo "-- $(date +%T) $e"; bu "$e" $N bench-update $W --k 10 --algo sac-v2; done; } > $OUT/1ab.txt 2>&1
-  { for e in X=1 ASAC_MLP_WIDE_AT=96; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -14; done; } > $OUT/2profile.txt 2>&1
-  { echo "-- $(date +%T) the sweep at 256"; bu X=1 $N bench-update $W --k 1,5,10,20
-    echo "-- $(date +%T) batch 1 024 and 4 096"; bu X=1 $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10
-    bu X=1 $N bench-update --backend wgpu --steps 100 --reps 2 --batch-size 4096 --k 10
-    echo "-- $(date +%T) JAX (default: TF32)"; jx 1x256 5x256 10x256; jx 20x256 10x1024 10x4096
-    echo "-- $(date +%T) JAX, JAX_DEFAULT_MATMUL_PRECISION=highest (float32)"; JAX_DEFAULT_MATMUL_PRECISION=highest jx 10x256 1x256; } > $OUT/3sweep.txt 2>&1
+  { for e in X=1 ASAC_MLP_WIDE_AT=96; do echo "-- profile $e"; pf $e | tail -14; done; } > $OUT/2profile.txt 2>&1
+  issue_sweep > $OUT/3sweep.txt 2>&1
   { echo "-- end to end"; e2e $N; } > $OUT/4e2e.txt 2>&1
   cat $OUT/[1234]*.txt | tail -200
   exit 0
@@ -191,7 +194,7 @@ if [ "${1:-}" = kgroups ]; then
       bu "$e" $N bench-update --backend wgpu --steps 200 --reps 2 --batch-size 1024 --k 10; done
     for r in 1 2; do for e in X=1 ASAC_MLP_HSK=0; do echo "-- $(date +%T) Ant's shape (27 → 8), round $r: $e"; bu "$e" $N bench-update $W --k 10 --obs-dim 27 --act-dim 8; done; done
     echo "-- JAX"; jx 10x256; } > $OUT/1kgroups.txt 2>&1
-  { for e in X=1 ASAC_KGROUPS=0; do echo "-- profile $e"; env $e ASAC_PROFILE=1 timeout 60 $N bench-update --backend wgpu --steps 100 --reps 1 --batch-size 256 --k 10 2>&1 | grep -v -i warn | tail -30; done; } > $OUT/2profile.txt 2>&1
+  { for e in X=1 ASAC_KGROUPS=0; do echo "-- profile $e"; pf $e | tail -30; done; } > $OUT/2profile.txt 2>&1
   { echo "== learner_gpu kgroups"; ASAC_REQUIRE_GPU=1 timeout 60 $D/learner_gpu -q kgroups 2>&1 | grep -E "test result|FAILED|panicked"; } > $OUT/3tests.txt 2>&1
   # The rounds' fastest variant of this build at 256 (highest mean), then the issue's sweep and
   # end to end with it, and the anchor at the sweep's other shapes: the issue's table in the same
