@@ -237,7 +237,5 @@ fn measure(b: &WgpuBackend, cpu: &CpuBackend, r: &Row, reps: usize) -> Result<(p
     run(cpu, r, &mut c);
     run(b, r, &mut g);
     let pairs: Vec<(Vec<f32>, Vec<f32>)> = c.written(cpu).into_iter().zip(g.written(b)).collect();
-    let err = probe::worst_err(&pairs);
-    let sync = probe::buf(b, &[0.0]);
-    Ok((probe::time_chain(b, reps, &sync, || run(b, r, &mut g)), err))
+    Ok(probe::check_then_time(b, reps, &pairs, || run(b, r, &mut g)))
 }

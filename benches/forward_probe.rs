@@ -36,6 +36,7 @@ use anyhow::{Context, Result, bail};
 use asac_gpu::backend::NoiseAt;
 use asac_gpu::backend::wgpu::WgpuBackend;
 use asac_gpu::backend::{Backend, CpuBackend, MlpLayout};
+use asac_gpu::learner::nets::{Tape, forward_pair, forward_two};
 use probe::draw;
 
 /// Hopper's observation width (the networks' input).
@@ -170,37 +171,37 @@ fn step_forward(b: &WgpuBackend, cpu: &CpuBackend, v: &StepForward, reps: usize)
         s: B::Buf,
         sa: B::Buf,
         /// Four networks' tapes: the critics, then π and V (or two more critics).
-        outs: [Vec<B::Buf>; 4],
+        tapes: [Tape<B>; 4],
         eps: B::Buf,
         a: B::Buf,
         logp: B::Buf,
         spa: B::Buf,
     }
     fn alloc<B: Backend>(bk: &B, ps: &[Vec<f32>], s: &[f32], sa: &[f32], nets: [&MlpLayout; 4], n: usize) -> Bufs<B> {
-        let tape = |net: &MlpLayout| (0..net.n_layers()).map(|l| bk.alloc(n * net.sizes[l + 1])).collect::<Vec<_>>();
         Bufs {
             p: ps.iter().map(|p| probe::buf(bk, p)).collect(),
             s: probe::buf(bk, s),
             sa: probe::buf(bk, sa),
-            outs: nets.map(tape),
+            tapes: nets.map(|net| Tape::new(bk, net, n)),
             eps: bk.alloc(n * ACT),
             a: bk.alloc(n * ACT),
             logp: bk.alloc(n),
             spa: bk.alloc(n * (OBS + ACT)),
         }
     }
+    // The learner's own calls (`learner::sac`'s first forwards).
     fn run<B: Backend>(bk: &B, v: &StepForward, nets: [&MlpLayout; 4], f: &mut Bufs<B>, n: usize) {
         let pb = |i: usize| if v.one_binding { &f.p[0] } else { &f.p[i] };
-        let [o0, o1, o2, o3] = &mut f.outs;
-        bk.mlp_forward_pair(nets[0], [pb(0), pb(1)], &f.sa, n, [o0, o1]);
+        let [t0, t1, t2, t3] = &mut f.tapes;
+        forward_pair(bk, nets[0], [pb(0), pb(1)], &f.sa, [t0, t1]);
         if v.pi_v {
-            bk.mlp_forward_two([nets[2], nets[3]], [pb(2), pb(3)], &f.s, n, [o2, o3]);
+            forward_two(bk, [nets[2], nets[3]], [pb(2), pb(3)], &f.s, [t2, t3]);
         } else {
-            bk.mlp_forward_pair(nets[2], [pb(2), pb(3)], &f.sa, n, [o2, o3]);
+            forward_pair(bk, nets[2], [pb(2), pb(3)], &f.sa, [t2, t3]);
         }
         if v.sample {
             let noise = NoiseAt { seed: 5, stream: 3, step: 1, elem_offset: 0 };
-            let head = f.outs[2].last().unwrap();
+            let head = f.tapes[2].out();
             bk.sample_policy_into(n, ACT, head, noise, &mut f.eps, &mut f.a, &mut f.logp, (&mut f.spa, OBS + ACT, OBS));
         }
     }
@@ -210,14 +211,11 @@ fn step_forward(b: &WgpuBackend, cpu: &CpuBackend, v: &StepForward, reps: usize)
     run(cpu, v, nets, &mut c, n);
     run(b, v, nets, &mut g, n);
     let mut pairs: Vec<(Vec<f32>, Vec<f32>)> =
-        (0..4).map(|m| (cpu.download(c.outs[m].last().unwrap()), b.download(g.outs[m].last().unwrap()))).collect();
+        (0..4).map(|m| (cpu.download(c.tapes[m].out()), b.download(g.tapes[m].out()))).collect();
     if v.sample {
         pairs.push((cpu.download(&c.a), b.download(&g.a)));
     }
-    let err = probe::worst_err(&pairs);
-    let sync = probe::buf(b, &[0.0]);
-    let t = probe::time_chain(b, reps, &sync, || run(b, v, nets, &mut g, n));
-    Ok((t, err))
+    Ok(probe::check_then_time(b, reps, &pairs, || run(b, v, nets, &mut g, n)))
 }
 
 /// What one row measured: the chain's times, its FLOP per forward, its error against the CPU.
@@ -242,7 +240,7 @@ fn measure(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<
         x: B::Buf,
         r: B::Buf,
         d: B::Buf,
-        outs: Vec<B::Buf>,
+        tape: Tape<B>,
         y: B::Buf,
     }
     fn bufs<B: Backend>(bk: &B, net: &MlpLayout, rows: usize, d: [&[f32]; 4]) -> Bufs<B> {
@@ -251,13 +249,13 @@ fn measure(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<
             x: probe::buf(bk, d[1]),
             r: probe::buf(bk, d[2]),
             d: probe::buf(bk, d[3]),
-            outs: (0..net.n_layers()).map(|l| bk.alloc(rows * net.sizes[l + 1])).collect(),
+            tape: Tape::new(bk, net, rows),
             y: bk.alloc(rows),
         }
     }
     fn run<B: Backend>(bk: &B, net: &MlpLayout, rows: usize, k: Option<usize>, f: &mut Bufs<B>) {
         match k {
-            None => bk.mlp_forward(net, &f.p, &f.x, rows, &mut f.outs),
+            None => f.tape.forward(bk, net, &f.p, &f.x),
             Some(k) => {
                 let sets: Vec<(&B::Buf, usize)> = (0..k).map(|i| (&f.p, i * net.n_params())).collect();
                 bk.averaged_value_target(net, &sets, &f.x, &f.r, &f.d, 0.99, rows, &mut f.y);
@@ -270,11 +268,9 @@ fn measure(b: &WgpuBackend, cpu: &CpuBackend, s: &Shape, reps: usize) -> Result<
     run(cpu, &net, s.rows, s.sets, &mut c);
     run(b, &net, s.rows, s.sets, &mut g);
     let (want, got) = match s.sets {
-        None => (cpu.download(c.outs.last().unwrap()), b.download(g.outs.last().unwrap())),
+        None => (cpu.download(c.tape.out()), b.download(g.tape.out())),
         Some(_) => (cpu.download(&c.y), b.download(&g.y)),
     };
-    let err = probe::worst_err(&[(want, got)]);
-    let sync = probe::buf(b, &[0.0]);
-    let t = probe::time_chain(b, reps, &sync, || run(b, &net, s.rows, s.sets, &mut g));
+    let (t, err) = probe::check_then_time(b, reps, &[(want, got)], || run(b, &net, s.rows, s.sets, &mut g));
     Ok(Timing { t, flop, err })
 }

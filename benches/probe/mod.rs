@@ -71,6 +71,19 @@ pub fn worst_err(pairs: &[(Vec<f32>, Vec<f32>)]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The worst difference of the op's outputs from the CPU backend's (`pairs`: CPU, then wgpu,
+/// after one run of each), then `op`'s chain of `reps` timed on `b` ([`time_chain`]).
+pub fn check_then_time(
+    b: &WgpuBackend,
+    reps: usize,
+    pairs: &[(Vec<f32>, Vec<f32>)],
+    op: impl FnMut(),
+) -> (Timing, f64) {
+    let err = worst_err(pairs);
+    let sync = buf(b, &[0.0]);
+    (time_chain(b, reps, &sync, op), err)
+}
+
 /// One op's time in a chain of `reps` of it.
 pub struct Timing {
     /// µs per op of the device's span (`None` where the adapter has no timestamps).
